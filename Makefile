@@ -1,0 +1,27 @@
+# One entry point for a fresh machine: `make demo` and `make test` are the README's two commands.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN     = $(VENV)/bin
+
+.PHONY: venv demo test test-heavy bench clean
+
+$(BIN)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[test,learn]'
+	touch $@
+
+venv: $(BIN)/.installed
+
+demo: venv
+	$(BIN)/swarm demo
+
+test: venv
+	$(BIN)/python -m pytest -q
+
+test-heavy: venv
+	$(BIN)/python -m pytest -q -m heavy
+
+clean:
+	rm -rf $(VENV) build *.egg-info

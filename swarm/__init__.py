@@ -1,0 +1,38 @@
+"""swarm: decentralized multi-robot task allocation by auction-consensus.
+
+The pure core: worlds, communication graphs, the algorithms behind one per-robot
+protocol, the in-process engine and the exact optimum. No Zenoh, no Rerun here.
+
+    from swarm import World, solve, optimal
+"""
+
+from __future__ import annotations
+
+from .engine import Result, run_sync
+from .optimal import OptimalResult, optimal
+from .world import World, generate, generate_mt, generate_st
+
+__version__ = "0.1.0"
+
+
+def solve(world: World, algorithm: str = "acalm", seed: int = 0,
+          max_iterations: int | None = None, **kwargs) -> Result:
+    """Run ``algorithm`` on ``world`` in the in-process engine (ideal synchronous links).
+
+    ``seed`` feeds algorithms that draw random numbers (none of the classical ones do);
+    results are deterministic for a given world, algorithm and seed.
+    """
+    params = dict(kwargs.pop("params", None) or {})
+    params.setdefault("seed", int(seed))
+    return run_sync(world, algorithm, max_iterations=max_iterations, params=params, **kwargs)
+
+
+def percent_optimality(cost: float, optimal_cost: float) -> float:
+    """100 x optimal team cost / algorithm team cost (<= 100; 100 when both are 0)."""
+    if cost == 0.0:
+        return 100.0 if optimal_cost == 0.0 else float("nan")
+    return 100.0 * optimal_cost / cost
+
+
+__all__ = ["World", "Result", "OptimalResult", "solve", "optimal", "generate", "generate_st",
+           "generate_mt", "percent_optimality"]

@@ -1,0 +1,119 @@
+"""GCAA: greedy coalition auction (Braquet and Bakolas, 2021), for min-sum ST-SR-IA.
+
+Adapted to the thesis' setting with the same reward c_ij = K - d_ij. The auction runs
+in rounds. At the start of a round every robot that is not yet *fixed* bids its best
+marginal utility, max_j c_ij over the tasks it does not know to be fixed. The bids
+of the round are max-consensed (higher bid wins, ties to the lower robot index) for
+``D`` exchanges, D = the ``diameter`` parameter of the view (1 on a complete graph),
+which is enough for every robot to learn the best bid on every task. Then, for each
+task that received a bid, its best bidder is fixed to it for good; the others lose
+and bid again in the next round on what is left. At least one robot is fixed per
+round, so GCAA ends within N_t rounds.
+
+Unlike CBAA (which keeps the highest bid ever placed on a task and only lets a robot
+bid where it beats it), GCAA starts every round afresh among the unfixed robots: a
+parallel greedy. Messages carry this round's bids (y, z) and the fixed owner of each
+task (f, NO_ROBOT where not fixed), merged by union.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .cbaa import reward_matrix
+from .consensus import neighbourhood_best
+from .protocol import NO_ROBOT, Algorithm, Bids, Inbox, TeamView, copy_state
+
+
+@dataclass
+class GCAAState:
+    ids: np.ndarray      # (R,)
+    c: np.ndarray        # (R, N_t)
+    y: np.ndarray        # (R, N_t) this round's best bids (-inf: none)
+    z: np.ndarray        # (R, N_t) this round's best bidders
+    fixed: np.ndarray    # (R, N_t) owner of each task known fixed, NO_ROBOT if not
+    task: np.ndarray     # (R,) task bid on or fixed to, -1 for none
+    phase: np.ndarray    # (R,) exchanges done in the current round
+    round: np.ndarray    # (R,) exchanges done in total
+    exchanges: int       # D
+
+
+class GCAA(Algorithm):
+    name = "gcaa"
+    variants = ("st",)
+
+    def message_schema(self, n_tasks, n_robots):
+        return {"y": (np.float64, (n_tasks,)), "z": (np.int64, (n_tasks,)),
+                "f": (np.int64, (n_tasks,))}
+
+    def init(self, team: TeamView) -> GCAAState:
+        R, T = team.size, team.n_tasks
+        zeros = np.zeros(R, dtype=np.int64)
+        return GCAAState(ids=team.ids.copy(), c=reward_matrix(team), y=np.full((R, T), -np.inf),
+                         z=np.full((R, T), NO_ROBOT, dtype=np.int64),
+                         fixed=np.full((R, T), NO_ROBOT, dtype=np.int64),
+                         task=np.full(R, -1, dtype=np.int64), phase=zeros.copy(),
+                         round=zeros.copy(), exchanges=max(1, int(team.params.get("diameter", 1))))
+
+    def _is_fixed(self, s: GCAAState) -> np.ndarray:
+        rows = np.flatnonzero(s.task >= 0)
+        out = np.zeros(len(s.ids), dtype=bool)
+        out[rows] = s.fixed[rows, s.task[rows]] == s.ids[rows]
+        return out
+
+    def select(self, state: GCAAState) -> GCAAState:
+        s = copy_state(state)
+        opening = np.flatnonzero(s.phase == 0)
+        s.y[opening] = -np.inf
+        s.z[opening] = NO_ROBOT
+        starting = opening[~self._is_fixed(s)[opening]]
+        if len(starting) == 0:
+            return s
+        s.task[starting] = -1
+        open_ = s.fixed[starting] == NO_ROBOT
+        can = open_.any(axis=1)
+        rows = starting[can]
+        best = np.argmax(np.where(open_[can], s.c[rows], -np.inf), axis=1)
+        s.task[rows] = best
+        s.y[rows, best] = s.c[rows, best]
+        s.z[rows, best] = s.ids[rows]
+        return s
+
+    def outgoing(self, state: GCAAState) -> Bids:
+        return Bids(sender=state.ids, round=state.round,
+                    fields={"y": state.y, "z": state.z, "f": state.fixed})
+
+    def consensus(self, state: GCAAState, inbox: Inbox) -> GCAAState:
+        s = copy_state(state)
+        s.y, s.z = neighbourhood_best(state.y, state.z, inbox)
+        s.fixed = _union_fixed(state.fixed, inbox)
+        s.phase = s.phase + 1
+        s.round = s.round + 1
+        closing = np.flatnonzero(s.phase >= s.exchanges)
+        if len(closing):
+            # Every task bid on this round goes to its best bidder, for good.
+            f, z = s.fixed[closing], s.z[closing]
+            s.fixed[closing] = np.where((z != NO_ROBOT) & (f == NO_ROBOT), z, f)
+            held = closing[s.task[closing] >= 0]
+            lost = held[s.fixed[held, s.task[held]] != s.ids[held]]
+            s.task[lost] = -1
+            s.phase[closing] = 0
+        return s
+
+    def assignment(self, state: GCAAState) -> list[tuple[int, ...]]:
+        return [(int(t),) if t >= 0 else () for t in state.task]
+
+
+def _union_fixed(fixed: np.ndarray, inbox: Inbox) -> np.ndarray:
+    """Own fixed owners, completed with every neighbour's (all agree where both know)."""
+    F = inbox.bids.fields["f"]
+    if inbox.everyone:
+        merged = F.min(axis=0) if len(F) else np.full(fixed.shape[1], NO_ROBOT)
+        return np.minimum(fixed, merged[None, :])
+    out = fixed.copy()
+    for k in range(len(F)):
+        rows = np.flatnonzero(inbox.heard[:, k])
+        out[rows] = np.minimum(out[rows], F[k][None, :])
+    return out

@@ -1,0 +1,212 @@
+"""The per-robot algorithm protocol, and the batched form that runs it fast.
+
+Every algorithm is a state machine with no I/O, no clock and no global RNG (DESIGN.md):
+
+    init(view) -> state          what one robot may know: id, position, tasks, neighbours
+    select(state) -> state       Phase 1 (and ACALM's Phase 1.5)
+    outgoing(state) -> message   the bid information it broadcasts
+    consensus(state, inbox)      Phase 2, inbox = {neighbour id: latest message}
+    assignment(state) -> path    its tasks in execution order
+
+Why batched: the in-process engine runs thousands of worlds, so each algorithm is
+written once over a *batch* of robots (arrays with a leading robot axis). A robot
+process is a batch of one (``RobotMachine``), the engine is a batch of the whole
+team. Robots in a batch never read each other's rows: the only way information moves
+between robots is a message in an ``Inbox``. That is what makes a one-robot process
+and the whole-team engine compute the same thing, bit for bit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+#: Protocol version carried by every message; receivers drop other versions.
+MESSAGE_VERSION = 1
+#: Winner id meaning "nobody": larger than any robot id, so real robots win ties with it.
+NO_ROBOT = np.iinfo(np.int64).max
+
+
+@dataclass(frozen=True)
+class View:
+    """What robot ``robot`` may know before the auction starts."""
+
+    robot: int
+    position: np.ndarray
+    tasks: np.ndarray
+    neighbours: tuple[int, ...]
+    n_robots: int
+    variant: str = "st"
+    max_tasks: int = 1
+    params: Mapping[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {"robot": self.robot, "position": np.asarray(self.position).tolist(),
+                "tasks": np.asarray(self.tasks).tolist(), "neighbours": list(self.neighbours),
+                "n_robots": self.n_robots, "variant": self.variant,
+                "max_tasks": self.max_tasks, "params": dict(self.params)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> "View":
+        return cls(robot=int(d["robot"]), position=np.asarray(d["position"], dtype=float),
+                   tasks=np.asarray(d["tasks"], dtype=float),
+                   neighbours=tuple(int(k) for k in d["neighbours"]),
+                   n_robots=int(d["n_robots"]), variant=str(d["variant"]),
+                   max_tasks=int(d["max_tasks"]), params=dict(d.get("params") or {}))
+
+
+@dataclass(frozen=True)
+class TeamView:
+    """A batch of views that share the task set and parameters (row r = robot ids[r])."""
+
+    ids: np.ndarray            # (R,) robot ids
+    positions: np.ndarray      # (R, 2)
+    tasks: np.ndarray          # (N_t, 2)
+    n_robots: int
+    variant: str
+    max_tasks: int
+    params: Mapping[str, Any]
+
+    @property
+    def n_tasks(self) -> int:
+        return len(self.tasks)
+
+    @property
+    def size(self) -> int:
+        return len(self.ids)
+
+    def robot_task_distances(self) -> np.ndarray:
+        """d_ij for the batch's robots, eq. 3.4."""
+        return np.linalg.norm(self.positions[:, None, :] - self.tasks[None, :, :], axis=-1)
+
+    def task_task_distances(self) -> np.ndarray:
+        return np.linalg.norm(self.tasks[:, None, :] - self.tasks[None, :, :], axis=-1)
+
+    @classmethod
+    def of(cls, views: Sequence[View]) -> "TeamView":
+        first = views[0]
+        return cls(ids=np.array([v.robot for v in views], dtype=np.int64),
+                   positions=np.array([v.position for v in views], dtype=float).reshape(-1, 2),
+                   tasks=np.asarray(first.tasks, dtype=float), n_robots=first.n_robots,
+                   variant=first.variant, max_tasks=first.max_tasks, params=dict(first.params))
+
+
+@dataclass(frozen=True)
+class Bids:
+    """A stack of S messages: ``sender[s]`` sent ``fields[name][s]`` in round ``round[s]``."""
+
+    sender: np.ndarray                 # (S,) int
+    round: np.ndarray                  # (S,) int
+    fields: Mapping[str, np.ndarray]   # name -> (S, ...)
+
+    def __len__(self) -> int:
+        return len(self.sender)
+
+    def message(self, k: int, algorithm: str, run: str = "") -> dict:
+        """Message k as a plain, versioned, serialisable value."""
+        return {"v": MESSAGE_VERSION, "alg": algorithm, "run": run,
+                "sender": int(self.sender[k]), "round": int(self.round[k]),
+                "fields": {name: arr[k].tolist() for name, arr in self.fields.items()}}
+
+    @classmethod
+    def stack(cls, messages: Sequence[Mapping], schema: Mapping[str, tuple[Any, tuple]]) -> "Bids":
+        """Stack plain messages (sorted by sender by the caller) into arrays."""
+        fields = {name: np.array([m["fields"][name] for m in messages], dtype=dtype).reshape(
+                      (len(messages),) + shape) for name, (dtype, shape) in schema.items()}
+        return cls(sender=np.array([m["sender"] for m in messages], dtype=np.int64),
+                   round=np.array([m["round"] for m in messages], dtype=np.int64), fields=fields)
+
+
+@dataclass(frozen=True)
+class Inbox:
+    """The messages each robot of a batch received this round.
+
+    ``heard[r, s]`` says whether batch row r received message s. ``heard=None`` is the
+    engine's complete-graph case: the senders are exactly the batch's robots, in row
+    order, and every robot heard every other one.
+    """
+
+    bids: Bids
+    heard: np.ndarray | None
+
+    @property
+    def everyone(self) -> bool:
+        return self.heard is None
+
+
+class Algorithm:
+    """Base class of a batched algorithm; subclasses implement the five protocol steps.
+
+    ``schema`` describes the message fields as {name: (dtype, per-message shape)}, with
+    the shape expressed in terms of ``n_tasks``/``n_robots`` by ``message_schema``.
+    """
+
+    name: str = ""
+    variants: tuple[str, ...] = ("st",)
+
+    def init(self, team: TeamView):
+        raise NotImplementedError
+
+    def select(self, state):
+        raise NotImplementedError
+
+    def outgoing(self, state) -> Bids:
+        raise NotImplementedError
+
+    def consensus(self, state, inbox: Inbox):
+        raise NotImplementedError
+
+    def assignment(self, state) -> list[tuple[int, ...]]:
+        raise NotImplementedError
+
+    def message_schema(self, n_tasks: int, n_robots: int) -> dict[str, tuple[Any, tuple]]:
+        return {"y": (np.float64, (n_tasks,)), "z": (np.int64, (n_tasks,))}
+
+    def round_of(self, state) -> np.ndarray:
+        return state.round
+
+
+class RobotMachine:
+    """One robot's state machine: the per-robot protocol as a batch of one.
+
+    This is what a robot process runs. ``consensus`` takes the DESIGN.md inbox, a
+    mapping neighbour id -> plain message; messages are processed in sender order.
+    """
+
+    def __init__(self, algorithm: Algorithm, view: View):
+        self.algorithm = algorithm
+        self.view = view
+        self.state = algorithm.init(TeamView.of([view]))
+        self._schema = algorithm.message_schema(len(view.tasks), view.n_robots)
+
+    def select(self) -> None:
+        self.state = self.algorithm.select(self.state)
+
+    def outgoing(self, run: str = "") -> dict:
+        return self.algorithm.outgoing(self.state).message(0, self.algorithm.name, run)
+
+    def consensus(self, inbox: Mapping[int, Mapping]) -> None:
+        senders = sorted(inbox)
+        if senders:
+            bids = Bids.stack([inbox[k] for k in senders], self._schema)
+            heard = np.ones((1, len(senders)), dtype=bool)
+        else:
+            bids = Bids(sender=np.zeros(0, np.int64), round=np.zeros(0, np.int64),
+                        fields={n: np.zeros((0,) + shp, dtype=dt) for n, (dt, shp) in self._schema.items()})
+            heard = np.zeros((1, 0), dtype=bool)
+        self.state = self.algorithm.consensus(self.state, Inbox(bids, heard))
+
+    def assignment(self) -> tuple[int, ...]:
+        return self.algorithm.assignment(self.state)[0]
+
+    @property
+    def round(self) -> int:
+        return int(self.algorithm.round_of(self.state)[0])
+
+
+def copy_state(state):
+    """A shallow copy whose arrays are fresh (algorithms never mutate their input)."""
+    return replace(state, **{k: (v.copy() if isinstance(v, np.ndarray) else v)
+                             for k, v in vars(state).items()})

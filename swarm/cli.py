@@ -1,0 +1,187 @@
+"""The ``swarm`` command.
+
+Built-in subcommands live here (solve, optimal, generate, demo); others are contributed
+by modules that expose ``register(subparsers)``: the experiment sweeps in the core, and
+``swarm run`` from the orchestrator package, found through the ``swarm.commands`` entry
+point group so that the core never imports the emulator.
+
+Every error that a user can cause prints one line, ``swarm: error: ...``, and exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from importlib.metadata import entry_points
+
+import numpy as np
+
+from . import algorithms
+from .world import World, generate, generate_mt
+
+#: Core modules that add subcommands (each has ``register(subparsers)``).
+CORE_COMMAND_MODULES = ("swarm.experiments",)
+
+
+class UserError(Exception):
+    """A problem with the user's input: reported on one line, exit status 2."""
+
+
+def _load_world(path: str) -> World:
+    try:
+        return World.load(path)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _print_json(obj) -> None:
+    print(json.dumps(obj, default=_json_default))
+
+
+def _json_default(o):
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def cmd_solve(args) -> int:
+    from . import solve
+    world = _load_world(args.world)
+    if args.algorithm not in algorithms.names():
+        raise UserError(f"unknown algorithm {args.algorithm!r}; expected one of "
+                        f"{', '.join(algorithms.names())}")
+    try:
+        result = solve(world, args.algorithm, seed=args.seed, max_iterations=args.max_iterations)
+    except ValueError as exc:
+        raise UserError(f"{args.world}: {exc}") from None
+    if args.json:
+        _print_json(result.to_dict())
+    else:
+        print(f"{result.algorithm}: cost {result.cost:.4f}, iterations {result.iterations}, "
+              f"{'converged' if result.converged else 'TIMEOUT'}")
+        for i, p in enumerate(result.paths):
+            print(f"  r{i}: {' -> '.join(f't{j}' for j in p) or '(idle)'}")
+    return 0 if result.converged else 1
+
+
+def cmd_optimal(args) -> int:
+    from . import optimal
+    world = _load_world(args.world)
+    result = optimal(world, time_limit=args.time_limit)
+    if args.json:
+        _print_json(result.to_dict())
+    else:
+        print(f"optimum ({result.solver}, {result.status}): cost {result.cost:.4f} "
+              f"in {result.solve_s:.3f} s")
+        for i, p in enumerate(result.paths):
+            print(f"  r{i}: {' -> '.join(f't{j}' for j in p) or '(idle)'}")
+    return 0 if result.optimal else 1
+
+
+def cmd_generate(args) -> int:
+    side = tuple(args.side) if len(args.side) == 2 else args.side[0]
+    try:
+        if args.variant == "mt" and args.tasks is None:
+            world = generate_mt(args.robots, seed=args.seed, side=side,
+                                max_tasks=args.max_tasks or 4, graph=args.graph)
+        else:
+            world = generate(args.robots, args.tasks, side=side, variant=args.variant,
+                             max_tasks=args.max_tasks, seed=args.seed, graph=args.graph,
+                             comm_range=args.comm_range)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    if args.out:
+        world.save(args.out)
+    else:
+        print(world.to_json())
+    return 0
+
+
+def cmd_demo(args) -> int:
+    """Solve one generated world with every algorithm and compare with the optimum."""
+    from . import optimal, percent_optimality, solve
+    world = generate(args.robots, args.robots, side=15.0, variant="st", seed=args.seed)
+    opt = optimal(world)
+    rows = []
+    for name in ("cbaa", "gcaa", "acalm"):
+        r = solve(world, name)
+        rows.append((name, r.cost, percent_optimality(r.cost, opt.cost), r.iterations,
+                     "yes" if r.converged else "TIMEOUT", r.wall_s * 1e3))
+    print(f"ST-SR-IA world: {world.n_robots} robots, {world.n_tasks} tasks, 15 x 15, "
+          f"complete graph, seed {args.seed}")
+    print(f"optimum ({opt.solver}): {opt.cost:.3f} in {opt.solve_s * 1e3:.0f} ms\n")
+    print(f"{'algorithm':<10} {'cost':>9} {'% optimal':>10} {'iterations':>11} {'converged':>10} {'ms':>7}")
+    for name, cost, pct, its, conv, ms in rows:
+        print(f"{name:<10} {cost:>9.3f} {pct:>10.2f} {its:>11d} {conv:>10} {ms:>7.1f}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="swarm", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("solve", help="run one algorithm on a world file")
+    p.add_argument("--world", required=True, help="World JSON file")
+    p.add_argument("--algorithm", "-a", default="acalm", help=f"one of {', '.join(algorithms.names())}")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-iterations", type=int, default=None)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser("optimal", help="the exact MILP optimum of a world file")
+    p.add_argument("--world", required=True)
+    p.add_argument("--time-limit", type=float, default=None, help="seconds")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_optimal)
+
+    p = sub.add_parser("generate", help="write a random world as JSON")
+    p.add_argument("--robots", type=int, required=True)
+    p.add_argument("--tasks", type=int, default=None, help="default: = robots (st), 2-4 per robot (mt)")
+    p.add_argument("--variant", choices=("st", "mt"), default="st")
+    p.add_argument("--max-tasks", type=int, default=None, help="L_t (default 1 for st, 4 for mt)")
+    p.add_argument("--side", type=float, nargs="+", default=[15.0], help="square side, or LOW HIGH")
+    p.add_argument("--graph", default="complete", help="complete, disk, ring, line, random")
+    p.add_argument("--comm-range", type=float, default=None, help="disk graph range")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", "-o", default=None, help="file to write (default: stdout)")
+    p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("demo", help="every algorithm on one generated world, against the optimum")
+    p.add_argument("--robots", type=int, default=15)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_demo)
+
+    for module in CORE_COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as exc:
+            if exc.name != module:
+                raise
+            continue
+        mod.register(sub)
+    for ep in entry_points(group="swarm.commands"):
+        ep.load()(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        print(f"swarm: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("swarm: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

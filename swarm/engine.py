@@ -1,0 +1,88 @@
+"""The in-process engine: synchronous auction-consensus rounds over the comm graph.
+
+One iteration = every robot runs ``select`` (Phase 1), broadcasts ``outgoing`` to its
+neighbours, and runs ``consensus`` (Phase 2) on what it heard. The whole team is one
+batch of the algorithm's state machine (see ``swarm.algorithms.protocol``), so this
+engine runs exactly the code a robot process runs.
+
+Convergence (thesis 3.5): no robot changed its assignment during an iteration, and the
+assignment is conflict-free and complete. ``iterations`` counts the iterations before the
+one that confirmed it (the authors' convention). A run that reaches ``max_iterations`` is
+a timeout, reported with ``converged=False``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import algorithms
+from .algorithms.protocol import Inbox
+from .views import params_for, team_view
+from .world import World
+
+DEFAULT_MAX_ITERATIONS = 10_000
+
+
+@dataclass
+class Result:
+    """What a solver returns: DESIGN.md's public fields plus run details."""
+
+    paths: list[tuple[int, ...]]
+    cost: float
+    iterations: int
+    converged: bool
+    algorithm: str = ""
+    wall_s: float = 0.0
+    messages: int = 0
+    history: list[list[tuple[int, ...]]] | None = None
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        out = {"algorithm": self.algorithm, "paths": [list(p) for p in self.paths],
+               "cost": self.cost, "iterations": self.iterations, "converged": self.converged,
+               "wall_s": self.wall_s, "messages": self.messages}
+        out.update(self.extra)
+        return out
+
+
+def _heard_matrix(world: World) -> np.ndarray | None:
+    """Inbox.heard for ideal links: None on a complete graph (the fast path)."""
+    return None if world.is_complete_graph else world.adjacency.astype(bool)
+
+
+def run_sync(world: World, algorithm: str = "acalm", *, max_iterations: int | None = None,
+             params: dict | None = None, record_history: bool = False) -> Result:
+    """Run one algorithm on one world with ideal, synchronous links."""
+    alg = algorithms.get(algorithm)
+    if world.variant not in alg.variants:
+        raise ValueError(f"algorithm {algorithm!r} solves {'/'.join(alg.variants)} worlds, "
+                         f"not {world.variant!r}")
+    cap = DEFAULT_MAX_ITERATIONS if max_iterations is None else int(max_iterations)
+    if cap < 1:
+        raise ValueError(f"max_iterations must be >= 1, got {cap}")
+    start = time.perf_counter()
+    state = alg.init(team_view(world, params_for(world, params)))
+    heard = _heard_matrix(world)
+    per_round = int(world.adjacency.sum())
+    history = [] if record_history else None
+    previous = None
+    converged = False
+    iteration = 0
+    for iteration in range(1, cap + 1):
+        state = alg.select(state)
+        state = alg.consensus(state, Inbox(alg.outgoing(state), heard))
+        paths = alg.assignment(state)
+        if history is not None:
+            history.append(paths)
+        if paths == previous and not world.check_paths(paths):
+            converged = True
+            break
+        previous = paths
+    iterations = iteration - 1 if converged else cap
+    return Result(paths=paths, cost=world.team_cost(paths), iterations=iterations,
+                  converged=converged, algorithm=algorithm,
+                  wall_s=time.perf_counter() - start, messages=per_round * iteration,
+                  history=history)

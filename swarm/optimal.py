@@ -1,0 +1,139 @@
+"""The exact optimum that percent optimality is measured against, solved with PuLP.
+
+ST-SR-IA: the assignment MILP of eq. 3.17-3.19 (min sum d_ij x_ij, each robot at most one
+task, each task exactly one robot). Solved with HiGHS through PuLP when ``highspy`` is
+installed, CBC otherwise, and cross-checked against SciPy's Hungarian method
+(``linear_sum_assignment``), which must agree to rounding.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pulp
+from scipy.optimize import linear_sum_assignment
+
+from .world import World
+
+
+@dataclass
+class OptimalResult:
+    """An optimum: the API's fields (paths, cost) plus how it was obtained."""
+
+    paths: list[tuple[int, ...]]
+    cost: float
+    status: str             # "optimal", or "time_limit" / "infeasible" / ... (never hidden)
+    solver: str
+    solve_s: float
+    gap: float = 0.0
+    objective: float = float("nan")
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def optimal(self) -> bool:
+        return self.status == "optimal"
+
+    def to_dict(self) -> dict:
+        out = {"paths": [list(p) for p in self.paths], "cost": self.cost, "status": self.status,
+               "solver": self.solver, "solve_s": self.solve_s, "gap": self.gap,
+               "objective": self.objective}
+        out.update(self.extra)
+        return out
+
+
+_banner_silenced = False
+
+
+def _silence_highs_banner() -> None:
+    """highspy prints a banner on stdout the first time a solver is built in a process;
+    build that first one with stdout pointed at /dev/null so ``--json`` output stays JSON."""
+    global _banner_silenced
+    if _banner_silenced:
+        return
+    _banner_silenced = True
+    try:
+        import highspy
+    except ImportError:
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            highspy.Highs()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def pulp_solver(time_limit: float | None = None, threads: int | None = None):
+    """HiGHS through PuLP when available (fast), CBC otherwise."""
+    _silence_highs_banner()
+    try:
+        solver = pulp.HiGHS(msg=False, timeLimit=time_limit, threads=threads)
+        if solver.available():
+            return solver
+    except (AttributeError, pulp.PulpSolverError):
+        pass
+    return pulp.PULP_CBC_CMD(msg=False, timeLimit=time_limit, threads=threads)
+
+
+def solver_name(solver) -> str:
+    return "highs" if isinstance(solver, getattr(pulp, "HiGHS", ())) else "cbc"
+
+
+def hungarian(world: World) -> tuple[list[tuple[int, ...]], float]:
+    """The ST optimum by the Hungarian method (robots may stay idle when N_r > N_t)."""
+    rows, cols = linear_sum_assignment(world.robot_task)
+    paths: list[tuple[int, ...]] = [() for _ in range(world.n_robots)]
+    for i, j in zip(rows, cols):
+        paths[int(i)] = (int(j),)
+    return paths, world.team_cost(paths)
+
+
+def solve_st(world: World, *, time_limit: float | None = None, cross_check: bool = True) -> OptimalResult:
+    """Eq. 3.17-3.19 as a MILP in PuLP."""
+    if world.variant != "st":
+        raise ValueError("solve_st needs an ST-SR-IA world")
+    d = world.robot_task
+    R, T = d.shape
+    start = time.perf_counter()
+    prob = pulp.LpProblem("st_sr_ia", pulp.LpMinimize)
+    x = [[pulp.LpVariable(f"x_{i}_{j}", cat="Binary") for j in range(T)] for i in range(R)]
+    prob += pulp.lpSum(float(d[i, j]) * x[i][j] for i in range(R) for j in range(T))
+    for i in range(R):
+        prob += pulp.lpSum(x[i]) <= 1, f"robot_{i}"            # eq. 3.18
+    for j in range(T):
+        prob += pulp.lpSum(x[i][j] for i in range(R)) == 1, f"task_{j}"   # eq. 3.19
+    solver = pulp_solver(time_limit)
+    prob.solve(solver)
+    status = pulp.LpStatus[prob.status].lower()
+    status = "optimal" if status == "optimal" else status
+    paths: list[tuple[int, ...]] = [() for _ in range(R)]
+    if status == "optimal":
+        for i in range(R):
+            for j in range(T):
+                if (x[i][j].value() or 0.0) > 0.5:
+                    paths[i] = (j,)
+    cost = world.team_cost(paths) if status == "optimal" else float("nan")
+    result = OptimalResult(paths=paths, cost=cost, status=status, solver=solver_name(solver),
+                           solve_s=time.perf_counter() - start,
+                           objective=float(pulp.value(prob.objective) or float("nan")))
+    if cross_check and status == "optimal":
+        _, h_cost = hungarian(world)
+        result.extra["hungarian_cost"] = h_cost
+        if abs(h_cost - cost) > 1e-6 * max(1.0, abs(cost)):
+            raise RuntimeError(f"MILP optimum {cost} disagrees with the Hungarian method {h_cost}")
+    return result
+
+
+def optimal(world: World, **kwargs) -> OptimalResult:
+    """The exact optimum of a world (ST or MT), with ``.paths`` and ``.cost``."""
+    if world.variant == "st":
+        return solve_st(world, **kwargs)
+    from .optimal_mt import solve_mt
+    return solve_mt(world, **kwargs)
