@@ -11,6 +11,7 @@ _REGISTRY = {
     "cbaa": "swarm.algorithms.cbaa:CBAA",
     "gcaa": "swarm.algorithms.gcaa:GCAA",
     "acalm": "swarm.algorithms.acalm:ACALM",
+    "cbba": "swarm.algorithms.cbba:CBBA",
 }
 
 

@@ -1,0 +1,9 @@
+"""Shared fixtures. Multi-process tests use explicit loopback endpoints only."""
+
+import numpy as np
+import pytest
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
