@@ -18,11 +18,13 @@ __version__ = "0.1.0"
 _LAZY = {
     "World": "swarm.world", "generate": "swarm.world", "generate_st": "swarm.world",
     "generate_mt": "swarm.world", "Result": "swarm.engine", "run_sync": "swarm.engine",
-    "OptimalResult": "swarm.optimal", "optimal": "swarm.optimal",
+    "OptimalResult": "swarm.optimal",
 }
 
 
 def __getattr__(name):
+    if name == "optimal":   # the module is callable: optimal(world)
+        return importlib.import_module("swarm.optimal")
     if name in _LAZY:
         return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'swarm' has no attribute {name!r}")

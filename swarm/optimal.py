@@ -137,3 +137,15 @@ def optimal(world: World, **kwargs) -> OptimalResult:
         return solve_st(world, **kwargs)
     from .optimal_mt import solve_mt
     return solve_mt(world, **kwargs)
+
+
+class _CallableModule(type(sys)):
+    """``swarm.optimal`` is both this module and the public function ``optimal(world)``:
+    importing the submodule rebinds the package attribute to the module, so the module
+    itself answers calls."""
+
+    def __call__(self, world: World, **kwargs) -> OptimalResult:
+        return optimal(world, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule
