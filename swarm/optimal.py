@@ -95,30 +95,53 @@ def hungarian(world: World) -> tuple[list[tuple[int, ...]], float]:
     return paths, world.team_cost(paths)
 
 
+def new_variable(prob: pulp.LpProblem, name: str, *, low=None, up=None, cat: str = "Continuous"):
+    """A variable attached to ``prob`` (PuLP >= 3.3 API; the older constructor otherwise)."""
+    add = getattr(prob, "add_variable", None)
+    if add is not None:
+        return add(name, low, up, cat=cat)
+    return pulp.LpVariable(name, low, up, cat=cat)
+
+
 def solve_st(world: World, *, time_limit: float | None = None, cross_check: bool = True) -> OptimalResult:
-    """Eq. 3.17-3.19 as a MILP in PuLP."""
+    """Eq. 3.17-3.19 as a MILP in PuLP.
+
+    The constraint matrix is totally unimodular (a bipartite assignment), so the LP
+    relaxation has an integral optimal vertex: with HiGHS we solve the relaxation by
+    simplex first (several times faster than its branch-and-bound set-up) and accept it
+    only if every x_ij is integral to 1e-9; otherwise the binary MILP is solved.
+    """
     if world.variant != "st":
         raise ValueError("solve_st needs an ST-SR-IA world")
     d = world.robot_task
     R, T = d.shape
     start = time.perf_counter()
     prob = pulp.LpProblem("st_sr_ia", pulp.LpMinimize)
-    x = [[pulp.LpVariable(f"x_{i}_{j}", cat="Binary") for j in range(T)] for i in range(R)]
-    prob += pulp.lpSum(float(d[i, j]) * x[i][j] for i in range(R) for j in range(T))
-    for i in range(R):
-        prob += pulp.lpSum(x[i]) <= 1, f"robot_{i}"            # eq. 3.18
-    for j in range(T):
-        prob += pulp.lpSum(x[i][j] for i in range(R)) == 1, f"task_{j}"   # eq. 3.19
+    x = [[new_variable(prob, f"x_{i}_{j}", low=0, up=1, cat="Binary") for j in range(T)]
+         for i in range(R)]
+    prob += pulp.LpAffineExpression([(x[i][j], float(d[i, j])) for i in range(R) for j in range(T)])
+    for i in range(R):                                                     # eq. 3.18
+        prob += pulp.LpConstraint(pulp.LpAffineExpression([(v, 1.0) for v in x[i]]),
+                                  pulp.LpConstraintLE, f"robot_{i}", 1.0)
+    for j in range(T):                                                     # eq. 3.19
+        prob += pulp.LpConstraint(pulp.LpAffineExpression([(x[i][j], 1.0) for i in range(R)]),
+                                  pulp.LpConstraintEQ, f"task_{j}", 1.0)
     solver = pulp_solver(time_limit)
+    relaxed = isinstance(solver, getattr(pulp, "HiGHS", ()))
+    if relaxed:
+        solver.mip = False
     prob.solve(solver)
+    values = np.array([[x[i][j].value() or 0.0 for j in range(T)] for i in range(R)])
+    if relaxed and (pulp.LpStatus[prob.status] != "Optimal"
+                    or np.abs(values - np.round(values)).max() > 1e-9):
+        solver.mip = True
+        prob.solve(solver)
+        values = np.array([[x[i][j].value() or 0.0 for j in range(T)] for i in range(R)])
     status = pulp.LpStatus[prob.status].lower()
-    status = "optimal" if status == "optimal" else status
     paths: list[tuple[int, ...]] = [() for _ in range(R)]
     if status == "optimal":
-        for i in range(R):
-            for j in range(T):
-                if (x[i][j].value() or 0.0) > 0.5:
-                    paths[i] = (j,)
+        for i, j in zip(*np.nonzero(values > 0.5)):
+            paths[int(i)] = (int(j),)
     cost = world.team_cost(paths) if status == "optimal" else float("nan")
     result = OptimalResult(paths=paths, cost=cost, status=status, solver=solver_name(solver),
                            solve_s=time.perf_counter() - start,

@@ -1,0 +1,111 @@
+"""ST-SR-IA algorithms: worlds worked by hand, the authors' ACALM, properties over random worlds."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from swarm import World, generate, optimal, solve
+from swarm.algorithms.acalm import initial_losses
+
+ST_ALGORITHMS = ("cbaa", "gcaa", "acalm")
+
+# r0 at 0, r1 at 2 on a line; t0 at 1 (both 1 away), t1 at -2 (2 from r0, 4 from r1).
+# Greedy bidders tie on t0 and give it to r0 (lower index): cost 1 + 4 = 5.
+# ACALM: r0 loses 1 if denied t0, r1 loses 3, so r1 wins t0 and r0 takes t1: cost 3, optimal.
+TWO_ROBOTS = World(robots=[[0, 0], [2, 0]], tasks=[[1, 0], [-2, 0]])
+
+
+@pytest.mark.parametrize("algorithm, paths, cost, iterations", [
+    ("cbaa", [(0,), (1,)], 5.0, 2),
+    ("gcaa", [(0,), (1,)], 5.0, 2),
+    ("acalm", [(1,), (0,)], 3.0, 2),
+])
+def test_two_robots_by_hand(algorithm, paths, cost, iterations):
+    r = solve(TWO_ROBOTS, algorithm)
+    assert r.paths == paths and r.cost == pytest.approx(cost) and r.iterations == iterations
+    assert r.converged
+    assert optimal(TWO_ROBOTS).cost == pytest.approx(3.0)
+
+
+def test_acalm_losses_by_hand():
+    # rewards for one robot: t2 > t0 > t1 (K - d); losses are the gaps, last one inf (4.4).
+    order, loss = initial_losses(np.array([[9.0, 4.0, 10.0]]), idle_option=False)
+    assert order.tolist() == [[2, 0, 1]]
+    assert loss.tolist() == [[5.0, np.inf, 1.0]]
+    _, loss_idle = initial_losses(np.array([[9.0, 4.0, 10.0]]), idle_option=True)
+    assert loss_idle.tolist() == [[5.0, 4.0, 1.0]]
+
+
+def test_three_robots_loss_propagation_by_hand():
+    # Three robots want t0 first. Losing it costs r0 little, so it must move on;
+    # the answer is the optimum, which ACALM finds here.
+    w = World(robots=[[0, 0], [1, 0], [2, 0]], tasks=[[1, 0.5], [-3, 0], [5, 0]])
+    r, o = solve(w, "acalm"), optimal(w)
+    assert r.converged and not w.check_paths(r.paths)
+    assert r.cost == pytest.approx(o.cost)
+
+
+REFERENCE = json.loads((Path(__file__).parent / "data" / "acalm_reference.json").read_text())
+
+
+@pytest.mark.parametrize("case", REFERENCE["cases"], ids=lambda c: f"n{len(c['robots'])}")
+def test_acalm_equals_the_authors_code(case):
+    """Same assignment and iteration count as the authors' notebook on complete graphs."""
+    w = World(robots=case["robots"], tasks=case["tasks"])
+    r = solve(w, "acalm")
+    assert r.converged
+    assert [list(p) for p in r.paths] == case["paths"]
+    assert r.iterations == case["iterations"]
+
+
+@pytest.mark.parametrize("graph", ["complete", "ring", "line", "disk", "random"])
+@pytest.mark.parametrize("algorithm", ST_ALGORITHMS)
+def test_conflict_free_on_every_graph(algorithm, graph):
+    for seed in range(8):
+        for n_r, n_t in ((7, 7), (9, 6)):
+            w = generate(n_r, n_t, graph=graph, seed=seed)
+            r = solve(w, algorithm)
+            assert r.converged, (algorithm, graph, seed)
+            assert w.check_paths(r.paths) == [], (algorithm, graph, seed)
+            assert all(len(p) <= 1 for p in r.paths)
+
+
+world_strategy = st.builds(
+    lambda n, extra, seed, graph: generate(n + extra, n, graph=graph, seed=seed),
+    st.integers(1, 10), st.integers(0, 3), st.integers(0, 10_000),
+    st.sampled_from(["complete", "ring", "disk"]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(world_strategy)
+def test_properties_over_random_worlds(w):
+    opt = optimal(w)
+    assert w.check_paths(opt.paths) == []
+    for algorithm in ST_ALGORITHMS:
+        r = solve(w, algorithm)
+        assert r.converged
+        assert w.check_paths(r.paths) == []                        # each task once, <= 1 per robot
+        assert r.cost == pytest.approx(w.team_cost(r.paths))        # cost recomputed from paths
+        assert opt.cost <= r.cost + 1e-9                            # optimum is a lower bound
+        again = solve(w, algorithm)
+        assert again.paths == r.paths and again.iterations == r.iterations
+
+
+def test_timeout_is_reported_not_hidden():
+    w = generate(30, 30, seed=1)
+    r = solve(w, "acalm", max_iterations=2)
+    assert not r.converged and r.iterations == 2
+
+
+def test_acalm_beats_cbaa_on_average():
+    pct = {a: [] for a in ST_ALGORITHMS}
+    for seed in range(25):
+        w = generate(15, 15, seed=seed)
+        o = optimal(w).cost
+        for a in ST_ALGORITHMS:
+            pct[a].append(o / solve(w, a).cost)
+    assert np.median(pct["acalm"]) > 0.95
+    assert np.mean(pct["acalm"]) > np.mean(pct["cbaa"]) and np.mean(pct["acalm"]) > np.mean(pct["gcaa"])
