@@ -1,0 +1,687 @@
+"""The exact MT-SR-IA optimum (thesis 3.4.2 and 3.5): open paths of at most L_t tasks.
+
+Every robot i drives an open path from its own position through at most L_t tasks (no
+return), path cost eq. 3.26, every task is executed exactly once (eq. 3.24) and the team
+cost eq. 3.29 is minimised; robots may stay idle.
+
+Formulation: a *layered* (position-indexed) MILP. Node (j, l) means "task j is the l-th
+task of some path", l = 1..K with K = min(L_t, N_t). Its arcs are
+
+* a_ij:      robot i -> (j, 1)               cost d_ij           (first task of robot i)
+* b_ljk:     (j, l) -> (k, l+1), l < K        cost d_{N_r+j, k}   (next task)
+
+with the constraints
+
+* sum_j a_ij <= 1                                 (a robot starts at most one path)
+* sum_i a_ik + sum_{l, j} b_ljk = 1               (task k is visited exactly once, eq. 3.24)
+* sum_k b_ljk <= inflow(j, l)                     (a path leaves (j, l) only if it got there)
+
+where inflow(j, 1) = sum_i a_ij and inflow(j, l) = sum_m b_{l-1,m,j}. The layered graph is
+acyclic, so no subtour constraints are needed, and a path has at most K tasks by
+construction, so the L_t capacity (eq. 3.23) needs no constraint either; an integer point
+decomposes into disjoint robot paths. Its LP relaxation is much tighter than the
+single-commodity flow / MTZ models.
+
+Speed-ups, all of which keep the optimum exact:
+
+1. An incumbent from a heuristic written here (cheapest insertion, then relocate / swap /
+   tail-exchange / exact in-path reordering, then ruin-and-recreate until a small time
+   budget), or from ``warm_start``; the better one is handed to HiGHS as a start solution.
+2. Reduced-cost fixing before the MILP is built: the LP relaxation is solved once (HiGHS
+   through SciPy) and its duals y, after being projected onto their sign constraints, give
+   a Lagrangian bound that holds for *every* feasible point: for any feasible x with
+   x_e = 1, cost(x) >= L(y) + max(0, d_e), where d = c - A^T y is recomputed here (so the
+   bound does not trust the solver's tolerances) and L(y) = y^T b + sum_k min(0, d_k).
+   Any arc with L(y) + d_e > UB (+ a small margin) can only be used by solutions strictly
+   worse than the incumbent we already hold, so it is dropped. The incumbent's own arcs
+   satisfy L(y) + d_e <= UB and always survive, so the pruned MILP stays feasible and its
+   optimum is the true optimum. In uniform 20 x 60 worlds this removes ~90 % of the arcs.
+3. HiGHS solves the pruned MILP with a relative gap of 1e-9 (not the default 1e-4), so
+   "optimal" means optimal, not "within 0.01 %".
+
+Status is reported honestly: "optimal" only when HiGHS (or CBC) proved optimality, or when
+the Lagrangian bound already meets the incumbent. A time limit gives "time_limit" with the
+best incumbent, the best bound and the gap (UB - LB) / UB.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+
+import numpy as np
+import pulp
+import scipy.sparse as sp
+from scipy.optimize import linprog
+
+from .optimal import OptimalResult, pulp_solver, solver_name
+from .world import World
+
+Paths = list[tuple[int, ...]]
+
+#: relative / absolute MIP gap at which HiGHS may stop: tight enough to call it exact.
+MIP_GAP_REL = 1e-9
+MIP_GAP_ABS = 1e-7
+
+
+# -- brute force (tests) ------------------------------------------------------------------
+
+def brute_force_mt(world: World, max_tasks_bf: int = 7) -> tuple[Paths, float]:
+    """The exact optimum by enumeration, for tiny worlds (N_t <= ``max_tasks_bf``).
+
+    For every robot and every task subset of size <= L_t, all orders are enumerated (the
+    best open path); then the subsets are distributed over the robots by enumerating the
+    partitions of the task set (a DP over subsets, robot by robot). Independent of the MILP.
+    """
+    R, T, L = world.n_robots, world.n_tasks, world.max_tasks
+    if T > max_tasks_bf:
+        raise ValueError(f"brute force is for tiny worlds (N_t <= {max_tasks_bf}), got {T}")
+    full = (1 << T) - 1
+    best_path: list[dict[int, tuple[float, tuple[int, ...]]]] = []
+    for i in range(R):
+        table = {0: (0.0, ())}
+        for mask in range(1, full + 1):
+            members = [j for j in range(T) if mask >> j & 1]
+            if len(members) > L:
+                continue
+            table[mask] = min((world.path_cost(i, perm), perm)
+                              for perm in itertools.permutations(members))
+        best_path.append(table)
+    # f[mask] = best cost of covering exactly ``mask`` with robots 0..i-1, plus choices
+    inf = math.inf
+    f = {0: (0.0, [])}
+    for i in range(R):
+        g: dict[int, tuple[float, list]] = {}
+        for done, (c0, chosen) in f.items():
+            rest = full & ~done
+            sub = rest
+            while True:
+                if sub in best_path[i]:
+                    c = c0 + best_path[i][sub][0]
+                    key = done | sub
+                    if c < g.get(key, (inf,))[0]:
+                        g[key] = (c, chosen + [best_path[i][sub][1]])
+                if sub == 0:
+                    break
+                sub = (sub - 1) & rest
+        f = g
+    if full not in f:
+        raise ValueError("infeasible: not enough robot capacity for the tasks")
+    paths = [tuple(p) for p in f[full][1]]
+    return paths, world.team_cost(paths)
+
+
+# -- heuristic -----------------------------------------------------------------------------
+
+class _Heuristic:
+    """Cheapest insertion + local search + ruin-and-recreate, on plain Python lists."""
+
+    def __init__(self, world: World, rng: np.random.Generator):
+        self.R, self.T, self.L = world.n_robots, world.n_tasks, world.max_tasks
+        self.Dr_np = np.asarray(world.robot_task, dtype=float)
+        self.Dt_np = np.asarray(world.task_task, dtype=float)
+        self.Dr = self.Dr_np.tolist()
+        self.Dt = self.Dt_np.tolist()
+        self.rng = rng
+        k = min(self.T - 1, 10)
+        self.near = np.argsort(self.Dt_np, axis=1)[:, 1:k + 1] if k > 0 else None
+
+    def pcost(self, i: int, p) -> float:
+        if not p:
+            return 0.0
+        Dt = self.Dt
+        c = self.Dr[i][p[0]]
+        for a, b in zip(p, p[1:]):
+            c += Dt[a][b]
+        return c
+
+    def total(self, paths) -> float:
+        return sum(self.pcost(i, p) for i, p in enumerate(paths))
+
+    # construction: cheapest insertion, vectorised over the unassigned tasks
+    def insert(self, paths, tasks, noise: float = 0.0) -> None:
+        Dr, Dt = self.Dr_np, self.Dt_np
+        todo = np.array(sorted(tasks), dtype=int)
+        while len(todo):
+            best = (math.inf, -1, -1, -1)
+            for i, p in enumerate(paths):
+                if len(p) >= self.L:
+                    continue
+                for pos in range(len(p) + 1):
+                    prev = Dr[i, todo] if pos == 0 else Dt[p[pos - 1], todo]
+                    if pos < len(p):
+                        nxt = p[pos]
+                        base = Dr[i, nxt] if pos == 0 else Dt[p[pos - 1], nxt]
+                        delta = prev + Dt[todo, nxt] - base
+                    else:
+                        delta = prev
+                    if noise:
+                        delta = delta * (1.0 + noise * self.rng.random(len(todo)))
+                    k = int(np.argmin(delta))
+                    if delta[k] < best[0]:
+                        best = (float(delta[k]), i, pos, k)
+            _, i, pos, k = best
+            paths[i].insert(pos, int(todo[k]))
+            todo = np.delete(todo, k)
+
+    def best_order(self, i: int, p: list) -> list:
+        """Best order of the tasks of one path (exact for up to 7 tasks, else 2-opt)."""
+        n = len(p)
+        if n <= 1:
+            return p
+        if n <= 7:
+            best, best_c = p, self.pcost(i, p)
+            for perm in itertools.permutations(p):
+                c = self.pcost(i, perm)
+                if c < best_c - 1e-12:
+                    best, best_c = list(perm), c
+            return list(best)
+        improved = True
+        best_c = self.pcost(i, p)
+        while improved:
+            improved = False
+            for a in range(n - 1):
+                for b in range(a + 1, n):
+                    q = p[:a] + p[a:b + 1][::-1] + p[b + 1:]
+                    c = self.pcost(i, q)
+                    if c < best_c - 1e-12:
+                        p, best_c, improved = q, c, True
+        return p
+
+    def local_search(self, paths) -> None:
+        eps = 1e-9
+        L = self.L
+        costs = [self.pcost(i, p) for i, p in enumerate(paths)]
+        for i in range(self.R):
+            paths[i] = self.best_order(i, paths[i])
+            costs[i] = self.pcost(i, paths[i])
+        improved = True
+        while improved:
+            improved = False
+            # relocate one task to any position of any other path
+            for A in range(self.R):
+                a = 0
+                while a < len(paths[A]):
+                    t = paths[A][a]
+                    rest = paths[A][:a] + paths[A][a + 1:]
+                    gain = costs[A] - self.pcost(A, rest)
+                    best = (eps, -1, -1)
+                    for B in range(self.R):
+                        if B == A or len(paths[B]) >= L:
+                            continue
+                        q = paths[B]
+                        for b in range(len(q) + 1):
+                            prev_c = self.Dr[B][t] if b == 0 else self.Dt[q[b - 1]][t]
+                            if b < len(q):
+                                base = self.Dr[B][q[b]] if b == 0 else self.Dt[q[b - 1]][q[b]]
+                                add = prev_c + self.Dt[t][q[b]] - base
+                            else:
+                                add = prev_c
+                            if gain - add > best[0]:
+                                best = (gain - add, B, b)
+                    if best[1] >= 0:
+                        _, B, b = best
+                        paths[A] = self.best_order(A, rest)
+                        paths[B] = self.best_order(B, paths[B][:b] + [t] + paths[B][b:])
+                        costs[A], costs[B] = self.pcost(A, paths[A]), self.pcost(B, paths[B])
+                        improved = True
+                    else:
+                        a += 1
+            # swap two tasks between paths; exchange path tails (2-opt*)
+            for A in range(self.R):
+                for B in range(A + 1, self.R):
+                    pa, pb = paths[A], paths[B]
+                    if not pa and not pb:
+                        continue
+                    cur = costs[A] + costs[B]
+                    best = (cur - eps, None, None)
+                    for a in range(len(pa)):
+                        for b in range(len(pb)):
+                            qa = pa[:a] + [pb[b]] + pa[a + 1:]
+                            qb = pb[:b] + [pa[a]] + pb[b + 1:]
+                            c = self.pcost(A, qa) + self.pcost(B, qb)
+                            if c < best[0]:
+                                best = (c, qa, qb)
+                    for a in range(len(pa) + 1):
+                        for b in range(len(pb) + 1):
+                            qa = pa[:a] + pb[b:]
+                            qb = pb[:b] + pa[a:]
+                            if len(qa) > L or len(qb) > L:
+                                continue
+                            c = self.pcost(A, qa) + self.pcost(B, qb)
+                            if c < best[0]:
+                                best = (c, qa, qb)
+                    if best[1] is not None:
+                        paths[A] = self.best_order(A, best[1])
+                        paths[B] = self.best_order(B, best[2])
+                        costs[A], costs[B] = self.pcost(A, paths[A]), self.pcost(B, paths[B])
+                        improved = True
+
+    def ruin_recreate(self, paths) -> list:
+        """Remove a cluster of nearby tasks and a few random ones, reinsert with noise."""
+        new = [list(p) for p in paths]
+        seed = int(self.rng.integers(self.T))
+        k = int(self.rng.integers(2, max(3, min(self.T, 8)) + 1))
+        removed = {seed}
+        if self.near is not None:
+            removed.update(int(j) for j in self.near[seed][:k - 1])
+        if self.T > 2 and self.rng.random() < 0.5:
+            removed.add(int(self.rng.integers(self.T)))
+        for i in range(self.R):
+            new[i] = [j for j in new[i] if j not in removed]
+        self.insert(new, removed, noise=0.3)
+        self.local_search(new)
+        return new
+
+    def run(self, budget_s: float, start_paths=None) -> tuple[Paths, float]:
+        t0 = time.perf_counter()
+        paths = [[] for _ in range(self.R)]
+        if start_paths is not None:
+            paths = [list(p) for p in start_paths]
+        else:
+            self.insert(paths, range(self.T))
+        self.local_search(paths)
+        best, best_c = paths, self.total(paths)
+        cur, cur_c = best, best_c
+        while time.perf_counter() - t0 < budget_s and self.T > 1:
+            cand = self.ruin_recreate(cur)
+            c = self.total(cand)
+            if c <= cur_c + 1e-9 or self.rng.random() < 0.05:
+                cur, cur_c = cand, c
+            if c < best_c - 1e-9:
+                best, best_c = cand, c
+            elif self.rng.random() < 0.1:
+                cur, cur_c = best, best_c
+        return [tuple(p) for p in best], best_c
+
+
+def heuristic_mt(world: World, *, time_budget: float = 0.5, seed=0, start_paths=None) -> tuple[Paths, float]:
+    """A good feasible MT-SR-IA allocation (an upper bound), in about ``time_budget`` s."""
+    h = _Heuristic(world, np.random.default_rng(seed))
+    paths, _ = h.run(time_budget, start_paths)
+    return paths, world.team_cost(paths)
+
+
+# -- the layered model --------------------------------------------------------------------
+
+class _Arcs:
+    """Columns of the layered model: kind 0 = robot->task (layer 1), 1 = task->task."""
+
+    def __init__(self, world: World):
+        R, T = world.n_robots, world.n_tasks
+        K = min(world.max_tasks, T)
+        self.R, self.T, self.K = R, T, K
+        ii, jj = np.meshgrid(np.arange(R), np.arange(T), indexing="ij")
+        src = [ii.ravel()]
+        dst = [jj.ravel()]
+        lay = [np.zeros(R * T, dtype=int)]        # layer of the *destination* node, 0-based
+        kind = [np.zeros(R * T, dtype=int)]
+        cost = [np.asarray(world.robot_task, dtype=float).ravel()]
+        if K > 1:
+            jj2, kk2 = np.meshgrid(np.arange(T), np.arange(T), indexing="ij")
+            off = jj2 != kk2
+            j1, k1 = jj2[off], kk2[off]
+            ctt = np.asarray(world.task_task, dtype=float)[j1, k1]
+            for l in range(1, K):
+                src.append(j1)
+                dst.append(k1)
+                lay.append(np.full(len(j1), l))
+                kind.append(np.ones(len(j1), dtype=int))
+                cost.append(ctt)
+        self.src = np.concatenate(src)
+        self.dst = np.concatenate(dst)
+        self.lay = np.concatenate(lay)
+        self.kind = np.concatenate(kind)
+        self.cost = np.concatenate(cost)
+        self.cuts2: list[tuple[int, int, int]] = []
+        self.cuts3: list[tuple[int, int, int, int]] = []
+
+    def __len__(self):
+        return len(self.cost)
+
+    def subset(self, keep: np.ndarray) -> None:
+        for name in ("src", "dst", "lay", "kind", "cost"):
+            setattr(self, name, getattr(self, name)[keep])
+
+    def index(self) -> np.ndarray:
+        """idx[l, j, k] = the column of task arc (j, l-1) -> (k, l), or -1."""
+        idx = np.full((self.K, self.T, self.T), -1, dtype=np.int64)
+        m = self.kind == 1
+        idx[self.lay[m], self.src[m], self.dst[m]] = np.flatnonzero(m)
+        return idx
+
+    def matrices(self):
+        """(A_ub, b_ub, A_eq, b_eq) of the layered model (and its cuts) over the columns."""
+        R, T, K = self.R, self.T, self.K
+        n = len(self)
+        cols = np.arange(n)
+        # robot rows: a_ij
+        rob = self.kind == 0
+        A_r = sp.csr_matrix((np.ones(rob.sum()), (self.src[rob], cols[rob])), shape=(R, n))
+        # task rows: every column enters its destination task
+        A_t = sp.csr_matrix((np.ones(n), (self.dst, cols)), shape=(T, n))
+        # flow rows for nodes (j, l), l = 0..K-2 (0-based): out - in <= 0
+        rows, vals, cc = [], [], []
+        out = self.kind == 1            # leaves node (src, lay - 1)
+        rows.append((self.lay[out] - 1) * T + self.src[out])
+        vals.append(np.ones(out.sum()))
+        cc.append(cols[out])
+        inn = self.lay < K - 1          # enters node (dst, lay)
+        rows.append(self.lay[inn] * T + self.dst[inn])
+        vals.append(-np.ones(inn.sum()))
+        cc.append(cols[inn])
+        nf = max(K - 1, 0) * T
+        A_f = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cc))),
+                            shape=(nf, n))
+        blocks = [A_r, A_f]
+        nc = len(self.cuts2) + len(self.cuts3)
+        if nc:
+            blocks.append(self._cut_rows())
+        A_ub = sp.vstack(blocks).tocsr()
+        b_ub = np.concatenate([np.ones(R), np.zeros(nf + nc)])
+        return A_ub, b_ub, A_t, np.ones(T)
+
+    def _cut_rows(self):
+        """Rows of the elementarity cuts (see ``separate``), all of the form lhs <= 0."""
+        idx = self.index()
+        rows, cols, vals = [], [], []
+
+        def into(l, k, but):
+            c = idx[l, :, k].copy()
+            c[but] = -1
+            return c[c >= 0]
+
+        r = 0
+        for l, k, j in self.cuts2:
+            if idx[l + 1, k, j] >= 0:
+                rows.append(r); cols.append(int(idx[l + 1, k, j])); vals.append(1.0)
+            c = into(l, k, j)
+            rows.extend([r] * len(c)); cols.extend(c.tolist()); vals.extend([-1.0] * len(c))
+            r += 1
+        for p, j, k, m in self.cuts3:
+            if idx[p + 3, m, j] >= 0:
+                rows.append(r); cols.append(int(idx[p + 3, m, j])); vals.append(1.0)
+            for c in (into(p + 2, m, k), into(p + 1, k, j)):
+                rows.extend([r] * len(c)); cols.extend(c.tolist()); vals.extend([-1.0] * len(c))
+            r += 1
+        return sp.csr_matrix((vals, (rows, cols)), shape=(r, len(self)))
+
+    def separate(self, x: np.ndarray, tol: float = 1e-6) -> int:
+        """Add the violated elementarity cuts of an LP point; returns how many.
+
+        2-cycle cut for a middle node (k, l), 1 <= l <= K-2, and a task j:
+            b[(k,l) -> (j,l+1)] <= sum_{m != j} b[(m,l-1) -> (k,l)]
+        valid because a path that goes k -> j after reaching k must have reached k from
+        some task other than j (j is visited once). 3-cycle cut for j at layer p, then k,
+        m, and j again at p+3 (p + 3 <= K-1):
+            b[(m,p+2) -> (j,p+3)] <= sum_{q != k} b[(q,p+1) -> (m,p+2)]
+                                     + sum_{q != j} b[(q,p) -> (k,p+1)]
+        valid because if m -> j is used, either m's predecessor is not k, or it is k and
+        then k's predecessor is not j. Both cut off the LP's non-elementary half-paths.
+        """
+        T, K = self.T, self.K
+        B = np.zeros((K, T, T))
+        m1 = self.kind == 1
+        B[self.lay[m1], self.src[m1], self.dst[m1]] = x[m1]
+        inn = B.sum(axis=1)                      # inn[l, k] = task inflow into (k, l)
+        found = 0
+        have2, have3 = set(self.cuts2), set(self.cuts3)
+        for l in range(1, K - 1):
+            V = B[l + 1] - (inn[l][:, None] - B[l].T)          # V[k, j]
+            for k, j in zip(*np.nonzero(V > tol)):
+                key = (l, int(k), int(j))
+                if key not in have2:
+                    self.cuts2.append(key)
+                    found += 1
+        for p in range(0, K - 3):
+            # V[j,k,m] = B[p+3][m,j] - (inn[p+2][m] - B[p+2][k,m]) - (inn[p+1][k] - B[p+1][j,k])
+            V = (B[p + 3].T[:, None, :] - inn[p + 2][None, None, :] + B[p + 2][None, :, :]
+                 - inn[p + 1][None, :, None] + B[p + 1][:, :, None])
+            cand = np.argwhere(V > tol)
+            if len(cand) > 200:
+                order = np.argsort(-V[tuple(cand.T)])[:200]
+                cand = cand[order]
+            for j, k, m in cand:
+                if j == k or k == m or j == m:
+                    continue
+                key = (p, int(j), int(k), int(m))
+                if key not in have3:
+                    self.cuts3.append(key)
+                    found += 1
+        return found
+
+    def incumbent_mask(self, paths) -> np.ndarray:
+        """The columns used by an allocation."""
+        used = set()
+        for i, p in enumerate(paths):
+            for l, j in enumerate(p):
+                used.add((0, i, j, 0) if l == 0 else (1, p[l - 1], j, l))
+        keys = zip(self.kind.tolist(), self.src.tolist(), self.dst.tolist(), self.lay.tolist())
+        return np.fromiter(((k in used) for k in keys), dtype=bool, count=len(self))
+
+
+def _lagrangian_prune(arcs: _Arcs, ub: float, inc_mask: np.ndarray, deadline: float | None,
+                      rounds: int = 25):
+    """LP relaxation + elimination cuts, then reduced-cost fixing against ``ub``.
+
+    Returns (lp value, valid lower bound, keep mask, LP rounds) or None when the LP could
+    not be solved in time (then nothing is pruned).
+    """
+    best = None
+    for it in range(rounds + 1):
+        A_ub, b_ub, A_eq, b_eq = arcs.matrices()
+        opts = {"presolve": True}
+        if deadline is not None:
+            left = deadline - time.perf_counter()
+            if left <= 0.05:
+                break
+            opts["time_limit"] = left
+        res = linprog(arcs.cost, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=(0, 1),
+                      method="highs", options=opts)
+        if res.status != 0:
+            break
+        y_ub = np.minimum(np.asarray(res.ineqlin.marginals, dtype=float), 0.0)   # sign-feasible
+        y_eq = np.asarray(res.eqlin.marginals, dtype=float)
+        d = arcs.cost - A_ub.T @ y_ub - A_eq.T @ y_eq
+        bound = float(y_ub @ b_ub + y_eq @ b_eq + np.minimum(d, 0.0).sum())
+        best = (float(res.fun), bound, d, it)
+        if bound >= ub - 1e-9 * max(1.0, abs(ub)) or it == rounds or not arcs.separate(res.x):
+            break
+    if best is None:
+        return None
+    lp_value, bound, d, it = best
+    if len(d) < len(arcs):     # cuts were added after the last solved LP: their rows are new
+        d = np.pad(d, (0, len(arcs) - len(d)))
+    margin = 1e-7 * max(1.0, abs(ub))
+    keep = (bound + np.maximum(d, 0.0) <= ub + margin) | inc_mask
+    return lp_value, bound, keep, it + 1
+
+
+class _HiGHSWarm(pulp.HiGHS):
+    """PuLP's HiGHS that also passes the variables' initial values as a start solution."""
+
+    def callSolver(self, lp):
+        values = [(v.index, v.varValue) for v in lp.variables() if v.varValue is not None]
+        if values:
+            idx, val = zip(*values)
+            lp.solverModel.setSolution(len(idx), np.asarray(idx, dtype=np.int32),
+                                       np.asarray(val, dtype=float))
+        lp.solverModel.run()
+
+
+def _paths_from_arcs(world: World, arcs: _Arcs, on: np.ndarray) -> Paths:
+    R = world.n_robots
+    first = {}
+    nxt = {}
+    for c in np.flatnonzero(on):
+        if arcs.kind[c] == 0:
+            first[int(arcs.src[c])] = int(arcs.dst[c])
+        else:
+            nxt[(int(arcs.src[c]), int(arcs.lay[c]) - 1)] = int(arcs.dst[c])
+    paths = []
+    for i in range(R):
+        p = []
+        if i in first:
+            j, l = first[i], 0
+            p.append(j)
+            while (j, l) in nxt:
+                j = nxt[(j, l)]
+                l += 1
+                p.append(j)
+        paths.append(tuple(p))
+    return paths
+
+
+def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
+             threads: int | None = None, heuristic_s: float | None = None,
+             prune: bool = True, seed=0) -> OptimalResult:
+    """The exact MT-SR-IA optimum (eq. 3.23-3.29) as a layered MILP; see the module doc.
+
+    ``time_limit`` bounds the whole call (heuristic, LP and MILP); ``warm_start`` is an
+    optional feasible allocation (one path per robot) used as an incumbent; ``threads`` is
+    passed to the solver. ``heuristic_s`` (default: 0.3 s, or less under a tight time limit)
+    is the heuristic's time budget; ``prune=False`` skips reduced-cost fixing.
+    """
+    t0 = time.perf_counter()
+    deadline = None if time_limit is None else t0 + float(time_limit)
+    R, T, L = world.n_robots, world.n_tasks, world.max_tasks
+    extra: dict = {"n_robots": R, "n_tasks": T, "max_tasks": L}
+
+    def left():
+        return math.inf if deadline is None else deadline - time.perf_counter()
+
+    if R * L < T:
+        return OptimalResult(paths=[() for _ in range(R)], cost=float("nan"), status="infeasible",
+                             solver="none", solve_s=time.perf_counter() - t0, gap=float("nan"),
+                             extra=extra)
+
+    # 1. incumbent
+    if heuristic_s is None:
+        heuristic_s = 0.3 if time_limit is None else min(0.3, 0.1 * float(time_limit))
+    th = time.perf_counter()
+    h_paths, h_cost = heuristic_mt(world, time_budget=heuristic_s, seed=seed)
+    extra["heuristic_cost"] = h_cost
+    extra["heuristic_s"] = time.perf_counter() - th
+    inc_paths, inc_cost = h_paths, h_cost
+    if warm_start is not None:
+        ws = [tuple(int(j) for j in p) for p in warm_start]
+        problems = world.check_paths(ws)
+        if problems:
+            raise ValueError(f"warm_start is not a feasible allocation: {problems[0]}")
+        ws_cost = world.team_cost(ws)
+        extra["warm_start_cost"] = ws_cost
+        if ws_cost < inc_cost:
+            inc_paths, inc_cost = ws, ws_cost
+
+    # 2. arcs, LP bound and reduced-cost fixing
+    arcs = _Arcs(world)
+    extra["arcs_full"] = len(arcs)
+    lower = 0.0
+    inc_mask = arcs.incumbent_mask(inc_paths)
+    if prune and left() > 0.05:
+        tl = time.perf_counter()
+        out = _lagrangian_prune(arcs, inc_cost, inc_mask, deadline)
+        extra["lp_s"] = time.perf_counter() - tl
+        if out is not None:
+            lp_value, lower, keep, extra["lp_rounds"] = out
+            extra["cuts"] = len(arcs.cuts2) + len(arcs.cuts3)
+            extra["lp_bound"] = lp_value
+            extra["lagrangian_bound"] = lower
+            arcs.subset(keep)
+            inc_mask = inc_mask[keep]
+    extra["arcs"] = len(arcs)
+
+    def done(paths, status, solver, lb, objective=float("nan")):
+        cost = world.team_cost(paths)
+        gap = 0.0 if status == "optimal" else max(0.0, (cost - lb) / max(abs(cost), 1e-12))
+        extra["lower_bound"] = lb
+        return OptimalResult(paths=list(paths), cost=cost, status=status, solver=solver,
+                             solve_s=time.perf_counter() - t0, gap=gap, objective=objective,
+                             extra=extra)
+
+    # The Lagrangian bound may already prove the incumbent optimal.
+    if lower >= inc_cost - MIP_GAP_ABS - MIP_GAP_REL * abs(inc_cost):
+        extra["proved_by"] = "lagrangian_bound"
+        return done(inc_paths, "optimal", "highs-lp", lower, inc_cost)
+    if left() <= 0.05:
+        return done(inc_paths, "time_limit", "heuristic", lower)
+
+    # 3. the MILP on the surviving arcs
+    tb = time.perf_counter()
+    prob = pulp.LpProblem("mt_sr_ia", pulp.LpMinimize)
+    x = [pulp.LpVariable(f"x{c}", cat="Binary") for c in range(len(arcs))]
+    prob += pulp.lpSum(float(arcs.cost[c]) * x[c] for c in range(len(arcs)))
+    A_ub, b_ub, A_eq, b_eq = arcs.matrices()
+    for A, b, sense, tag in ((A_ub, b_ub, "<=", "u"), (A_eq, b_eq, "==", "e")):
+        A = A.tocsr()
+        for r in range(A.shape[0]):
+            s, e = A.indptr[r], A.indptr[r + 1]
+            if s == e:
+                continue
+            expr = pulp.LpAffineExpression([(x[int(c)], float(v))
+                                            for c, v in zip(A.indices[s:e], A.data[s:e])])
+            prob += (expr <= float(b[r])) if sense == "<=" else (expr == float(b[r])), f"{tag}{r}"
+    for c in range(len(arcs)):
+        x[c].setInitialValue(1.0 if inc_mask[c] else 0.0)
+    extra["build_s"] = time.perf_counter() - tb
+    extra["variables"] = len(x)
+    extra["constraints"] = len(prob.constraints)
+
+    tl = left()
+    if tl <= 0.05:
+        return done(inc_paths, "time_limit", "heuristic", lower)
+    base = pulp_solver(None if deadline is None else tl, threads)
+    name = solver_name(base)
+    if name == "highs":
+        solver = _HiGHSWarm(msg=False, timeLimit=None if deadline is None else tl,
+                            threads=threads, gapRel=MIP_GAP_REL, gapAbs=MIP_GAP_ABS)
+    else:
+        solver = pulp.PULP_CBC_CMD(msg=False, timeLimit=None if deadline is None else tl,
+                                   threads=threads, warmStart=True,
+                                   gapRel=MIP_GAP_REL, gapAbs=MIP_GAP_ABS)
+    tm = time.perf_counter()
+    prob.solve(solver)
+    extra["mip_s"] = time.perf_counter() - tm
+
+    proven = False
+    mip_lb = -math.inf
+    has_sol = False
+    if name == "highs":
+        import highspy
+        h = prob.solverModel
+        ms = h.getModelStatus()
+        info = h.getInfo()
+        extra["highs_status"] = h.modelStatusToString(ms)
+        extra["nodes"] = int(getattr(info, "mip_node_count", -1))
+        proven = ms == highspy.HighsModelStatus.kOptimal
+        if ms == highspy.HighsModelStatus.kInfeasible:
+            # every solution strictly better than the incumbent was pruned: it is optimal
+            proven, has_sol = True, False
+        db = getattr(info, "mip_dual_bound", -math.inf)
+        if db is not None and math.isfinite(db):
+            mip_lb = float(db)
+        has_sol = has_sol or (info.primal_solution_status >= 2 and ms != highspy.HighsModelStatus.kInfeasible)
+    else:
+        proven = prob.status == pulp.LpStatusOptimal and prob.sol_status == pulp.LpSolutionOptimal
+        has_sol = prob.sol_status in (pulp.LpSolutionOptimal, pulp.LpSolutionIntegerFeasible)
+
+    best_paths, best_cost = inc_paths, inc_cost
+    objective = float("nan")
+    if has_sol:
+        on = np.array([(v.varValue or 0.0) > 0.5 for v in x], dtype=bool)
+        cand = _paths_from_arcs(world, arcs, on)
+        if not world.check_paths(cand):
+            objective = float(pulp.value(prob.objective))
+            c = world.team_cost(cand)
+            if c < best_cost:
+                best_paths, best_cost = cand, c
+        elif proven:
+            raise RuntimeError("MILP returned an infeasible allocation: " + "; ".join(world.check_paths(cand)))
+    lb = max(lower, mip_lb if math.isfinite(mip_lb) else -math.inf)
+    if proven:
+        return done(best_paths, "optimal", name, max(lb, -math.inf) if math.isfinite(lb) else best_cost,
+                    objective if math.isfinite(objective) else best_cost)
+    status = "time_limit" if left() <= 0.5 or extra.get("highs_status", "").lower().startswith("time") \
+        else "not_solved"
+    return done(best_paths, status, name, lb if math.isfinite(lb) else 0.0, objective)
