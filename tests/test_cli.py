@@ -1,0 +1,77 @@
+"""The `swarm` command: JSON contract of solve/optimal/generate, and one-line errors."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from swarm import World, generate
+
+
+def swarm(*args, check=False):
+    proc = subprocess.run([sys.executable, "-m", "swarm", *args], capture_output=True, text=True,
+                          timeout=120)
+    if check:
+        assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+@pytest.fixture
+def world_file(tmp_path):
+    path = tmp_path / "w.json"
+    generate(6, 6, seed=2).save(path)
+    return path
+
+
+def test_solve_and_optimal_json(world_file):
+    world = World.load(world_file)
+    for algorithm in ("cbaa", "gcaa", "acalm"):
+        out = json.loads(swarm("solve", "--world", str(world_file), "--algorithm", algorithm,
+                               "--json", check=True).stdout)
+        assert {"paths", "cost", "iterations", "converged"} <= set(out)
+        assert out["converged"] is True
+        assert out["cost"] == pytest.approx(world.team_cost([tuple(p) for p in out["paths"]]))
+    opt = json.loads(swarm("optimal", "--world", str(world_file), "--json", check=True).stdout)
+    assert {"paths", "cost"} <= set(opt) and opt["status"] == "optimal"
+    assert opt["cost"] <= out["cost"] + 1e-9
+
+
+def test_generate_writes_a_loadable_world(tmp_path):
+    path = tmp_path / "g.json"
+    swarm("generate", "--robots", "4", "--tasks", "9", "--variant", "mt", "--max-tasks", "3",
+          "--side", "25", "55", "--graph", "ring", "-o", str(path), check=True)
+    w = World.load(path)
+    assert (w.n_robots, w.n_tasks, w.variant, w.max_tasks) == (4, 9, "mt", 3)
+    assert not w.is_complete_graph
+    data = json.loads(swarm("generate", "--robots", "3", check=True).stdout)
+    assert data["variant"] == "st" and len(data["robots"]) == 3 and data["comm"] is None
+
+
+@pytest.mark.parametrize("content, fragment", [
+    (None, "cannot read world file"),
+    ("{oops", "invalid JSON"),
+    (json.dumps({"robots": [[0, 0, 1]], "tasks": [[1, 1]]}), "robots: expected shape"),
+    (json.dumps({"robots": [[0, 0]], "tasks": [[1, 1], [2, 2]]}), "capacity"),
+])
+def test_bad_world_files_give_one_clear_line(tmp_path, content, fragment):
+    path = tmp_path / "bad.json"
+    if content is not None:
+        path.write_text(content)
+    proc = swarm("solve", "--world", str(path), "--json")
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("swarm: error:") and fragment in lines[0]
+    assert "bad.json" in lines[0]
+    assert proc.stdout == ""
+
+
+def test_unknown_algorithm(world_file):
+    proc = swarm("solve", "--world", str(world_file), "--algorithm", "magic")
+    assert proc.returncode == 2 and "unknown algorithm 'magic'" in proc.stderr
+
+
+def test_demo_prints_a_table():
+    out = swarm("demo", "--robots", "8", check=True).stdout
+    for name in ("cbaa", "gcaa", "acalm", "% optimal", "iterations"):
+        assert name in out
