@@ -12,6 +12,10 @@ _REGISTRY = {
     "gcaa": "swarm.algorithms.gcaa:GCAA",
     "acalm": "swarm.algorithms.acalm:ACALM",
     "cbba": "swarm.algorithms.cbba:CBBA",
+    "learned-nam": "swarm.algorithms.learned:LearnedNAM",
+    "learned-lstm": "swarm.algorithms.learned:LearnedLSTM",
+    "learned-st": "swarm.algorithms.learned:LearnedSetTransformer",
+    "learned-hybrid": "swarm.algorithms.learned:LearnedHybrid",
 }
 
 
