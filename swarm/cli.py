@@ -161,8 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as exc:
-            if exc.name != module:
-                raise
+            if exc.name is None or not module.startswith(exc.name):
+                raise   # a real import error inside the module, not its absence
             continue
         mod.register(sub)
     for ep in entry_points(group="swarm.commands"):
