@@ -5,7 +5,8 @@ neighbours, and runs ``consensus`` (Phase 2) on what it heard. The whole team is
 batch of the algorithm's state machine (see ``swarm.algorithms.protocol``), so this
 engine runs exactly the code a robot process runs.
 
-Convergence (thesis 3.5): no robot changed its assignment during an iteration, and the
+Convergence (thesis 3.5): no robot changed its assignment during an iteration (what
+``Algorithm.convergence_key`` returns: the assignment, or more internal state), and the
 assignment is conflict-free and complete. ``iterations`` counts the iterations before the
 one that confirmed it (the authors' convention). A run that reaches ``max_iterations`` is
 a timeout, reported with ``converged=False``.
@@ -77,10 +78,11 @@ def run_sync(world: World, algorithm: str = "acalm", *, max_iterations: int | No
         paths = alg.assignment(state)
         if history is not None:
             history.append(paths)
-        if paths == previous and not world.check_paths(paths):
+        key = alg.convergence_key(state)
+        if key == previous and not world.check_paths(paths):
             converged = True
             break
-        previous = paths
+        previous = key
     iterations = iteration - 1 if converged else cap
     return Result(paths=paths, cost=world.team_cost(paths), iterations=iterations,
                   converged=converged, algorithm=algorithm,

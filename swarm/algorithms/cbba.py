@@ -33,7 +33,9 @@ ascending id, timestamps = iteration numbers (1-based; 0 = never heard), then bu
 release: the first lost bundle task and every later one leave b_i and p_i, and the
 later ones' y/z are reset where i still named itself.
 
-``assignment`` returns each robot's path p_i. ST worlds (L_t = 1) use the same code; on
+``assignment`` returns each robot's path p_i; ``convergence_key`` adds y_i and z_i, so that
+the engine declares convergence only when no robot's internal state (path, bids, winners)
+changed during an iteration (thesis 3.5). ST worlds (L_t = 1) use the same code; on
 a complete graph it then gives CBAA's assignment (tests/test_cbba.py checks this).
 """
 
@@ -176,3 +178,12 @@ class CBBA(Algorithm):
 
     def assignment(self, state: CBBAState) -> list[tuple[int, ...]]:
         return [tuple(int(t) for t in p[:n]) for p, n in zip(state.path, state.length)]
+
+    def convergence_key(self, state: CBBAState) -> list:
+        """Per robot: its path, winning bids and winners (not the timestamps, which tick).
+
+        On an incomplete graph every path can stay put for an iteration while a reset or
+        a higher bid is still travelling; comparing paths alone would stop too early.
+        """
+        return [(path, state.y[r].tobytes(), state.z[r].tobytes())
+                for r, path in enumerate(self.assignment(state))]

@@ -167,6 +167,13 @@ class Algorithm:
     def round_of(self, state) -> np.ndarray:
         return state.round
 
+    def convergence_key(self, state) -> list:
+        """Per robot, what the convergence test compares between iterations (thesis 3.5:
+        no robot changes its internal assignment state). Defaults to the assignment;
+        CBBA adds its winning bids and winners, which can still be travelling on an
+        incomplete graph while every path stays put for an iteration."""
+        return self.assignment(state)
+
 
 class RobotMachine:
     """One robot's state machine: the per-robot protocol as a batch of one.
@@ -200,6 +207,9 @@ class RobotMachine:
 
     def assignment(self) -> tuple[int, ...]:
         return self.algorithm.assignment(self.state)[0]
+
+    def convergence_key(self):
+        return self.algorithm.convergence_key(self.state)[0]
 
     @property
     def round(self) -> int:
