@@ -1,0 +1,77 @@
+"""The orchestrator's Zenoh session: an embedded router, or a client of an existing one.
+
+No ``zenohd`` binary is available here, so the default is a Python session opened with
+``mode: "router"`` listening on a free loopback TCP port, multicast scouting off and
+``scouting/delay: 0`` (the router is up in milliseconds). Robots are clients that
+connect to it. ``connect=[...]`` instead joins an existing router (the orchestrator is
+then a client too, and robots connect to the same router). ``listen=[...]`` chooses
+where the embedded router listens, e.g. ``tcp/0.0.0.0:7447`` for robots on other hosts.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+from dataclasses import dataclass, field
+
+import zenoh
+
+from robot_agent.net import make_config
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def _local_endpoint(ep: str) -> str:
+    """An endpoint a robot on this host can connect to (0.0.0.0 / [::] -> loopback)."""
+    proto, _, addr = ep.partition("/")
+    host, _, port = addr.rpartition(":")
+    if host in ("0.0.0.0", "[::]", ""):
+        host = "127.0.0.1"
+    return f"{proto}/{host}:{port}"
+
+
+@dataclass
+class Router:
+    session: zenoh.Session
+    #: Endpoints robots started on this host connect to.
+    robot_endpoints: list[str]
+    #: What `swarm run` prints for robots started by hand.
+    listen: list[str] = field(default_factory=list)
+    embedded: bool = True
+
+    def close(self) -> None:
+        try:
+            self.session.close()
+        except Exception:
+            pass
+
+
+def open_router(connect=(), listen=(), config_file: str | None = None,
+                attempts: int = 5) -> Router:
+    connect, listen = list(connect or ()), list(listen or ())
+    if connect:
+        conf = make_config("client", connect, (), config_file, True)
+        return Router(zenoh.open(conf), robot_endpoints=connect, listen=connect, embedded=False)
+    last = None
+    for _ in range(attempts):
+        eps = listen or [f"tcp/127.0.0.1:{free_tcp_port()}"]
+        conf = make_config("router", (), eps, config_file, True)
+        conf.insert_json5("scouting/delay", "0")
+        conf.insert_json5("scouting/gossip/enabled", "false")
+        try:
+            session = zenoh.open(conf)
+        except zenoh.ZError as exc:     # the port was taken in between: try another
+            last = exc
+            if listen:
+                break
+            continue
+        return Router(session, robot_endpoints=[_local_endpoint(e) for e in eps], listen=eps)
+    raise RuntimeError(f"cannot open the zenoh router on {listen or 'loopback'}: {last}")
+
+
+def reply_json(query, obj) -> None:
+    query.reply(query.key_expr, json.dumps(obj).encode())

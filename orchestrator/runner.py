@@ -1,0 +1,664 @@
+"""The emulator's run logic: world -> robot processes -> convergence -> results.
+
+``Emulation(world, spec).execute()`` does one run:
+
+1. open the Zenoh router (``orchestrator.router``), answer ``ctl/view/<i>`` queries with
+   each robot's ``View`` (built by ``swarm.views``, exactly as the engine builds them),
+   subscribe to ``robot/*/state`` and to the liveliness tokens ``alive/*``, and declare
+   its own token ``alive/orchestrator`` (robots leave when it goes);
+2. spawn one ``robot-agent`` process per robot (``subprocess.Popen``, its own session and
+   process group, all at once: start-up runs in parallel), or print the command for
+   robots started by hand (``spawn``);
+3. wait until every robot's token is up (then every subscription is in place), with a
+   timeout that names the robots that never came;
+4. send ``ctl/start`` with the first *horizon* and watch the states. States of iteration
+   t from all robots make iteration t complete; complete iterations are checked in order
+   with the engine's rule (``swarm.engine``): converged at t when every assignment equals
+   iteration t-1's and ``world.check_paths`` is empty; ``iterations = t - 1``. The cap
+   ``max_iterations`` gives a timeout with ``iterations = cap``. The count comes from the
+   states, never from when stop arrived. After each complete iteration the horizon moves
+   to ``t + window`` (``ctl/horizon``), so robots never run more than ``window``
+   iterations past the check nor past the cap, and no round has a central barrier;
+5. declare convergence, timeout (``max_iterations`` or ``timeout_s`` of wall time) or
+   failure (a robot's process exited or its token vanished: named), send ``ctl/stop``,
+   collect final states (counters, peak RSS), and reap every process: SIGTERM to its
+   process group, SIGKILL after a grace period;
+6. write the run folder: ``results.json`` (always, also for failed or interrupted runs),
+   ``scenario.toml`` (resolved, when there is a scenario), ``world.json``, ``logs/``, and
+   the recording through ``orchestrator.recording.Recorder``.
+
+Recording: iteration t of the recording is complete iteration t as observed (t = 1 ...),
+so a converged run has ``iterations + 1`` recorded iterations (the last is the confirming
+one) and a capped run has ``max_iterations``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import queue
+import secrets
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import zenoh
+from zenoh.handlers import Callback
+
+from robot_agent import wire
+from robot_agent.net import Keys, read_proc_status
+from swarm.views import params_for, robot_view
+from swarm.world import World
+
+from .router import Router, open_router, reply_json
+
+STATUS_CONVERGED, STATUS_TIMEOUT, STATUS_FAILED, STATUS_INTERRUPTED = (
+    "converged", "timeout", "failed", "interrupted")
+
+
+class Interrupted(Exception):
+    """SIGINT/SIGTERM to the orchestrator."""
+
+
+@dataclass
+class RunSpec:
+    """Everything a run needs besides the world (the CLI fills it from a scenario)."""
+
+    name: str = "run"
+    algorithm: str = "acalm"
+    params: dict = field(default_factory=dict)
+    mode: str = "sync"
+    seed: int = 0
+    max_iterations: int = 10_000
+    timeout_s: float = 120.0
+    ready_timeout_s: float | None = None       # None: 30 s + 0.5 s per robot
+    window: int = 5
+    spawn: str | list[int] = "all"             # "all", "none" or robot ids
+    connect: list[str] = field(default_factory=list)
+    listen: list[str] = field(default_factory=list)
+    out_dir: Path | None = None
+    rrd: Path | None = None
+    serve: bool = False
+    record: bool = True
+    scenario_toml: str | None = None
+    links_ideal: bool = True
+    progress: bool = True
+    grace_s: float = 3.0
+
+
+def parse_spawn(text: str, n_robots: int) -> str | list[int]:
+    """'all', 'none', or a list such as '0,3,5-7'."""
+    text = text.strip()
+    if text in ("all", "none"):
+        return text
+    ids: set[int] = set()
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        try:
+            if "-" in part:
+                a, b = (int(x) for x in part.split("-", 1))
+                ids.update(range(a, b + 1))
+            else:
+                ids.add(int(part))
+        except ValueError:
+            raise ValueError(f"--spawn: expected all, none or robot ids like 0,2,5-7; got {text!r}") from None
+    bad = sorted(i for i in ids if not 0 <= i < n_robots)
+    if bad:
+        raise ValueError(f"--spawn: robot ids {bad} out of range 0..{n_robots - 1}")
+    return sorted(ids)
+
+
+def robot_agent_command() -> list[str]:
+    exe = Path(sys.executable).with_name("robot-agent")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "robot_agent"]
+
+
+def _json_default(o):
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def write_json(path: Path, obj) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=_json_default, allow_nan=True) + "\n")
+    os.replace(tmp, path)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:    # a zombie is not alive
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+class Emulation:
+    def __init__(self, world: World, spec: RunSpec, out=None):
+        self.world = world
+        self.spec = spec
+        self.out = out or sys.stderr
+        self.n = world.n_robots
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        safe = "".join(c if c.isalnum() or c in "_.-" else "_" for c in spec.name) or "run"
+        self.run_id = f"{safe}-{stamp}-{secrets.token_hex(3)}"
+        self.keys = Keys(self.run_id)
+        self.folder = Path(spec.out_dir) if spec.out_dir else Path("runs") / f"{safe}-{stamp}"
+        self.events_q: queue.SimpleQueue = queue.SimpleQueue()
+        self.procs: dict[int, subprocess.Popen] = {}
+        self.exit_codes: dict[int, int | None] = {}
+        self.alive: set[int] = set()
+        self.ever_alive: set[int] = set()
+        self.latest: dict[int, wire.Frame] = {}
+        self.final: dict[int, wire.Frame] = {}
+        self.rounds: dict[int, dict[int, tuple]] = {}
+        self.history: list[list[tuple]] = []
+        self.log: list[dict] = []
+        self.status = None
+        self.reason = ""
+        self.iterations = 0
+        self.paths: list[tuple] = []
+        self.invalid_states = 0
+        self.recorder = None
+        self.router: Router | None = None
+        self.t0 = time.monotonic()
+        self.t_ready = self.t_start = self.t_end = None
+        self.horizon = 0
+        self._keep = []
+
+    # -- output -----------------------------------------------------------------------
+    def say(self, text: str) -> None:
+        print(text, file=self.out, flush=True)
+
+    def event(self, text: str, level: str = "info", iteration: int | None = None) -> None:
+        wall = time.monotonic() - self.t0
+        self.log.append({"t": round(wall, 4), "level": level, "text": text, "iteration": iteration})
+        if self.recorder is not None:
+            try:
+                self.recorder.log_event(text, level=level, iteration=iteration, wall_time_s=wall)
+            except Exception as exc:      # the recording must never break a run
+                self.say(f"[run] recording: {exc}")
+                self.recorder = None
+
+    # -- zenoh callbacks (zenoh threads: enqueue only) ----------------------------------
+    def _on_state(self, sample) -> None:
+        self.events_q.put(("state", str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_alive(self, sample) -> None:
+        self.events_q.put(("alive", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+
+    def _on_view(self, query) -> None:
+        try:
+            i = int(str(query.key_expr).rsplit("/", 1)[-1])
+            payload = self._views[i]
+        except (ValueError, IndexError):
+            query.reply_err(b"no such robot")
+            return
+        query.reply(query.key_expr, payload)
+
+    # -- set-up -----------------------------------------------------------------------
+    def _prepare(self) -> None:
+        spec = self.spec
+        self.folder.mkdir(parents=True, exist_ok=True)
+        (self.folder / "logs").mkdir(exist_ok=True)
+        self.world.save(self.folder / "world.json")
+        if spec.scenario_toml is not None:
+            (self.folder / "scenario.toml").write_text(spec.scenario_toml)
+        params = params_for(self.world, spec.params)
+        self.params = params
+        self._views = [json.dumps({"run": self.run_id, "algorithm": spec.algorithm, "mode": spec.mode,
+                                   "view": robot_view(self.world, i, params).to_dict()},
+                                  default=_json_default).encode() for i in range(self.n)]
+        if spec.record:
+            self._open_recorder()
+
+    def _open_recorder(self) -> None:
+        spec = self.spec
+        path = Path(spec.rrd) if spec.rrd else self.folder / "recording.rrd"
+        self.rrd_path = path
+        try:
+            from .recording import Recorder
+        except ImportError as exc:
+            self.say(f"[run] no recording ({exc})")
+            return
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.recorder = Recorder(str(path), self.world, self.run_id, algorithm=spec.algorithm,
+                                     serve=spec.serve)
+        except Exception as exc:
+            self.say(f"[run] recording disabled: {exc}")
+            self.recorder = None
+
+    def _open_session(self) -> None:
+        self.router = open_router(self.spec.connect, self.spec.listen)
+        s = self.router.session
+        k = self.keys
+        self._keep.append(s.declare_subscriber(f"{k.prefix}/robot/*/state",
+                                               Callback(self._on_state, indirect=False)))
+        self._keep.append(s.liveliness().declare_subscriber(
+            f"{k.prefix}/alive/*", Callback(self._on_alive, indirect=False), history=True))
+        self._keep.append(s.declare_queryable(f"{k.prefix}/ctl/view/*", self._on_view))
+        self.ctl = {w: s.declare_publisher(k.ctl(w), congestion_control=zenoh.CongestionControl.BLOCK)
+                    for w in ("start", "horizon", "stop")}
+        self._keep += list(self.ctl.values())
+        self._keep.append(s.liveliness().declare_token(k.orchestrator_alive))
+
+    def _spawn(self) -> None:
+        spec = self.spec
+        ids = list(range(self.n)) if spec.spawn == "all" else ([] if spec.spawn == "none" else list(spec.spawn))
+        base = robot_agent_command()
+        eps = self.router.robot_endpoints
+        env = dict(os.environ)
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            env[var] = "1"      # 120 processes must not each start a BLAS thread pool
+        conn = [a for ep in eps for a in ("--connect", ep)]
+        for i in ids:
+            cmd = base + conn + ["--run", self.run_id, "--robot", str(i), "--parent-pid", str(os.getpid())]
+            logf = open(self.folder / "logs" / f"robot-{i}.log", "wb")
+            try:
+                self.procs[i] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=logf,
+                                                 stderr=subprocess.STDOUT, start_new_session=True,
+                                                 env=env, close_fds=True)
+            finally:
+                logf.close()
+        by_hand = [i for i in range(self.n) if i not in self.procs]
+        if by_hand:
+            ep = " ".join(f"--connect {e}" for e in self.router.listen)
+            self.say(f"[run] start these robots by hand ({len(by_hand)}):")
+            for i in by_hand:
+                self.say(f"  robot-agent {ep} --run {self.run_id} --robot {i}")
+
+    # -- events -------------------------------------------------------------------------
+    def _drain(self, timeout: float) -> None:
+        try:
+            ev = self.events_q.get(timeout=timeout)
+        except queue.Empty:
+            return
+        while True:
+            self._handle(ev)
+            try:
+                ev = self.events_q.get_nowait()
+            except queue.Empty:
+                return
+
+    def _robot_of(self, key: str, suffix_index: int) -> int | None:
+        parts = key.split("/")
+        try:
+            i = int(parts[suffix_index])
+        except (ValueError, IndexError):
+            return None
+        return i if 0 <= i < self.n else None
+
+    def _handle(self, ev) -> None:
+        kind, key, payload = ev
+        if kind == "state":
+            i = self._robot_of(key, -2)
+            if i is None:
+                self.invalid_states += 1
+                return
+            try:
+                frame = wire.decode_state(payload, run=self.run_id, sender=i)
+            except wire.WireError:
+                self.invalid_states += 1
+                return
+            self.latest[i] = frame
+            if frame.final:
+                self.final[i] = frame
+            elif frame.iteration >= 1:
+                self.rounds.setdefault(frame.iteration, {})[i] = (frame.path(), frame.arrays.get("y"))
+        elif kind == "alive":
+            tail = key.rsplit("/", 1)[-1]
+            if tail == "orchestrator":
+                return
+            i = self._robot_of(key, -1)
+            if i is None:
+                return
+            if payload:
+                if i not in self.ever_alive and self.t_ready is None:
+                    self.event(f"robot {i} ready")
+                self.alive.add(i)
+                self.ever_alive.add(i)
+            else:
+                self.alive.discard(i)
+                if self.status is None and self.t_ready is not None:
+                    self._fail(f"robot {i} lost: its liveliness token vanished")
+
+    def _fail(self, reason: str) -> None:
+        if self.status is None:
+            self.status, self.reason = STATUS_FAILED, reason
+            self.event(reason, level="error")
+
+    def _check_procs(self) -> None:
+        for i, p in self.procs.items():
+            if i in self.exit_codes:
+                continue
+            rc = p.poll()
+            if rc is not None:
+                self.exit_codes[i] = rc
+                if self.status is None:
+                    how = f"killed by signal {-rc}" if rc < 0 else f"exited with status {rc}"
+                    self._fail(f"robot {i} (pid {p.pid}) {how}")
+
+    # -- phases -------------------------------------------------------------------------
+    def _wait_ready(self) -> None:
+        spec = self.spec
+        limit = spec.ready_timeout_s if spec.ready_timeout_s is not None else 30.0 + 0.5 * self.n
+        deadline = time.monotonic() + limit
+        last = 0.0
+        while len(self.alive) < self.n:
+            self._drain(0.05)
+            self._check_procs()
+            if self.status is not None:
+                return
+            now = time.monotonic()
+            if now > deadline:
+                missing = sorted(set(range(self.n)) - self.alive)
+                shown = ", ".join(map(str, missing[:20])) + (" ..." if len(missing) > 20 else "")
+                self._fail(f"robots never came up within {limit:.0f} s: {shown}")
+                return
+            if spec.progress and now - last > 1.0:
+                last = now
+                self._progress(f"ready {len(self.alive)}/{self.n}")
+        self.t_ready = time.monotonic()
+        self.event(f"all {self.n} robots ready in {self.t_ready - self.t0:.2f} s")
+
+    def _progress(self, text: str) -> None:
+        wall = time.monotonic() - self.t0
+        line = f"[run] {self.run_id}: {text}  ({wall:.1f} s)"
+        if getattr(self.out, "isatty", lambda: False)():
+            print("\r" + line + "\x1b[K", end="", file=self.out, flush=True)
+        else:
+            print(line, file=self.out, flush=True)
+
+    def _publish(self, what: str, body: dict) -> None:
+        self.ctl[what].put(json.dumps(body).encode())
+
+    def _evaluate(self) -> None:
+        """Check complete iterations in order (the engine's rule)."""
+        cap = self.spec.max_iterations
+        while self.status is None:
+            t = len(self.history) + 1
+            got = self.rounds.get(t)
+            if got is None or len(got) < self.n:
+                return
+            paths = [got[i][0] for i in range(self.n)]
+            del self.rounds[t]
+            prev = self.history[-1] if self.history else None
+            self.history.append(paths)
+            self.paths = paths
+            self._record_iteration(t, paths, got)
+            if paths == prev and not self.world.check_paths(paths):
+                self.status, self.iterations = STATUS_CONVERGED, t - 1
+                self.t_end = time.monotonic()
+                self.event(f"converged: {t - 1} iterations (confirmed at iteration {t})", iteration=t)
+                return
+            if t >= cap:
+                self.status, self.iterations = STATUS_TIMEOUT, cap
+                self.reason = f"max_iterations ({cap}) reached"
+                self.t_end = time.monotonic()
+                self.event(f"timeout: {self.reason}", level="warning", iteration=t)
+                return
+            h = min(t + self.spec.window, cap)
+            if h > self.horizon:
+                self.horizon = h
+                self._publish("horizon", {"horizon": h})
+
+    def _record_iteration(self, t: int, paths, got) -> None:
+        if self.recorder is None:
+            return
+        wb = np.full(self.world.n_tasks, np.nan)
+        for i, p in enumerate(paths):
+            y = got[i][1]
+            if y is not None and len(y) == self.world.n_tasks:
+                for j in p:
+                    wb[j] = y[j]
+        totals = {"messages_sent": 0, "messages_received": 0, "messages_dropped": 0}
+        for f in self.latest.values():
+            c = f.counters()
+            for k in totals:
+                totals[k] += c.get(k, 0)
+        try:
+            self.recorder.log_iteration(t, time.monotonic() - self.t0, paths, winning_bids=wb,
+                                        counters=totals)
+        except Exception as exc:
+            self.say(f"[run] recording: {exc}")
+            self.recorder = None
+
+    def _watch(self) -> None:
+        spec = self.spec
+        self.horizon = min(spec.window, spec.max_iterations)
+        self.t_start = time.monotonic()
+        self.event("start", iteration=0)
+        self._publish("start", {"horizon": self.horizon})
+        deadline = self.t_start + spec.timeout_s
+        last = 0.0
+        while self.status is None:
+            self._drain(0.05)
+            self._evaluate()
+            if self.status is not None:
+                break
+            self._check_procs()
+            now = time.monotonic()
+            if self.status is None and now > deadline:
+                self.status = STATUS_TIMEOUT
+                self.iterations = len(self.history)
+                self.reason = f"timeout_s ({spec.timeout_s:g} s) reached"
+                self.t_end = now
+                self.event(f"timeout: {self.reason}", level="warning", iteration=len(self.history))
+            if spec.progress and now - last > 1.0:
+                last = now
+                self._progress(f"iteration {len(self.history)}  robots {len(self.alive)}/{self.n}")
+
+    def _stop_and_reap(self) -> None:
+        if self.router is not None:
+            try:
+                self._publish("stop", {"reason": self.status or "interrupted"})
+            except Exception:
+                pass
+        grace = self.spec.grace_s + 0.02 * self.n
+        deadline = time.monotonic() + grace
+        by_hand = self.ever_alive - set(self.procs)
+        while time.monotonic() < deadline:
+            running = [i for i, p in self.procs.items() if p.poll() is None]
+            if not running and by_hand <= set(self.final):
+                break
+            if self.router is not None:
+                self._drain(0.05)
+            else:
+                time.sleep(0.05)
+        if self.router is not None:
+            self._drain(0.0)
+        self._kill_all(signal.SIGTERM)
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and any(p.poll() is None for p in self.procs.values()):
+            time.sleep(0.05)
+        self._kill_all(signal.SIGKILL)
+        for i, p in self.procs.items():
+            try:
+                rc = p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                rc = None
+            self.exit_codes.setdefault(i, rc)
+
+    def _kill_all(self, sig) -> None:
+        for p in self.procs.values():
+            try:      # the whole group: the robot and anything it may have started
+                os.killpg(p.pid, sig)
+            except (ProcessLookupError, PermissionError):
+                pass
+
+    def _close(self) -> None:
+        for ent in reversed(self._keep):
+            try:
+                ent.undeclare()
+            except Exception:
+                pass
+        self._keep.clear()
+        if self.router is not None:
+            self.router.close()
+            self.router = None
+
+    # -- results ------------------------------------------------------------------------
+    def results(self, compare: bool = True) -> dict:
+        from swarm import percent_optimality
+        spec, w = self.spec, self.world
+        paths = [list(p) for p in self.paths] if self.paths else []
+        if not paths and self.latest:
+            paths = [list(self.latest[i].path()) if i in self.latest else [] for i in range(self.n)]
+        feasible = len(paths) == self.n and not w.check_paths(paths)
+        cost = w.team_cost(paths) if len(paths) == self.n else float("nan")
+        res = {
+            "run": self.run_id, "name": spec.name, "status": self.status, "reason": self.reason,
+            "algorithm": spec.algorithm, "mode": spec.mode, "seed": spec.seed,
+            "variant": w.variant, "n_robots": self.n, "n_tasks": w.n_tasks,
+            "complete_graph": bool(w.is_complete_graph),
+            "paths": paths, "cost": cost, "feasible": feasible,
+            "iterations": self.iterations, "converged": self.status == STATUS_CONVERGED,
+            "max_iterations": spec.max_iterations,
+            "recorded_iterations": len(self.history),
+            "wall_s": time.monotonic() - self.t0,
+            "ready_s": None if self.t_ready is None else self.t_ready - self.t0,
+            "converge_s": (self.t_end - self.t_start) if (self.t_end and self.t_start) else None,
+            "wall_per_iteration_s": ((self.t_end - self.t_start) / len(self.history))
+                                    if (self.t_end and self.t_start and self.history) else None,
+            "window": spec.window, "router": self.router.robot_endpoints if self.router else None,
+            "invalid_states": self.invalid_states,
+        }
+        robots = []
+        for i in range(self.n):
+            f = self.final.get(i) or self.latest.get(i)
+            c = f.counters() if f is not None else {}
+            p = self.procs.get(i)
+            robots.append({
+                "id": i, "pid": c.get("pid") or (p.pid if p else None),
+                "messages_sent": c.get("messages_sent", 0),
+                "messages_received": c.get("messages_received", 0),
+                "messages_dropped": c.get("messages_dropped", 0),
+                "messages_invalid": c.get("messages_invalid", 0),
+                "messages_stale": c.get("messages_stale", 0),
+                "peak_rss_kb": c.get("vmhwm_kb") or None,
+                "final_state": i in self.final,
+                "last_iteration": f.iteration if f is not None else None,
+                "spawned": p is not None, "exit_code": self.exit_codes.get(i),
+            })
+        res["robots"] = robots
+        rss = [r["peak_rss_kb"] for r in robots if r["peak_rss_kb"]]
+        res["robot_peak_rss_kb"] = {"max": max(rss), "mean": sum(rss) / len(rss)} if rss else None
+        res["orchestrator"] = {"pid": os.getpid(), **read_proc_status()}
+        res["optimal_cost"] = None
+        res["percent_optimality"] = None
+        res["engine"] = None
+        res["matches_engine"] = None
+        if compare:
+            try:
+                from swarm import optimal
+                opt = optimal(w)
+                res["optimal_cost"] = opt.cost
+                res["optimal_status"] = opt.status
+                if feasible:
+                    res["percent_optimality"] = percent_optimality(cost, opt.cost)
+            except Exception as exc:
+                res["optimal_error"] = str(exc)
+            try:
+                from swarm.engine import run_sync
+                eng = run_sync(w, spec.algorithm, max_iterations=spec.max_iterations, params=spec.params)
+                res["engine"] = {"paths": [list(p) for p in eng.paths], "iterations": eng.iterations,
+                                 "converged": eng.converged, "cost": eng.cost, "wall_s": eng.wall_s}
+                res["matches_engine"] = (res["engine"]["paths"] == paths
+                                         and eng.iterations == self.iterations
+                                         and eng.converged == res["converged"])
+            except Exception as exc:
+                res["engine_error"] = str(exc)
+        res["events"] = self.log
+        res["recording"] = str(self.rrd_path) if getattr(self, "rrd_path", None) else None
+        return res
+
+    # -- the run ------------------------------------------------------------------------
+    def execute(self) -> dict:
+        spec = self.spec
+        if spec.mode != "sync":
+            raise ValueError(f"mode {spec.mode!r}: only the synchronous mode is implemented "
+                             "in the emulator so far")
+        self._prepare()
+        interrupted = False
+        try:
+            self._open_session()
+            self.event(f"router {' '.join(self.router.robot_endpoints)}, run id {self.run_id}")
+            self._spawn()
+            self._wait_ready()
+            if self.status is None:
+                self._watch()
+        except (KeyboardInterrupt, Interrupted):
+            interrupted = True
+            if self.status is None or self.status in (STATUS_CONVERGED, STATUS_TIMEOUT):
+                self.status, self.reason = STATUS_INTERRUPTED, "interrupted"
+            self.event("interrupted", level="error")
+        finally:
+            try:
+                self._stop_and_reap()
+            finally:
+                self._close()
+            if spec.progress and getattr(self.out, "isatty", lambda: False)():
+                print(file=self.out)
+        res = self.results(compare=not interrupted)
+        if self.recorder is not None:
+            try:
+                self.recorder.close()
+            except Exception as exc:
+                self.say(f"[run] recording: {exc}")
+        write_json(self.folder / "results.json", res)
+        return res
+
+
+def summary(res: dict) -> str:
+    lines = []
+    eng = res.get("engine") or {}
+    fmt = lambda v, f="{:.3f}": "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f.format(v)
+    lines.append(f"run {res['run']}: {res['status'].upper()}"
+                 + (f" ({res['reason']})" if res.get("reason") else ""))
+    lines.append(f"  {res['algorithm']}, {res['n_robots']} robot processes, {res['n_tasks']} tasks, "
+                 f"{'complete' if res['complete_graph'] else 'non-complete'} graph, mode {res['mode']}")
+    rows = [("iterations", str(res["iterations"]), str(eng.get("iterations", "-"))),
+            ("cost", fmt(res["cost"]), fmt(eng.get("cost"))),
+            ("optimal cost", fmt(res["optimal_cost"]), ""),
+            ("% optimal", fmt(res["percent_optimality"], "{:.2f}"), ""),
+            ("ready (s)", fmt(res["ready_s"], "{:.2f}"), ""),
+            ("converge (s)", fmt(res["converge_s"], "{:.2f}"), fmt(eng.get("wall_s"), "{:.3f}")),
+            ("wall (s)", fmt(res["wall_s"], "{:.2f}"), "")]
+    lines.append(f"  {'':<14} {'emulator':>12} {'in-process':>12}")
+    lines += [f"  {a:<14} {b:>12} {c:>12}" for a, b, c in rows]
+    lines.append(f"  matches in-process engine: {res['matches_engine']}")
+    robots = res["robots"]
+    tot = lambda k: sum(r[k] or 0 for r in robots)
+    rss = res.get("robot_peak_rss_kb")
+    lines.append(f"  messages: sent {tot('messages_sent')}, received {tot('messages_received')}, "
+                 f"dropped {tot('messages_dropped')} (invalid {tot('messages_invalid')})"
+                 + (f"; robot peak RSS max {rss['max'] / 1024:.1f} MB, mean {rss['mean'] / 1024:.1f} MB" if rss else ""))
+    if len(robots) <= 20:
+        lines.append(f"  {'robot':>5} {'pid':>8} {'sent':>6} {'recv':>7} {'drop':>5} {'RSS MB':>7}  path")
+        for r, p in zip(robots, res["paths"] or [[]] * len(robots)):
+            rs = f"{r['peak_rss_kb'] / 1024:.1f}" if r["peak_rss_kb"] else "-"
+            lines.append(f"  {r['id']:>5} {r['pid'] or '-':>8} {r['messages_sent']:>6} "
+                         f"{r['messages_received']:>7} {r['messages_dropped']:>5} {rs:>7}  "
+                         f"{' -> '.join(f't{j}' for j in p) or '(idle)'}")
+    return "\n".join(lines)

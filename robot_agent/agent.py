@@ -1,0 +1,323 @@
+"""One robot as one OS process: a Zenoh session around the core's ``RobotMachine``.
+
+Life of a robot (keys in ``robot_agent.net.Keys``):
+
+1. open a session (client of the orchestrator's router by default);
+2. subscribe to ``ctl/**`` (start, horizon, stop) and to the orchestrator's liveliness
+   token; query ``ctl/view/<i>`` until the orchestrator answers with the robot's
+   ``View``, the algorithm and the mode;
+3. declare one subscriber per neighbour on ``robot/<k>/bids``, the bid and state
+   publishers (``CongestionControl.BLOCK``), and only then its liveliness token
+   ``alive/<i>``: once the orchestrator has seen every token, every subscription is in
+   place and no round-0 message can be lost;
+4. wait for ``ctl/start``, then run the synchroniser (below) until ``ctl/stop``,
+   SIGTERM/SIGINT, or the orchestrator's token going away (or, when started by the
+   orchestrator, its parent process dying);
+5. publish a final state (counters, peak RSS) and close the session.
+
+Synchronous mode (the local synchroniser). Iteration ``t`` (0-based) is: ``select``,
+publish the round-t bid frame, wait until the round-t frame of *every* neighbour is
+held (frames of later iterations from faster neighbours are buffered, older or
+duplicate ones are dropped and counted), ``consensus`` on exactly those, publish the
+state of iteration t+1 (assignment, round, counters). There is no central barrier:
+the only thing a robot waits for besides its neighbours is the orchestrator's
+*horizon*, a sliding window (``ctl/start``/``ctl/horizon`` carry ``horizon`` = how many
+iterations a robot may complete). The orchestrator advances it as complete iterations
+are observed, so robots stay at most a window ahead of the convergence check and never
+run away past it, nor past ``max_iterations``.
+
+Asynchronous mode is a later issue: ``run_async`` is the place for it and refuses.
+
+Callbacks run on Zenoh's own threads (``indirect=False``: no Python thread per
+subscriber) and only enqueue raw bytes; decoding, validation and the algorithm run on
+the main thread.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import signal
+import sys
+import time
+
+import numpy as np
+import zenoh
+from zenoh.handlers import Callback
+
+from swarm import algorithms
+from swarm.algorithms.protocol import RobotMachine, View
+
+from . import wire
+from .net import Keys, read_proc_status
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_NO_VIEW = 3
+EXIT_ORCHESTRATOR_LOST = 4
+
+_BID, _CTL, _ORCH, _SIGNAL = 0, 1, 2, 3
+#: Frames further ahead than this are not buffered (no honest neighbour can be there).
+MAX_AHEAD = 100_000
+
+
+def log(robot, text: str) -> None:
+    print(f"robot {robot}: {text}", file=sys.stderr, flush=True)
+
+
+class Stop(Exception):
+    """Leave the run loop (stop command, signal, orchestrator lost)."""
+
+
+class RobotAgent:
+    def __init__(self, session: zenoh.Session, run: str, robot: int, *,
+                 view_timeout_s: float = 60.0, parent_pid: int | None = None):
+        self.session = session
+        self.keys = Keys(run)
+        self.run = run
+        self.robot = robot
+        self.view_timeout_s = view_timeout_s
+        self.parent_pid = parent_pid
+        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        self.counters = {k: 0 for k in wire.STATE_COUNTERS}
+        self.counters["pid"] = os.getpid()
+        self.started = False
+        self.horizon = 0
+        self.stop_reason: str | None = None
+        self.exit_code = EXIT_OK
+        self.iteration = 0
+        self.buffer: dict[int, dict[int, dict]] = {}
+        self._keep = []            # declared entities, kept alive until close
+        self._last_check = time.monotonic()
+
+    # -- set-up ---------------------------------------------------------------------
+    def _on_ctl(self, sample) -> None:
+        self.events.put((_CTL, str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_orchestrator(self, sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self.events.put((_ORCH, None, None))
+
+    def _bid_callback(self, k: int):
+        def cb(sample, _k=k, _put=self.events.put):
+            _put((_BID, _k, sample.payload.to_bytes()))
+        return cb
+
+    def fetch_view(self) -> dict:
+        deadline = time.monotonic() + self.view_timeout_s
+        key = self.keys.view(self.robot)
+        while True:
+            self._poll_control()
+            for reply in self.session.get(key, timeout=2.0):
+                ok = reply.ok
+                if ok is None:
+                    raise RuntimeError(f"orchestrator refused the view: {reply.err.payload.to_string()}")
+                try:
+                    return json.loads(ok.payload.to_bytes())
+                except ValueError:
+                    raise RuntimeError("orchestrator sent a malformed view") from None
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no answer on {key} within {self.view_timeout_s:.0f} s")
+            time.sleep(0.2)
+
+    def setup(self) -> None:
+        s = self.session
+        self._keep.append(s.declare_subscriber(self.keys.ctl("**"), Callback(self._on_ctl, indirect=False)))
+        self._keep.append(s.liveliness().declare_subscriber(
+            self.keys.orchestrator_alive, Callback(self._on_orchestrator, indirect=False), history=True))
+        info = self.fetch_view()
+        self.view = View.from_dict(info["view"])
+        if self.view.robot != self.robot:
+            raise RuntimeError(f"orchestrator sent the view of robot {self.view.robot}")
+        self.mode = info.get("mode", "sync")
+        self.alg_name = info["algorithm"]
+        self.machine = RobotMachine(algorithms.get(self.alg_name), self.view)
+        self.schema = self.machine.algorithm.message_schema(len(self.view.tasks), self.view.n_robots)
+        self.max_frame = int(info.get("max_frame_bytes", wire.MAX_FRAME_BYTES))
+        self.neighbours = tuple(self.view.neighbours)
+        self._neigh_set = frozenset(self.neighbours)
+        for k in self.neighbours:
+            self._keep.append(s.declare_subscriber(self.keys.bids(k), Callback(self._bid_callback(k), indirect=False)))
+        self.bid_pub = s.declare_publisher(self.keys.bids(self.robot),
+                                           congestion_control=zenoh.CongestionControl.BLOCK)
+        self.state_pub = s.declare_publisher(self.keys.state(self.robot),
+                                             congestion_control=zenoh.CongestionControl.BLOCK)
+        self._keep += [self.bid_pub, self.state_pub]
+        # Last: the token says "all my subscriptions are in place".
+        self.token = s.liveliness().declare_token(self.keys.alive(self.robot))
+
+    # -- events ---------------------------------------------------------------------
+    def _handle(self, ev) -> None:
+        kind, key, payload = ev
+        if kind == _BID:
+            self._on_bid(key, payload)
+        elif kind == _CTL:
+            self._on_control(key, payload)
+        elif kind == _ORCH:
+            self.stop_reason = "orchestrator gone"
+            self.exit_code = EXIT_ORCHESTRATOR_LOST
+        elif kind == _SIGNAL:
+            self.stop_reason = f"signal {key}"
+
+    def _on_bid(self, k: int, payload: bytes) -> None:
+        try:
+            frame = wire.decode_bids(payload, run=self.run, alg=self.alg_name, sender=k,
+                                     schema=self.schema, max_bytes=self.max_frame)
+        except wire.WireError:
+            self.counters["messages_invalid"] += 1
+            self.counters["messages_dropped"] += 1
+            return
+        it = frame.iteration
+        if it > self.iteration + MAX_AHEAD:
+            self.counters["messages_invalid"] += 1
+            self.counters["messages_dropped"] += 1
+            return
+        slot = self.buffer.setdefault(it, {}) if it >= self.iteration else None
+        if slot is None or k in slot:       # a past iteration, or a duplicate
+            self.counters["messages_stale"] += 1
+            self.counters["messages_dropped"] += 1
+            return
+        slot[k] = frame.message()
+        self.counters["messages_received"] += 1
+
+    def _on_control(self, key: str, payload: bytes) -> None:
+        what = key.rsplit("/", 1)[-1]
+        try:
+            body = json.loads(payload) if payload else {}
+            if not isinstance(body, dict):
+                raise ValueError
+        except ValueError:
+            return
+        if what == "start":
+            self.started = True
+            self.horizon = max(self.horizon, int(body.get("horizon", 0)))
+        elif what == "horizon":
+            self.horizon = max(self.horizon, int(body.get("horizon", 0)))
+        elif what == "stop":
+            self.stop_reason = f"stop ({body.get('reason', 'orchestrator')})"
+
+    def _poll_control(self) -> None:
+        while True:
+            try:
+                ev = self.events.get_nowait()
+            except queue.Empty:
+                break
+            self._handle(ev)
+        self._check_alive()
+        if self.stop_reason:
+            raise Stop
+
+    def _check_alive(self) -> None:
+        now = time.monotonic()
+        if now - self._last_check < 1.0:
+            return
+        self._last_check = now
+        if self.parent_pid is not None and os.getppid() != self.parent_pid:
+            self.stop_reason = "parent process gone"
+            self.exit_code = EXIT_ORCHESTRATOR_LOST
+
+    def _wait(self, done, timeout: float = 0.5) -> None:
+        """Handle events until ``done()``; raises Stop."""
+        while not done():
+            try:
+                ev = self.events.get(timeout=timeout)
+            except queue.Empty:
+                ev = None
+            if ev is not None:
+                self._handle(ev)
+            self._check_alive()
+            if self.stop_reason:
+                raise Stop
+        if self.stop_reason:
+            raise Stop
+
+    # -- the run ----------------------------------------------------------------------
+    def publish_state(self, final: bool = False) -> None:
+        c = self.counters
+        if final:
+            c.update(read_proc_status())
+        try:
+            bids = self.machine.algorithm.outgoing(self.machine.state)
+            y = bids.fields.get("y")
+            y = None if y is None else np.asarray(y[0], dtype=np.float64).ravel()
+        except Exception:       # winning bids are informative only
+            y = None
+        self.state_pub.put(wire.encode_state(
+            run=self.run, alg=self.alg_name, sender=self.robot, iteration=self.iteration,
+            round=self.machine.round, path=self.machine.assignment(), counters=c, y=y,
+            final=final))
+
+    def run_sync(self) -> None:
+        m = self.machine
+        need = len(self.neighbours)
+        while True:
+            self._wait(lambda: self.iteration < self.horizon)
+            t = self.iteration
+            m.select()
+            self.bid_pub.put(wire.encode_bids(m.outgoing(self.run), t))
+            self.counters["messages_sent"] += 1
+            self.buffer.setdefault(t, {})
+            self._wait(lambda: len(self.buffer[t]) >= need)
+            inbox = self.buffer.pop(t)
+            m.consensus(inbox)
+            self.iteration = t + 1
+            self.publish_state()
+
+    def run_async(self) -> None:
+        raise NotImplementedError("asynchronous mode is not implemented yet")
+
+    def main(self) -> int:
+        try:
+            self.setup()
+        except Stop:
+            return self.exit_code
+        except (TimeoutError, RuntimeError, ValueError, KeyError) as exc:
+            log(self.robot, f"cannot start: {exc}")
+            return EXIT_NO_VIEW
+        try:
+            self._wait(lambda: self.started)
+            if self.mode == "sync":
+                self.run_sync()
+            else:
+                self.run_async()
+        except Stop:
+            pass
+        except NotImplementedError as exc:
+            log(self.robot, str(exc))
+            self.exit_code = EXIT_ERROR
+        try:
+            self.publish_state(final=True)
+        except Exception as exc:     # the session may already be gone
+            log(self.robot, f"final state not sent: {exc}")
+        return self.exit_code
+
+    def close(self) -> None:
+        tok = getattr(self, "token", None)
+        if tok is not None:
+            try:
+                tok.undeclare()
+            except Exception:
+                pass
+        for ent in reversed(self._keep):
+            try:
+                ent.undeclare()
+            except Exception:
+                pass
+        self._keep.clear()
+
+
+def serve(conf, run: str, robot: int, *, view_timeout_s: float = 60.0,
+          parent_pid: int | None = None) -> int:
+    with zenoh.open(conf) as session:
+        agent = RobotAgent(session, run, robot, view_timeout_s=view_timeout_s, parent_pid=parent_pid)
+
+        def on_signal(signum, _frame):
+            agent.events.put((_SIGNAL, signum, None))
+
+        signal.signal(signal.SIGTERM, on_signal)
+        signal.signal(signal.SIGINT, on_signal)
+        try:
+            return agent.main()
+        finally:
+            agent.close()

@@ -1,0 +1,89 @@
+"""Zenoh session configuration shared by robots and the orchestrator (like zenoh's examples).
+
+Key expressions of one run (DESIGN.md) are built here too, so both sides agree.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+
+_RUN_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
+
+
+def valid_run_id(run: str) -> bool:
+    """A run id is one key-expression chunk: no '/', wildcards or '$'."""
+    return bool(_RUN_RE.match(run or ""))
+
+
+class Keys:
+    """The key expressions of run ``run``."""
+
+    def __init__(self, run: str):
+        if not valid_run_id(run):
+            raise ValueError(f"invalid run id {run!r}: use letters, digits, '_', '.', '-'")
+        self.run = run
+        self.prefix = f"swarm/{run}"
+
+    def bids(self, i) -> str:
+        return f"{self.prefix}/robot/{i}/bids"
+
+    def state(self, i) -> str:
+        return f"{self.prefix}/robot/{i}/state"
+
+    def alive(self, i) -> str:
+        return f"{self.prefix}/alive/{i}"
+
+    def ctl(self, what: str) -> str:
+        return f"{self.prefix}/ctl/{what}"
+
+    def view(self, i) -> str:
+        return f"{self.prefix}/ctl/view/{i}"
+
+    @property
+    def orchestrator_alive(self) -> str:
+        return self.alive("orchestrator")
+
+
+def add_connection_args(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
+    parser.add_argument("--mode", "-m", choices=("peer", "client", "router"), default=None,
+                        help=f"zenoh session mode (default: {default_mode})")
+    parser.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
+                        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    parser.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
+                        help="endpoint to listen on (repeatable)")
+    parser.add_argument("--config", "-c", default=None, metavar="FILE",
+                        help="a zenoh JSON5 configuration file (applied first)")
+    parser.add_argument("--no-multicast-scouting", action="store_true",
+                        help="disable multicast scouting")
+
+
+def make_config(mode: str | None = None, connect=(), listen=(), config_file: str | None = None,
+                no_multicast_scouting: bool = False, default_mode: str = "client"):
+    import zenoh
+    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    if mode is not None or not config_file:
+        conf.insert_json5("mode", json.dumps(mode or default_mode))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if no_multicast_scouting:
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def read_proc_status(pid: int | str = "self") -> dict[str, int]:
+    """VmHWM and VmRSS of a process in kB (0 where /proc has no answer)."""
+    out = {"vmhwm_kb": 0, "vmrss_kb": 0}
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    out["vmhwm_kb"] = int(line.split()[1])
+                elif line.startswith("VmRSS:"):
+                    out["vmrss_kb"] = int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return out

@@ -1,0 +1,264 @@
+"""The emulator's wire format: one module, used by robots and by the orchestrator.
+
+Every Zenoh payload on ``swarm/<run>/robot/<i>/bids`` and ``.../state`` is a *frame*:
+a fixed little-endian header, two short strings, then named raw arrays. It is compact
+(a 120-task bid message is ~2 KB, no text), exact (float64 and int64 travel as their
+bytes, so ``inf``, ``-inf``, ``nan`` payloads and ``NO_ROBOT`` survive bit for bit) and
+cheap to parse (``numpy.frombuffer``), which matters at 120 robots x 120 tasks where a
+round moves ~14 000 messages through one router.
+
+Layout (all integers little-endian)::
+
+    off  size  field
+      0     4  magic            b"SWRM"
+      4     1  wire version     WIRE_VERSION (layout of this frame)
+      5     1  message version  swarm.algorithms.protocol.MESSAGE_VERSION ("v")
+      6     1  kind             1 = bids, 2 = state
+      7     1  flags            bit 0: final state (robot is exiting)
+      8     4  sender           u32 robot id ("sender")
+     12     8  round            i64, the algorithm's own round ("round")
+     20     4  iteration        u32, the synchroniser's iteration index (0-based)
+     24     1  len(run)         u8
+     25     1  len(alg)         u8
+     26     1  n_arrays         u8
+     27     1  reserved         0
+     28        run (ASCII), alg (ASCII)
+               n_arrays x { u8 len(name), name, u8 dtype ('d' float64 | 'q' int64),
+                            u8 ndim, ndim x u32 dims, raw data }
+    the frame must end exactly after the last array.
+
+A bid frame's arrays are the algorithm's message fields, checked on receipt against
+``Algorithm.message_schema(n_tasks, n_robots)`` (names, dtypes and shapes all equal).
+A state frame carries ``path`` (int64 task ids), ``counters`` (int64, order
+``STATE_COUNTERS``) and optionally ``y`` (float64 winning bids as the robot sees them).
+
+``decode_*`` raise ``WireError`` for anything malformed, oversized, of another version,
+of a foreign run, of another algorithm, or whose sender does not match the key it came
+on. Receivers count and drop those; nothing here ever lets a bad payload crash a robot.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import numpy as np
+
+from swarm.algorithms.protocol import MESSAGE_VERSION
+
+MAGIC = b"SWRM"
+WIRE_VERSION = 1
+KIND_BIDS = 1
+KIND_STATE = 2
+FLAG_FINAL = 1
+#: Default upper bound on a frame (a 1000-task bid frame is ~16 KB).
+MAX_FRAME_BYTES = 4 * 1024 * 1024
+MAX_NDIM = 4
+
+_HEADER = struct.Struct("<4sBBBBIqIBBBB")
+_DTYPES = {ord("d"): np.dtype("<f8"), ord("q"): np.dtype("<i8")}
+
+#: Order of the ``counters`` array of a state frame.
+STATE_COUNTERS = ("messages_sent", "messages_received", "messages_dropped", "messages_invalid",
+                  "messages_stale", "pid", "vmhwm_kb", "vmrss_kb")
+
+
+class WireError(ValueError):
+    """A payload that must be dropped (and counted) by its receiver."""
+
+
+@dataclass
+class Frame:
+    kind: int
+    version: int
+    sender: int
+    round: int
+    iteration: int
+    flags: int
+    run: str
+    alg: str
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def message(self) -> dict:
+        """The core's plain message (``RobotMachine.consensus`` takes these)."""
+        return {"v": self.version, "alg": self.alg, "run": self.run, "sender": self.sender,
+                "round": self.round, "fields": self.arrays}
+
+    @property
+    def final(self) -> bool:
+        return bool(self.flags & FLAG_FINAL)
+
+    def counters(self) -> dict[str, int]:
+        c = self.arrays.get("counters")
+        if c is None:
+            return {}
+        return {name: int(v) for name, v in zip(STATE_COUNTERS, c.tolist())}
+
+    def path(self) -> tuple[int, ...]:
+        p = self.arrays.get("path")
+        return () if p is None else tuple(int(j) for j in p.tolist())
+
+
+def _ascii(name: str, value: str) -> bytes:
+    try:
+        b = value.encode("ascii")
+    except UnicodeEncodeError:
+        raise WireError(f"{name} must be ASCII: {value!r}") from None
+    if len(b) > 255:
+        raise WireError(f"{name} longer than 255 bytes")
+    return b
+
+
+def encode(kind: int, *, run: str, alg: str, sender: int, round: int, iteration: int,
+           arrays: Mapping[str, object], flags: int = 0,
+           version: int = MESSAGE_VERSION) -> bytes:
+    """One frame; ``arrays`` values are anything ``numpy.asarray`` takes (float64/int64)."""
+    run_b, alg_b = _ascii("run", run), _ascii("alg", alg)
+    parts = [_HEADER.pack(MAGIC, WIRE_VERSION, version, kind, flags, int(sender), int(round),
+                          int(iteration), len(run_b), len(alg_b), len(arrays), 0), run_b, alg_b]
+    for name, value in arrays.items():
+        arr = np.asarray(value)
+        if arr.dtype.kind == "f":
+            arr = arr.astype("<f8", copy=False)
+        elif arr.dtype.kind in "iub":
+            arr = arr.astype("<i8", copy=False)
+        elif arr.size == 0:
+            arr = arr.astype("<i8")
+        else:
+            raise WireError(f"array {name!r}: unsupported dtype {arr.dtype}")
+        if arr.ndim > MAX_NDIM:
+            raise WireError(f"array {name!r}: more than {MAX_NDIM} dimensions")
+        nb = _ascii("array name", name)
+        parts.append(struct.pack(f"<B{len(nb)}sBB{arr.ndim}I", len(nb), nb,
+                                 ord("d") if arr.dtype.kind == "f" else ord("q"),
+                                 arr.ndim, *arr.shape))
+        parts.append(np.ascontiguousarray(arr).tobytes())
+    return b"".join(parts)
+
+
+def decode(buf: bytes, *, max_bytes: int = MAX_FRAME_BYTES) -> Frame:
+    """Parse a frame, checking only its structure (see the ``decode_*`` helpers)."""
+    if not isinstance(buf, (bytes, bytearray, memoryview)):
+        raise WireError("payload is not bytes")
+    n = len(buf)
+    if n > max_bytes:
+        raise WireError(f"oversized frame: {n} > {max_bytes} bytes")
+    if n < _HEADER.size:
+        raise WireError(f"truncated frame: {n} bytes")
+    (magic, wire_v, msg_v, kind, flags, sender, rnd, iteration, lrun, lalg, narr,
+     _res) = _HEADER.unpack_from(buf, 0)
+    if magic != MAGIC:
+        raise WireError("bad magic")
+    if wire_v != WIRE_VERSION:
+        raise WireError(f"wire version {wire_v}, expected {WIRE_VERSION}")
+    if msg_v != MESSAGE_VERSION:
+        raise WireError(f"message version {msg_v}, expected {MESSAGE_VERSION}")
+    off = _HEADER.size
+    if off + lrun + lalg > n:
+        raise WireError("truncated strings")
+    try:
+        run = bytes(buf[off:off + lrun]).decode("ascii")
+        alg = bytes(buf[off + lrun:off + lrun + lalg]).decode("ascii")
+    except UnicodeDecodeError:
+        raise WireError("non-ASCII run or algorithm") from None
+    off += lrun + lalg
+    arrays: dict[str, np.ndarray] = {}
+    for _ in range(narr):
+        if off + 1 > n:
+            raise WireError("truncated array header")
+        ln = buf[off]
+        off += 1
+        if off + ln + 2 > n:
+            raise WireError("truncated array header")
+        try:
+            name = bytes(buf[off:off + ln]).decode("ascii")
+        except UnicodeDecodeError:
+            raise WireError("non-ASCII array name") from None
+        off += ln
+        code, ndim = buf[off], buf[off + 1]
+        off += 2
+        dtype = _DTYPES.get(code)
+        if dtype is None:
+            raise WireError(f"array {name!r}: unknown dtype code {code}")
+        if ndim > MAX_NDIM or off + 4 * ndim > n:
+            raise WireError(f"array {name!r}: bad shape")
+        shape = struct.unpack_from(f"<{ndim}I", buf, off)
+        off += 4 * ndim
+        count = 1
+        for d in shape:
+            count *= d
+        size = count * 8
+        if off + size > n:
+            raise WireError(f"array {name!r}: truncated data")
+        if name in arrays:
+            raise WireError(f"array {name!r} twice")
+        arrays[name] = np.frombuffer(buf, dtype=dtype, count=count, offset=off).reshape(shape).astype(
+            dtype.newbyteorder("="), copy=True)
+        off += size
+    if off != n:
+        raise WireError(f"{n - off} trailing bytes")
+    return Frame(kind=kind, version=msg_v, sender=sender, round=rnd, iteration=iteration,
+                 flags=flags, run=run, alg=alg, arrays=arrays)
+
+
+def _check(frame: Frame, kind: int, run: str, sender: int | None, alg: str | None) -> None:
+    if frame.kind != kind:
+        raise WireError(f"kind {frame.kind}, expected {kind}")
+    if frame.run != run:
+        raise WireError(f"foreign run {frame.run!r}")
+    if sender is not None and frame.sender != sender:
+        raise WireError(f"sender {frame.sender} does not match key (robot {sender})")
+    if alg is not None and frame.alg != alg:
+        raise WireError(f"algorithm {frame.alg!r}, expected {alg!r}")
+
+
+# -- bids ------------------------------------------------------------------------------
+
+def encode_bids(message: Mapping, iteration: int) -> bytes:
+    """A core message (``RobotMachine.outgoing``) as a bid frame."""
+    return encode(KIND_BIDS, run=message["run"], alg=message["alg"], sender=message["sender"],
+                  round=message["round"], iteration=iteration, arrays=message["fields"],
+                  version=message.get("v", MESSAGE_VERSION))
+
+
+def decode_bids(buf: bytes, *, run: str, alg: str, sender: int,
+                schema: Mapping[str, tuple], max_bytes: int = MAX_FRAME_BYTES) -> Frame:
+    """Parse and validate a neighbour's bid frame against the algorithm's message schema."""
+    frame = decode(buf, max_bytes=max_bytes)
+    _check(frame, KIND_BIDS, run, sender, alg)
+    if set(frame.arrays) != set(schema):
+        raise WireError(f"fields {sorted(frame.arrays)}, expected {sorted(schema)}")
+    for name, (dtype, shape) in schema.items():
+        arr = frame.arrays[name]
+        if np.dtype(dtype) != arr.dtype or tuple(shape) != arr.shape:
+            raise WireError(f"field {name!r}: {arr.dtype}{arr.shape}, expected "
+                            f"{np.dtype(dtype)}{tuple(shape)}")
+    return frame
+
+
+# -- state -----------------------------------------------------------------------------
+
+def encode_state(*, run: str, alg: str, sender: int, iteration: int, round: int,
+                 path, counters: Mapping[str, int], y=None, final: bool = False) -> bytes:
+    arrays = {"path": np.asarray(list(path), dtype=np.int64),
+              "counters": np.array([int(counters.get(k, 0)) for k in STATE_COUNTERS], dtype=np.int64)}
+    if y is not None:
+        arrays["y"] = np.asarray(y, dtype=np.float64)
+    return encode(KIND_STATE, run=run, alg=alg, sender=sender, round=round, iteration=iteration,
+                  arrays=arrays, flags=FLAG_FINAL if final else 0)
+
+
+def decode_state(buf: bytes, *, run: str, sender: int | None = None,
+                 max_bytes: int = MAX_FRAME_BYTES) -> Frame:
+    frame = decode(buf, max_bytes=max_bytes)
+    _check(frame, KIND_STATE, run, sender, None)
+    p, c = frame.arrays.get("path"), frame.arrays.get("counters")
+    if p is None or p.ndim != 1 or p.dtype.kind != "i":
+        raise WireError("state: bad path")
+    if c is None or c.shape != (len(STATE_COUNTERS),) or c.dtype.kind != "i":
+        raise WireError("state: bad counters")
+    y = frame.arrays.get("y")
+    if y is not None and (y.ndim != 1 or y.dtype.kind != "f"):
+        raise WireError("state: bad y")
+    return frame
