@@ -44,9 +44,10 @@ def per_robot_trace(world: World, algorithm: str, max_iterations: int = 10_000):
             r.consensus({k: sent[k] for k in world.neighbours(i)})
         paths = [r.assignment() for r in robots]
         history.append(paths)
-        if paths == previous and not world.check_paths(paths):
+        key = [r.convergence_key() for r in robots]   # the engine's rule
+        if key == previous and not world.check_paths(paths):
             return history, iteration - 1, True
-        previous = paths
+        previous = key
     return history, max_iterations, False
 
 

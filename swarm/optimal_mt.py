@@ -63,6 +63,8 @@ Paths = list[tuple[int, ...]]
 #: relative / absolute MIP gap at which HiGHS may stop: tight enough to call it exact.
 MIP_GAP_REL = 1e-9
 MIP_GAP_ABS = 1e-7
+#: time cap of the restricted MILP (small reduced costs only) that improves the incumbent
+RESTRICTED_S = 1.0
 
 
 # -- brute force (tests) ------------------------------------------------------------------
@@ -340,6 +342,12 @@ class _Arcs:
     def __len__(self):
         return len(self.cost)
 
+    def copy(self) -> "_Arcs":
+        new = object.__new__(_Arcs)
+        new.__dict__.update(self.__dict__)
+        new.cuts2, new.cuts3 = list(self.cuts2), list(self.cuts3)
+        return new
+
     def subset(self, keep: np.ndarray) -> None:
         for name in ("src", "dst", "lay", "kind", "cost"):
             setattr(self, name, getattr(self, name)[keep])
@@ -461,12 +469,11 @@ class _Arcs:
         return np.fromiter(((k in used) for k in keys), dtype=bool, count=len(self))
 
 
-def _lagrangian_prune(arcs: _Arcs, ub: float, inc_mask: np.ndarray, deadline: float | None,
-                      rounds: int = 25):
-    """LP relaxation + elimination cuts, then reduced-cost fixing against ``ub``.
+def _lp_bound(arcs: _Arcs, ub: float, deadline: float | None, rounds: int = 25):
+    """LP relaxation + elimination cuts (added to ``arcs``) until none is violated.
 
-    Returns (lp value, valid lower bound, keep mask, LP rounds) or None when the LP could
-    not be solved in time (then nothing is pruned).
+    Returns (lp value, valid Lagrangian lower bound, reduced costs d, LP rounds), or None
+    when no LP could be solved in time (then nothing is pruned).
     """
     best = None
     for it in range(rounds + 1):
@@ -491,11 +498,13 @@ def _lagrangian_prune(arcs: _Arcs, ub: float, inc_mask: np.ndarray, deadline: fl
     if best is None:
         return None
     lp_value, bound, d, it = best
-    if len(d) < len(arcs):     # cuts were added after the last solved LP: their rows are new
-        d = np.pad(d, (0, len(arcs) - len(d)))
+    return lp_value, bound, d, it + 1
+
+
+def _keep(bound: float, d: np.ndarray, ub: float, inc_mask: np.ndarray) -> np.ndarray:
+    """Reduced-cost fixing: the arcs that a solution of cost <= ub may use."""
     margin = 1e-7 * max(1.0, abs(ub))
-    keep = (bound + np.maximum(d, 0.0) <= ub + margin) | inc_mask
-    return lp_value, bound, keep, it + 1
+    return (bound + np.maximum(d, 0.0) <= ub + margin) | inc_mask
 
 
 class _HiGHSWarm(pulp.HiGHS):
@@ -574,40 +583,83 @@ def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
         if ws_cost < inc_cost:
             inc_paths, inc_cost = ws, ws_cost
 
-    # 2. arcs, LP bound and reduced-cost fixing
+    # 2. arcs, LP bound (with cuts), restricted MILP for a better incumbent, pruning
     arcs = _Arcs(world)
     extra["arcs_full"] = len(arcs)
     lower = 0.0
     inc_mask = arcs.incumbent_mask(inc_paths)
-    if prune and left() > 0.05:
-        tl = time.perf_counter()
-        out = _lagrangian_prune(arcs, inc_cost, inc_mask, deadline)
-        extra["lp_s"] = time.perf_counter() - tl
-        if out is not None:
-            lp_value, lower, keep, extra["lp_rounds"] = out
-            extra["cuts"] = len(arcs.cuts2) + len(arcs.cuts3)
-            extra["lp_bound"] = lp_value
-            extra["lagrangian_bound"] = lower
-            arcs.subset(keep)
-            inc_mask = inc_mask[keep]
-    extra["arcs"] = len(arcs)
 
     def done(paths, status, solver, lb, objective=float("nan")):
         cost = world.team_cost(paths)
         gap = 0.0 if status == "optimal" else max(0.0, (cost - lb) / max(abs(cost), 1e-12))
         extra["lower_bound"] = lb
         return OptimalResult(paths=list(paths), cost=cost, status=status, solver=solver,
-                             solve_s=time.perf_counter() - t0, gap=gap, objective=objective,
+                             solve_s=time.perf_counter() - t0, gap=gap,
+                             objective=cost if math.isnan(objective) and status == "optimal" else objective,
                              extra=extra)
 
+    def proved(lb, ub):
+        return lb >= ub - MIP_GAP_ABS - MIP_GAP_REL * abs(ub)
+
+    if prune and left() > 0.05:
+        tl = time.perf_counter()
+        out = _lp_bound(arcs, inc_cost, deadline)
+        extra["lp_s"] = time.perf_counter() - tl
+        if out is not None:
+            lp_value, lower, d, extra["lp_rounds"] = out
+            extra["cuts"] = len(arcs.cuts2) + len(arcs.cuts3)
+            extra["lp_bound"] = lp_value
+            extra["lagrangian_bound"] = lower
+            if not proved(lower, inc_cost) and left() > 0.2:
+                # restricted MILP over the arcs of small reduced cost: only a heuristic
+                # (its solution is an incumbent, its bound is not used)
+                tr = time.perf_counter()
+                small = (d <= 0.2 * (inc_cost - lower)) | inc_mask
+                sub = arcs.copy()
+                sub.subset(small)
+                r = _solve_mip(world, sub, inc_mask[small],
+                               min(RESTRICTED_S, 0.25 * left()), threads)
+                extra["restricted_arcs"] = int(small.sum())
+                extra["restricted_s"] = time.perf_counter() - tr
+                if r["paths"] is not None and r["cost"] < inc_cost:
+                    inc_paths, inc_cost = r["paths"], r["cost"]
+                    inc_mask = arcs.incumbent_mask(inc_paths)
+                extra["restricted_cost"] = r["cost"]
+            keep = _keep(lower, d, inc_cost, inc_mask)
+            arcs.subset(keep)
+            inc_mask = inc_mask[keep]
+    extra["arcs"] = len(arcs)
+    extra["incumbent_cost"] = inc_cost
+
     # The Lagrangian bound may already prove the incumbent optimal.
-    if lower >= inc_cost - MIP_GAP_ABS - MIP_GAP_REL * abs(inc_cost):
+    if proved(lower, inc_cost):
         extra["proved_by"] = "lagrangian_bound"
         return done(inc_paths, "optimal", "highs-lp", lower, inc_cost)
     if left() <= 0.05:
         return done(inc_paths, "time_limit", "heuristic", lower)
 
     # 3. the MILP on the surviving arcs
+    r = _solve_mip(world, arcs, inc_mask, None if deadline is None else left(), threads)
+    for k in ("build_s", "variables", "constraints", "mip_s", "highs_status", "nodes"):
+        if k in r:
+            extra[k] = r[k]
+    best_paths, best_cost = inc_paths, inc_cost
+    if r["paths"] is not None and r["cost"] < best_cost:
+        best_paths, best_cost = r["paths"], r["cost"]
+    lb = max(lower, r["lb"])
+    if r["proven"]:
+        return done(best_paths, "optimal", r["solver"], max(lb, best_cost - (best_cost - lb)),
+                    r["objective"])
+    status = "time_limit" if left() <= 0.5 or r.get("highs_status", "").lower().startswith("time") \
+        else "not_solved"
+    return done(best_paths, status, r["solver"], lb, r["objective"])
+
+
+def _solve_mip(world: World, arcs: _Arcs, inc_mask: np.ndarray, time_limit: float | None,
+               threads: int | None) -> dict:
+    """The layered MILP over ``arcs`` (with its cuts), started from ``inc_mask``."""
+    out: dict = {"paths": None, "cost": math.inf, "proven": False, "lb": -math.inf,
+                 "objective": float("nan")}
     tb = time.perf_counter()
     prob = pulp.LpProblem("mt_sr_ia", pulp.LpMinimize)
     x = [pulp.LpVariable(f"x{c}", cat="Binary") for c in range(len(arcs))]
@@ -624,64 +676,49 @@ def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
             prob += (expr <= float(b[r])) if sense == "<=" else (expr == float(b[r])), f"{tag}{r}"
     for c in range(len(arcs)):
         x[c].setInitialValue(1.0 if inc_mask[c] else 0.0)
-    extra["build_s"] = time.perf_counter() - tb
-    extra["variables"] = len(x)
-    extra["constraints"] = len(prob.constraints)
+    out["build_s"] = time.perf_counter() - tb
+    out["variables"] = len(x)
+    out["constraints"] = len(prob.constraints)
 
-    tl = left()
-    if tl <= 0.05:
-        return done(inc_paths, "time_limit", "heuristic", lower)
-    base = pulp_solver(None if deadline is None else tl, threads)
-    name = solver_name(base)
+    base = pulp_solver(time_limit, threads)
+    name = out["solver"] = solver_name(base)
     if name == "highs":
-        solver = _HiGHSWarm(msg=False, timeLimit=None if deadline is None else tl,
-                            threads=threads, gapRel=MIP_GAP_REL, gapAbs=MIP_GAP_ABS)
+        solver = _HiGHSWarm(msg=False, timeLimit=time_limit, threads=threads,
+                            gapRel=MIP_GAP_REL, gapAbs=MIP_GAP_ABS)
     else:
-        solver = pulp.PULP_CBC_CMD(msg=False, timeLimit=None if deadline is None else tl,
-                                   threads=threads, warmStart=True,
-                                   gapRel=MIP_GAP_REL, gapAbs=MIP_GAP_ABS)
+        solver = pulp.PULP_CBC_CMD(msg=False, timeLimit=time_limit, threads=threads,
+                                   warmStart=True, gapRel=MIP_GAP_REL, gapAbs=MIP_GAP_ABS)
     tm = time.perf_counter()
     prob.solve(solver)
-    extra["mip_s"] = time.perf_counter() - tm
+    out["mip_s"] = time.perf_counter() - tm
 
-    proven = False
-    mip_lb = -math.inf
     has_sol = False
     if name == "highs":
         import highspy
         h = prob.solverModel
         ms = h.getModelStatus()
         info = h.getInfo()
-        extra["highs_status"] = h.modelStatusToString(ms)
-        extra["nodes"] = int(getattr(info, "mip_node_count", -1))
-        proven = ms == highspy.HighsModelStatus.kOptimal
-        if ms == highspy.HighsModelStatus.kInfeasible:
-            # every solution strictly better than the incumbent was pruned: it is optimal
-            proven, has_sol = True, False
-        db = getattr(info, "mip_dual_bound", -math.inf)
+        out["highs_status"] = h.modelStatusToString(ms)
+        out["nodes"] = int(getattr(info, "mip_node_count", -1))
+        out["proven"] = ms == highspy.HighsModelStatus.kOptimal
+        db = getattr(info, "mip_dual_bound", None)
         if db is not None and math.isfinite(db):
-            mip_lb = float(db)
-        has_sol = has_sol or (info.primal_solution_status >= 2 and ms != highspy.HighsModelStatus.kInfeasible)
+            out["lb"] = float(db)
+        has_sol = info.primal_solution_status >= 2 and ms != highspy.HighsModelStatus.kInfeasible
     else:
-        proven = prob.status == pulp.LpStatusOptimal and prob.sol_status == pulp.LpSolutionOptimal
+        out["proven"] = prob.status == pulp.LpStatusOptimal and prob.sol_status == pulp.LpSolutionOptimal
         has_sol = prob.sol_status in (pulp.LpSolutionOptimal, pulp.LpSolutionIntegerFeasible)
-
-    best_paths, best_cost = inc_paths, inc_cost
-    objective = float("nan")
     if has_sol:
         on = np.array([(v.varValue or 0.0) > 0.5 for v in x], dtype=bool)
         cand = _paths_from_arcs(world, arcs, on)
-        if not world.check_paths(cand):
-            objective = float(pulp.value(prob.objective))
-            c = world.team_cost(cand)
-            if c < best_cost:
-                best_paths, best_cost = cand, c
-        elif proven:
-            raise RuntimeError("MILP returned an infeasible allocation: " + "; ".join(world.check_paths(cand)))
-    lb = max(lower, mip_lb if math.isfinite(mip_lb) else -math.inf)
-    if proven:
-        return done(best_paths, "optimal", name, max(lb, -math.inf) if math.isfinite(lb) else best_cost,
-                    objective if math.isfinite(objective) else best_cost)
-    status = "time_limit" if left() <= 0.5 or extra.get("highs_status", "").lower().startswith("time") \
-        else "not_solved"
-    return done(best_paths, status, name, lb if math.isfinite(lb) else 0.0, objective)
+        problems = world.check_paths(cand)
+        if problems:
+            if out["proven"]:
+                raise RuntimeError("MILP returned an infeasible allocation: " + "; ".join(problems))
+            out["proven"] = False
+        else:
+            out["paths"], out["cost"] = cand, world.team_cost(cand)
+            out["objective"] = float(pulp.value(prob.objective))
+    if out["proven"] and out["paths"] is None:
+        out["proven"] = False
+    return out

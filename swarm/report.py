@@ -121,7 +121,7 @@ def route_figure(world, paths, title: str, out: Path, stem: str) -> list[Path]:
                     color="#d62728")
     ax.set_aspect("equal")
     ax.set_title(title, fontsize=10)
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     ax.grid(alpha=0.2)
     return _save(fig, out, stem)
 
