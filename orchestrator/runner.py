@@ -13,8 +13,10 @@
    timeout that names the robots that never came;
 4. send ``ctl/start`` with the first *horizon* and watch the states. States of iteration
    t from all robots make iteration t complete; complete iterations are checked in order
-   with the engine's rule (``swarm.engine``): converged at t when every assignment equals
-   iteration t-1's and ``world.check_paths`` is empty; ``iterations = t - 1``. The cap
+   with the engine's rule (``swarm.engine``): converged at t when every robot's
+   ``convergence_key`` (the assignment, or more state for CBBA; robots send a 128-bit
+   digest of it) equals iteration t-1's and ``world.check_paths`` is empty;
+   ``iterations = t - 1``. The cap
    ``max_iterations`` gives a timeout with ``iterations = cap``. The count comes from the
    states, never from when stop arrived. After each complete iteration the horizon moves
    to ``t + window`` (``ctl/horizon``), so robots never run more than ``window``
@@ -173,6 +175,7 @@ class Emulation:
         self.final: dict[int, wire.Frame] = {}
         self.rounds: dict[int, dict[int, tuple]] = {}
         self.history: list[list[tuple]] = []
+        self._prev_key = None
         self.log: list[dict] = []
         self.status = None
         self.reason = ""
@@ -325,7 +328,8 @@ class Emulation:
             if frame.final:
                 self.final[i] = frame
             elif frame.iteration >= 1:
-                self.rounds.setdefault(frame.iteration, {})[i] = (frame.path(), frame.arrays.get("y"))
+                self.rounds.setdefault(frame.iteration, {})[i] = (frame.path(), frame.arrays.get("y"),
+                                                                  frame.ckey())
         elif kind == "alive":
             tail = key.rsplit("/", 1)[-1]
             if tail == "orchestrator":
@@ -402,12 +406,14 @@ class Emulation:
             if got is None or len(got) < self.n:
                 return
             paths = [got[i][0] for i in range(self.n)]
+            # What the engine compares: Algorithm.convergence_key (digests of it).
+            key = [got[i][2] if got[i][2] is not None else got[i][0] for i in range(self.n)]
             del self.rounds[t]
-            prev = self.history[-1] if self.history else None
+            prev, self._prev_key = self._prev_key, key
             self.history.append(paths)
             self.paths = paths
             self._record_iteration(t, paths, got)
-            if paths == prev and not self.world.check_paths(paths):
+            if key == prev and not self.world.check_paths(paths):
                 self.status, self.iterations = STATUS_CONVERGED, t - 1
                 self.t_end = time.monotonic()
                 self.event(f"converged: {t - 1} iterations (confirmed at iteration {t})", iteration=t)
@@ -432,14 +438,14 @@ class Emulation:
             if y is not None and len(y) == self.world.n_tasks:
                 for j in p:
                     wb[j] = y[j]
-        totals = {"messages_sent": 0, "messages_received": 0, "messages_dropped": 0}
-        for f in self.latest.values():
+        names = ("messages_sent", "messages_received", "messages_dropped")
+        counters = {}
+        for i, f in self.latest.items():
             c = f.counters()
-            for k in totals:
-                totals[k] += c.get(k, 0)
+            counters[i] = {k: c.get(k, 0) for k in names}
         try:
             self.recorder.log_iteration(t, time.monotonic() - self.t0, paths, winning_bids=wb,
-                                        counters=totals)
+                                        counters=counters)
         except Exception as exc:
             self.say(f"[run] recording: {exc}")
             self.recorder = None
@@ -448,7 +454,7 @@ class Emulation:
         spec = self.spec
         self.horizon = min(spec.window, spec.max_iterations)
         self.t_start = time.monotonic()
-        self.event("start", iteration=0)
+        self.event("start")
         self._publish("start", {"horizon": self.horizon})
         deadline = self.t_start + spec.timeout_s
         last = 0.0

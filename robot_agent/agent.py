@@ -243,10 +243,12 @@ class RobotAgent:
             y = None if y is None else np.asarray(y[0], dtype=np.float64).ravel()
         except Exception:       # winning bids are informative only
             y = None
+        m = self.machine
+        path = m.assignment()
+        key = m.convergence_key() if hasattr(m, "convergence_key") else path
         self.state_pub.put(wire.encode_state(
             run=self.run, alg=self.alg_name, sender=self.robot, iteration=self.iteration,
-            round=self.machine.round, path=self.machine.assignment(), counters=c, y=y,
-            final=final))
+            round=m.round, path=path, counters=c, y=y, ckey=repr(key).encode(), final=final))
 
     def run_sync(self) -> None:
         m = self.machine

@@ -30,7 +30,9 @@ Layout (all integers little-endian)::
 A bid frame's arrays are the algorithm's message fields, checked on receipt against
 ``Algorithm.message_schema(n_tasks, n_robots)`` (names, dtypes and shapes all equal).
 A state frame carries ``path`` (int64 task ids), ``counters`` (int64, order
-``STATE_COUNTERS``) and optionally ``y`` (float64 winning bids as the robot sees them).
+``STATE_COUNTERS``), ``ckey`` (int64 x 2: a 128-bit BLAKE2b digest of the robot's
+``convergence_key``, what the convergence test compares between iterations) and
+optionally ``y`` (float64 winning bids as the robot sees them).
 
 ``decode_*`` raise ``WireError`` for anything malformed, oversized, of another version,
 of a foreign run, of another algorithm, or whose sender does not match the key it came
@@ -39,6 +41,7 @@ on. Receivers count and drop those; nothing here ever lets a bad payload crash a
 
 from __future__ import annotations
 
+import hashlib
 import struct
 from dataclasses import dataclass, field
 from typing import Mapping
@@ -94,6 +97,10 @@ class Frame:
         if c is None:
             return {}
         return {name: int(v) for name, v in zip(STATE_COUNTERS, c.tolist())}
+
+    def ckey(self) -> bytes | None:
+        k = self.arrays.get("ckey")
+        return None if k is None else k.astype("<i8").tobytes()
 
     def path(self) -> tuple[int, ...]:
         p = self.arrays.get("path")
@@ -240,9 +247,12 @@ def decode_bids(buf: bytes, *, run: str, alg: str, sender: int,
 # -- state -----------------------------------------------------------------------------
 
 def encode_state(*, run: str, alg: str, sender: int, iteration: int, round: int,
-                 path, counters: Mapping[str, int], y=None, final: bool = False) -> bytes:
+                 path, counters: Mapping[str, int], y=None, ckey: bytes | None = None,
+                 final: bool = False) -> bytes:
     arrays = {"path": np.asarray(list(path), dtype=np.int64),
               "counters": np.array([int(counters.get(k, 0)) for k in STATE_COUNTERS], dtype=np.int64)}
+    if ckey is not None:
+        arrays["ckey"] = np.frombuffer(digest(ckey), dtype="<i8")
     if y is not None:
         arrays["y"] = np.asarray(y, dtype=np.float64)
     return encode(KIND_STATE, run=run, alg=alg, sender=sender, round=round, iteration=iteration,
@@ -261,4 +271,12 @@ def decode_state(buf: bytes, *, run: str, sender: int | None = None,
     y = frame.arrays.get("y")
     if y is not None and (y.ndim != 1 or y.dtype.kind != "f"):
         raise WireError("state: bad y")
+    k = frame.arrays.get("ckey")
+    if k is not None and k.shape != (2,):
+        raise WireError("state: bad ckey")
     return frame
+
+
+def digest(data: bytes) -> bytes:
+    """16 bytes that identify ``data`` (the convergence key's repr)."""
+    return hashlib.blake2b(data, digest_size=16).digest()
