@@ -64,7 +64,10 @@ Paths = list[tuple[int, ...]]
 MIP_GAP_REL = 1e-9
 MIP_GAP_ABS = 1e-7
 #: time cap of the restricted MILP (small reduced costs only) that improves the incumbent
-RESTRICTED_S = 1.0
+RESTRICTED_S = 2.0
+#: the restricted MILP keeps about this many arcs per task (those of least reduced cost)
+RESTRICTED_PER_TASK = 8
+_MSG = bool(__import__("os").environ.get("SWARM_MT_HIGHS_LOG"))
 
 
 # -- brute force (tests) ------------------------------------------------------------------
@@ -549,8 +552,9 @@ def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
 
     ``time_limit`` bounds the whole call (heuristic, LP and MILP); ``warm_start`` is an
     optional feasible allocation (one path per robot) used as an incumbent; ``threads`` is
-    passed to the solver. ``heuristic_s`` (default: 0.3 s, or less under a tight time limit)
-    is the heuristic's time budget; ``prune=False`` skips reduced-cost fixing.
+    passed to the solver. ``heuristic_s`` (default: 0.2 s, or less under a tight time limit)
+    is the heuristic's time budget; ``prune=False`` skips the LP, the restricted MILP
+    and reduced-cost fixing (the plain layered MILP).
     """
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + float(time_limit)
@@ -567,7 +571,7 @@ def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
 
     # 1. incumbent
     if heuristic_s is None:
-        heuristic_s = 0.3 if time_limit is None else min(0.3, 0.1 * float(time_limit))
+        heuristic_s = 0.2 if time_limit is None else min(0.2, 0.1 * float(time_limit))
     th = time.perf_counter()
     h_paths, h_cost = heuristic_mt(world, time_budget=heuristic_s, seed=seed)
     extra["heuristic_cost"] = h_cost
@@ -614,7 +618,8 @@ def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
                 # restricted MILP over the arcs of small reduced cost: only a heuristic
                 # (its solution is an incumbent, its bound is not used)
                 tr = time.perf_counter()
-                small = (d <= 0.2 * (inc_cost - lower)) | inc_mask
+                k = min(len(d) - 1, RESTRICTED_PER_TASK * T)
+                small = (d <= np.partition(d, k)[k]) | inc_mask
                 sub = arcs.copy()
                 sub.subset(small)
                 r = _solve_mip(world, sub, inc_mask[small],
@@ -683,7 +688,7 @@ def _solve_mip(world: World, arcs: _Arcs, inc_mask: np.ndarray, time_limit: floa
     base = pulp_solver(time_limit, threads)
     name = out["solver"] = solver_name(base)
     if name == "highs":
-        solver = _HiGHSWarm(msg=False, timeLimit=time_limit, threads=threads,
+        solver = _HiGHSWarm(msg=_MSG, timeLimit=time_limit, threads=threads,
                             gapRel=MIP_GAP_REL, gapAbs=MIP_GAP_ABS)
     else:
         solver = pulp.PULP_CBC_CMD(msg=False, timeLimit=time_limit, threads=threads,
