@@ -123,15 +123,13 @@ class Recorder:
                 self.warnings.append(f"cannot serve the recording over gRPC: {exc}")
                 grpc_sink = None
         if spawn_viewer:
-            try:
-                vport = _free_port()
-                rr.spawn(port=vport, connect=False, hide_welcome_screen=True)
-                sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{vport}/proxy"))
-            except Exception as exc:
-                self.warnings.append(f"cannot spawn the Rerun viewer: {exc}")
+            viewer = self._spawn_viewer()
+            if viewer is not None:
+                sinks.append(rr.GrpcSink(viewer))
         blueprint = default_blueprint()
+        # The default blueprint travels with every sink (the file included); a viewer
+        # uses it unless the user has already arranged this application's views.
         self.rec.set_sinks(*sinks, default_blueprint=blueprint)
-        self.rec.send_blueprint(blueprint, make_active=False, make_default=True)
         if grpc_sink is not None:
             self.grpc_url = grpc_sink.uri
             try:
@@ -151,6 +149,25 @@ class Recorder:
         name = f"{run_name} ({algorithm})" if algorithm else run_name
         self.rec.send_recording_name(name)
         self._log_static()
+
+    def _spawn_viewer(self) -> str | None:
+        """Start the native viewer; its gRPC URL, or None (with a warning) where it cannot
+        run, e.g. on a headless machine: a sink whose viewer is gone would stall flushes."""
+        import os
+
+        if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            self.warnings.append("no display (DISPLAY/WAYLAND_DISPLAY unset): not spawning the "
+                                 "native viewer; use serve=True for a web viewer")
+            return None
+        try:
+            port = _free_port()
+            self._rr.spawn(port=port, connect=False, hide_welcome_screen=True)
+            with socket.create_connection(("127.0.0.1", port), timeout=2.0):
+                pass
+            return f"rerun+http://127.0.0.1:{port}/proxy"
+        except Exception as exc:  # never let the viewer stop the run
+            self.warnings.append(f"cannot spawn the Rerun viewer: {exc}")
+            return None
 
     # -- static world ----------------------------------------------------------------
     def _log_static(self) -> None:
@@ -262,6 +279,8 @@ class Recorder:
         self._closed = True
         try:
             self.rec.flush(timeout_sec=30.0)
+        except Exception as exc:  # a viewer sink that went away; the file is finished below
+            self.warnings.append(f"flush: {exc}")
         finally:
             import rerun_bindings
 
