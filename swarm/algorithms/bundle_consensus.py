@@ -67,15 +67,11 @@ from .protocol import NO_ROBOT, Inbox
 LEAVE, UPDATE, RESET = 0, 1, 2
 
 
-def _gather(s: np.ndarray, who: np.ndarray) -> np.ndarray:
-    """s[..., who] per element, 0 where ``who`` is nobody (``s`` is (R, N) or (N,))."""
-    valid = who != NO_ROBOT
-    idx = np.where(valid, who, 0)
-    if s.ndim == 1:
-        out = s[idx]
-    else:
-        out = np.take_along_axis(s, idx, axis=1)
-    return np.where(valid, out, 0)
+def _with_nobody(s: np.ndarray, who: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """s with an extra all-zero column for "nobody", and ``who`` mapped onto it."""
+    n = s.shape[-1]
+    pad = np.zeros(s.shape[:-1] + (1,), dtype=s.dtype)
+    return np.concatenate([s, pad], axis=-1), np.where(who == NO_ROBOT, n, who)
 
 
 def table_actions(ids: np.ndarray, y: np.ndarray, z: np.ndarray, s: np.ndarray,
@@ -102,8 +98,11 @@ def table_actions(ids: np.ndarray, y: np.ndarray, z: np.ndarray, s: np.ndarray,
     r_same = z == zk                  # receiver names the sender's winner
     r_other = ~(r_i | r_k | r_none)   # a third robot (m, or n when k thinks m)
     # Timestamps of the sender's winner a = z_kj and of the receiver's winner b = z_ij.
-    sk_a, si_a = _gather(sk, zk[0])[None, :], _gather(s, np.broadcast_to(zk, z.shape))
-    sk_b, si_b = _gather(sk, z), _gather(s, z)
+    rows = np.arange(z.shape[0])[:, None]
+    s_ext, a_idx = _with_nobody(s, zk)
+    sk_ext, b_idx = _with_nobody(sk, z)
+    sk_a, si_a = sk_ext[a_idx], s_ext[rows, a_idx]
+    sk_b, si_b = sk_ext[b_idx], s_ext[rows, b_idx]
     newer_a = sk_a > si_a             # s_k,zkj > s_i,zkj
     older_a = si_a > sk_a
     newer_b = sk_b > si_b             # s_k,zij > s_i,zij
