@@ -6,6 +6,8 @@ a fresh recording id per run, the run name as the recording name). Entity paths:
   world/robots                 Points2D, static: robot start positions, labels r0, r1, ...
   world/tasks                  Points2D, static: task positions, labels t0, t1, ...
   world/comm                   LineStrips2D, static: the communication graph's edges
+  world/links_up               LineStrips2D (optional, ``log_comm``): links usable now,
+                               e.g. during a partition; cleared when healed
   world/allocation             Arrows2D per iteration: the allocation graph (robot -> first
                                task, task -> next task), coloured per robot, labelled
                                "r0->t3", "t3->t5", ...
@@ -258,6 +260,23 @@ class Recorder:
                     self._counter_names.add(name)
                     rec.log(f"counters/total/{name}", rr.SeriesLines(names=name), static=True)
                 rec.log(f"counters/total/{name}", rr.Scalars(v))
+
+    def log_comm(self, adjacency, *, iteration: int | None = None,
+                 wall_time_s: float | None = None) -> None:
+        """The links usable from now on (e.g. during a partition), drawn on
+        ``world/links_up`` over the static ``world/comm``; None clears it (healed)."""
+        if self._closed:
+            return
+        rr, w = self._rr, self.world
+        self._set_time(iteration, wall_time_s)
+        if adjacency is None:
+            self.rec.log("world/links_up", rr.Clear(recursive=False))
+            return
+        adj = np.asarray(adjacency)
+        iu, ku = np.nonzero(np.triu(adj | adj.T, 1))
+        strips = np.stack([w.robots[iu], w.robots[ku]], axis=1) if len(iu) else np.zeros((0, 2, 2))
+        self.rec.log("world/links_up", rr.LineStrips2D(strips, colors=[[90, 200, 255, 160]],
+                                                       radii=0.5 * self._radius))
 
     def log_event(self, text: str, *, level: str = "INFO", iteration: int | None = None,
                   wall_time_s: float | None = None) -> None:

@@ -119,3 +119,18 @@ def test_serve_writes_the_file_and_a_web_viewer_answers(tmp_path):
         assert s["final_edges"] == edges(world, [(0,), (1,), (2,)]) and s["events"] == ["converged"]
     finally:
         rec.stop_serving()
+
+
+def test_log_comm_marks_a_partition(tmp_path):
+    world = generate(4, seed=0)
+    with Recorder(tmp_path / "p.rrd", world, "partition") as rec:
+        rec.log_iteration(0, 0.0, [(0,), (1,), (2,), (3,)])
+        adj = np.zeros((4, 4), dtype=np.int8)
+        adj[0, 1] = adj[1, 0] = adj[2, 3] = adj[3, 2] = 1
+        rec.log_comm(adj, iteration=1, wall_time_s=0.5)
+        rec.log_event("partition on", iteration=1)
+        rec.log_comm(None, iteration=2, wall_time_s=1.0)
+        rec.log_event("partition healed", iteration=2)
+    s = read_recording(tmp_path / "p.rrd")
+    assert "world/links_up" in s["entities"]
+    assert s["events"] == ["partition on", "partition healed"]
