@@ -31,7 +31,8 @@ from swarm.world import MT_DEFAULT_MAX_TASKS, MT_SIDES, MT_TASKS_PER_ROBOT, ST_S
 MODES = ("sync", "async")
 VARIANTS = ("st", "mt")
 FAULT_KINDS = ("crash", "pause", "restart", "partition", "heal", "link")
-LINK_KEYS = ("drop", "delay_ms", "jitter_ms", "duplicate", "reorder_window")
+LINK_KEYS = ("drop", "delay_ms", "jitter_ms", "duplicate", "reorder_window", "delay_kind", "rate_per_s")
+DELAY_KINDS = ("constant", "uniform", "exponential")   # as swarm.links
 SECTIONS = ("run", "world", "algorithm", "network", "links", "faults", "record")
 
 
@@ -102,6 +103,13 @@ class LinkParams:
     jitter_ms: float = 0.0
     duplicate: float = 0.0
     reorder_window: int = 0
+    delay_kind: str = "constant"
+    rate_per_s: float = 0.0       # 0: unlimited
+
+    @property
+    def ideal(self) -> bool:
+        return (self.drop == 0 and self.delay_ms == 0 and self.jitter_ms == 0 and self.duplicate == 0
+                and self.reorder_window == 0 and self.rate_per_s == 0)
 
 
 @dataclass(frozen=True)
@@ -114,20 +122,40 @@ class LinkSpec(LinkParams):
 
     overrides: dict = field(default_factory=dict)
 
-    def for_link(self, src: int, dst: int) -> LinkParams:
-        """The parameters of the directed link src -> dst.
+    @property
+    def default(self) -> LinkParams:
+        return LinkParams(**{k: getattr(self, k) for k in LINK_KEYS})
 
-        Overrides apply from the least to the most specific: "*->*", then "A->*" and
-        "*->B", then "A->B"; later ones replace earlier values key by key.
-        """
+    def for_link(self, src: int, dst: int) -> LinkParams:
+        """The parameters of the directed link src -> dst, as ``swarm.links.LinkTable``
+        resolves them: the most specific override wins ("A->B", then "*->B", then
+        "A->*"), its keys laid over the ``[links]`` defaults."""
         values = {k: getattr(self, k) for k in LINK_KEYS}
-        for key in (("*", "*"), (str(src), "*"), ("*", str(dst)), (str(src), str(dst))):
-            values.update(self.overrides.get(f"{key[0]}->{key[1]}", {}))
+        for key in (f"{src}->{dst}", f"*->{dst}", f"{src}->*"):
+            if key in self.overrides:
+                values.update(self.overrides[key])
+                break
         return LinkParams(**values)
 
     @property
     def ideal(self) -> bool:
-        return all(getattr(self, k) == 0 for k in LINK_KEYS) and not self.overrides
+        """No fault on any link (the default and every override are ideal)."""
+        return self.default.ideal and all(
+            LinkParams(**{**{k: getattr(self, k) for k in LINK_KEYS}, **ov}).ideal
+            for ov in self.overrides.values())
+
+    def config(self) -> dict:
+        """The ``[links]`` table as ``swarm.links.LinkTable.from_config`` takes it."""
+        out: dict[str, Any] = {k: getattr(self, k) for k in LINK_KEYS}
+        if self.overrides:
+            out["overrides"] = {k: dict(v) for k, v in self.overrides.items()}
+        return out
+
+    def link_table(self, seed: int = 0):
+        """A ``swarm.links.LinkTable`` for these links, seeded (per link) by ``seed``."""
+        from swarm.links import LinkTable
+
+        return LinkTable.from_config(self.config(), seed=seed)
 
 
 @dataclass(frozen=True)
@@ -481,7 +509,7 @@ def _robot_id(c: _Checker, where: str, v, n_robots: int | None) -> int:
     return i
 
 
-def _link_key(c: _Checker, where: str, key, n_robots: int | None) -> str:
+def _link_key(c: _Checker, where: str, key, n_robots: int | None, allow_all: bool = True) -> str:
     m = _LINK_KEY.match(key) if isinstance(key, str) else None
     if m is None:
         c.fail(where, f"expected a link key 'A->B' (A, B robot ids or '*'), got {key!r}")
@@ -492,6 +520,8 @@ def _link_key(c: _Checker, where: str, key, n_robots: int | None) -> str:
         ends.append(part if part == "*" else str(int(part)))
     if ends[0] == ends[1] != "*":
         c.fail(where, f"a link joins two different robots, got {key!r}")
+    if ends == ["*", "*"] and allow_all is False:
+        c.fail(where, "'*->*' is every link: put those values in [links] itself")
     return f"{ends[0]}->{ends[1]}"
 
 
@@ -507,6 +537,8 @@ def _link_values(c: _Checker, label: str, t: dict, *, defaults: bool) -> dict:
             out[k] = c.number(where, t[k], lo=0.0, hi=1.0)
         elif k == "reorder_window":
             out[k] = c.integer(where, t[k], lo=0)
+        elif k == "delay_kind":
+            out[k] = c.choice(where, t[k], DELAY_KINDS)
         else:
             out[k] = c.number(where, t[k], lo=0.0)
     return out
@@ -520,7 +552,7 @@ def _parse_links(c: _Checker, data: dict, n_robots: int | None) -> LinkSpec:
         c.fail("[links] overrides", f"expected a table of 'A->B' = {{ ... }} entries, got {_show(raw)}")
     overrides = {}
     for key, ov in raw.items():
-        norm = _link_key(c, "[links.overrides]", key, n_robots)
+        norm = _link_key(c, "[links.overrides]", key, n_robots, allow_all=False)
         label = f"[links.overrides] {key!r}"
         if not isinstance(ov, dict):
             c.fail(label, f"expected a table of link keys ({', '.join(LINK_KEYS)}), got {_show(ov)}")
@@ -795,9 +827,7 @@ def resolved_dict(sc: Scenario) -> dict:
     if sc.network.graph == "random":
         network["p"] = sc.network.p
 
-    links: dict[str, Any] = {k: getattr(sc.links, k) for k in LINK_KEYS}
-    if sc.links.overrides:
-        links["overrides"] = {k: dict(v) for k, v in sc.links.overrides.items()}
+    links: dict[str, Any] = sc.links.config()
 
     faults = []
     for f in sc.faults:

@@ -96,7 +96,7 @@ def test_defaults(tmp_path):
     r = resolved_dict(sc)
     assert r["world"] == {"variant": "st", "robots": 4, "tasks": 4, "side": 15.0, "max_tasks": 1}
     assert r["links"] == {"drop": 0.0, "delay_ms": 0.0, "jitter_ms": 0.0, "duplicate": 0.0,
-                          "reorder_window": 0}
+                          "reorder_window": 0, "delay_kind": "constant", "rate_per_s": 0.0}
     assert sc.rrd_path("runs/x") == Path("runs/x/recording.rrd")
     assert sc.run_folder("o") == Path("o")
     assert re.fullmatch(r"runs/mini-\d{8}-\d{6}", sc.run_folder().as_posix())
@@ -114,6 +114,16 @@ def test_links_faults_and_overrides(tmp_path):
     assert sc.faults[2].targets == ("0->1", "1->0") and sc.faults[2].link == {"drop": 1.0}
     assert FaultSpec(0.0, "partition", "isolate:3").groups(5) == [[3], [0, 1, 2, 4]]
     assert FaultSpec(0.0, "partition", ((0, 1),)).groups(4) == [[0, 1], [2, 3]]
+    assert not sc.links.ideal and load_scenario(SCENARIOS / "demo.toml").links.ideal
+    # The same lookup as the link models the robots run.
+    table = sc.links.link_table(seed=sc.run.seed)
+    for a in range(12):
+        for b in range(12):
+            if a != b:
+                mine, theirs = sc.links.for_link(a, b), table.spec(a, b)
+                assert all(getattr(mine, k) == getattr(theirs, k) for k in
+                           ("drop", "delay_ms", "jitter_ms", "duplicate", "reorder_window",
+                            "delay_kind", "rate_per_s")), (a, b)
     # CLI-style overrides, dotted or nested.
     sc = load_scenario(SCENARIOS / "demo.toml",
                        overrides={"run.seed": 9, "world": {"robots": 6, "tasks": 6}, "links.drop": 0.2})
@@ -154,6 +164,9 @@ def test_links_faults_and_overrides(tmp_path):
     (MINIMAL + '[network]\ngraph = "ring"\ncomm_range = 3.0\n', "[network] comm_range", "only applies"),
     (MINIMAL + '[links.overrides]\n"3-5" = { drop = 0.5 }\n', "[links.overrides]", "'A->B'"),
     (MINIMAL + '[links.overrides]\n"1->9" = { drop = 0.5 }\n', "[links.overrides]", "0..3"),
+    (MINIMAL + '[links.overrides]\n"*->*" = { drop = 0.5 }\n', "[links.overrides]", "put those values in [links]"),
+    (MINIMAL + '[links]\ndelay_kind = "gaussian"\n', "[links] delay_kind", "'exponential'"),
+    (MINIMAL + '[links]\nrate_per_s = -3\n', "[links] rate_per_s", ">= 0"),
     (MINIMAL + '[links.overrides]\n"1->2" = { loss = 0.5 }\n', "[links.overrides] '1->2' unknown key 'loss'", "drop"),
     (MINIMAL + '[[faults]]\nat = -1\nwhat = "crash"\ntargets = [1]\n', "[[faults]] #1 at", ">= 0"),
     (MINIMAL + '[[faults]]\nat = 1\nwhat = "explode"\n', "[[faults]] #1 what", "'crash'"),
