@@ -165,8 +165,9 @@ class FaultSpec:
     ``at`` is in seconds of wall time after the start signal (not iterations: in
     asynchronous mode robots have no common iteration). ``targets``:
       crash / pause / restart: a tuple of robot ids;
-      partition: a tuple of groups (tuples of robot ids), or the named shape "halves" or
-        "isolate:<id>" (kept as a string; see ``groups()``);
+      partition: a tuple of groups (tuples of robot ids), or a named shape: "halves",
+        "bridge" (halves joined by one link, n/2-1 <-> n/2) or "isolate:<id>" (kept as a
+        string; see ``groups()`` and ``cut_links()``);
       heal: empty (heal every partition);
       link: a tuple of link keys "A->B" (default ("*->*",)), changed to ``link`` params.
     ``duration`` (seconds, optional): crash -> restart, pause -> resume, partition ->
@@ -183,7 +184,7 @@ class FaultSpec:
         """A partition's groups, every robot in exactly one (the rest form a last group)."""
         if self.what != "partition":
             raise ValueError("groups() is for partition faults")
-        if self.targets == "halves":
+        if self.targets in ("halves", "bridge"):
             half = n_robots // 2
             groups = [list(range(half)), list(range(half, n_robots))]
         elif isinstance(self.targets, str) and self.targets.startswith("isolate:"):
@@ -196,6 +197,16 @@ class FaultSpec:
             if rest:
                 groups.append(rest)
         return [g for g in groups if g]
+
+    def cut_links(self, n_robots: int) -> list[tuple[int, int]]:
+        """The directed (sender, receiver) links this partition cuts, by
+        ``swarm.links.cut_links`` (so "bridge" keeps its one link between the halves)."""
+        from swarm.links import cut_links
+
+        if self.what != "partition":
+            raise ValueError("cut_links() is for partition faults")
+        targets = self.targets if isinstance(self.targets, str) else [list(g) for g in self.targets]
+        return cut_links(targets, n_robots)
 
 
 @dataclass(frozen=True)
@@ -634,11 +645,11 @@ def _parse_targets(c: _Checker, where: str, what: str, v, n_robots: int | None):
             c.fail(where, "expected at least one link key 'A->B'")
         return tuple(_link_key(c, f"{where}[{k}]", key, n_robots) for k, key in enumerate(keys))
     # partition
-    expected = "a list of groups of robot ids, 'halves' or 'isolate:<id>'"
+    expected = "a list of groups of robot ids, 'halves', 'bridge' or 'isolate:<id>'"
     if v is None:
         c.fail(where, f"missing (expected {expected})")
     if isinstance(v, str):
-        if v == "halves":
+        if v in ("halves", "bridge"):
             return v
         m = re.fullmatch(r"isolate:(\d+)", v)
         if m is None:

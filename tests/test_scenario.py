@@ -114,6 +114,13 @@ def test_links_faults_and_overrides(tmp_path):
     assert sc.faults[2].targets == ("0->1", "1->0") and sc.faults[2].link == {"drop": 1.0}
     assert FaultSpec(0.0, "partition", "isolate:3").groups(5) == [[3], [0, 1, 2, 4]]
     assert FaultSpec(0.0, "partition", ((0, 1),)).groups(4) == [[0, 1], [2, 3]]
+    cut = set(FaultSpec(0.0, "partition", "halves").cut_links(4))
+    assert cut == {(a, b) for a in range(4) for b in range(4) if (a < 2) != (b < 2)}
+    bridge = set(FaultSpec(0.0, "partition", "bridge").cut_links(4))
+    assert bridge == cut - {(1, 2), (2, 1)}
+    group = {0: 0, 1: 1, 2: 1, 3: 2}          # (0,), (1, 2) and the rest, (3,)
+    assert set(FaultSpec(0.0, "partition", ((0,), (1, 2))).cut_links(4)) == \
+        {(a, b) for a in range(4) for b in range(4) if group[a] != group[b]}
     assert not sc.links.ideal and load_scenario(SCENARIOS / "demo.toml").links.ideal
     # The same lookup as the link models the robots run.
     table = sc.links.link_table(seed=sc.run.seed)
