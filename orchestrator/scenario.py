@@ -391,6 +391,10 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
         if isinstance(v, dict):
             c.fail(f"[algorithm] {k}", "expected a value (number, string, boolean or list), got a table")
     algorithm = AlgorithmSpec(name=alg_name, params=params)
+    variants = _algorithm_variants(alg_name)
+    if variants is not None and world.variant not in variants:
+        c.fail("[algorithm] name", f"{alg_name!r} solves {' and '.join(repr(v) for v in variants)} "
+                                   f"worlds, not [world] variant {world.variant!r}")
 
     # [network]
     t = c.table(data, "network", ("graph", "comm_range", "p"))
@@ -431,6 +435,17 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
 def _algorithm_names() -> list[str]:
     from swarm.algorithms import names
     return names()
+
+
+def _algorithm_variants(name: str) -> tuple[str, ...] | None:
+    """The variants an algorithm solves; None where it cannot be imported here (e.g. a
+    learned bidder without torch): the run itself will then say what is missing."""
+    from swarm import algorithms
+
+    try:
+        return tuple(getattr(algorithms.get(name), "variants", VARIANTS))
+    except Exception:
+        return None
 
 
 def _parse_world(c: _Checker, data: dict, base_dir: Path | None) -> WorldSpec:
