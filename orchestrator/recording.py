@@ -61,13 +61,22 @@ def _free_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
-def default_blueprint():
-    """The layout a recording opens on: world left; bids, counters/cost and events right."""
+def default_blueprint(world: "World | None" = None):
+    """The layout a recording opens on: the world (2D) on the left; winning bids, message
+    counters / team cost (tabs) and the event log on the right. With ``world`` the 2D
+    view opens framed on its robots and tasks."""
     import rerun.blueprint as rrb
 
+    bounds = None
+    if world is not None:
+        pts = np.vstack([world.robots, world.tasks])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        pad = 0.05 * float(max((hi - lo).max(), 1.0))
+        bounds = rrb.VisualBounds2D(x_range=[float(lo[0] - pad), float(hi[0] + pad)],
+                                    y_range=[float(lo[1] - pad), float(hi[1] + pad)])
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial2DView(name="World", origin="world"),
+            rrb.Spatial2DView(name="World", origin="world", visual_bounds=bounds),
             rrb.Vertical(
                 rrb.TimeSeriesView(name="Winning bids", origin="bids"),
                 rrb.Tabs(
@@ -128,7 +137,7 @@ class Recorder:
             viewer = self._spawn_viewer()
             if viewer is not None:
                 sinks.append(rr.GrpcSink(viewer))
-        blueprint = default_blueprint()
+        blueprint = default_blueprint(world)
         # The default blueprint travels with every sink (the file included); a viewer
         # uses it unless the user has already arranged this application's views.
         self.rec.set_sinks(*sinks, default_blueprint=blueprint)
@@ -193,6 +202,8 @@ class Recorder:
         rec.log("world/description", rr.TextDocument(desc), static=True)
         for name in ("team_cost", "assigned_tasks"):
             rec.log(f"stats/{name}", rr.SeriesLines(names=name), static=True)
+        for j in range(w.n_tasks):   # legend names
+            rec.log(f"bids/task/{j}", rr.SeriesLines(names=f"t{j}"), static=True)
 
     # -- per iteration -----------------------------------------------------------------
     def _set_time(self, iteration: int | None, wall_time_s: float | None) -> None:

@@ -101,6 +101,16 @@ def test_blueprint_is_in_the_file(tmp_path):
         rec.log_iteration(0, 0.0, [(0,), (1,), (2,)])
     reader = RrdReader(str(tmp_path / "b.rrd"))
     assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
+    views = {}
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        rb = chunk.to_record_batch()
+        if "ViewBlueprint:display_name" in rb.schema.names:
+            name = rb.column("ViewBlueprint:display_name").to_pylist()[0]
+            kind = rb.column("ViewBlueprint:class_identifier").to_pylist()[0]
+            name, kind = (v[0] if isinstance(v, list) else v for v in (name, kind))
+            views[name] = kind
+    assert views["World"] == "2D" and views["Winning bids"] == "TimeSeries"
+    assert views["Events"] == "TextLog" and views["Messages per robot"] == "TimeSeries"
 
 
 def test_serve_writes_the_file_and_a_web_viewer_answers(tmp_path):
