@@ -44,16 +44,23 @@ def main(argv=None) -> int:
     ap.add_argument("--max-tasks", type=int, default=4, help="L_t")
     ap.add_argument("--time-limit", type=float, default=60.0, help="seconds per optimum")
     ap.add_argument("--max-iterations", type=int, default=None, help="CBBA iteration cap")
+    ap.add_argument("--budget-s", type=float, default=None,
+                    help="stop starting new worlds of an N_r after this many seconds (the table says how many ran)")
     ap.add_argument("--csv", default=None, help="write one row per world here")
     args = ap.parse_args(argv)
 
     per_world = []
     rows = []
     for n in args.robots:
-        pct, its, ms, opt_s = [], [], [], []
+        pct, its, ms, opt_s, lo_all, hi_all = [], [], [], [], [], []
         timeouts = unproved = 0
         bar = tqdm(range(args.worlds), desc=f"N_r={n}", file=sys.stderr, leave=False)
+        started = time.perf_counter()
+        done = 0
         for k in bar:
+            if args.budget_s is not None and time.perf_counter() - started > args.budget_s:
+                break
+            done += 1
             world = generate_mt(n, seed=[args.seed, n, k], max_tasks=args.max_tasks, graph=args.graph)
             t = time.perf_counter()
             r = solve(world, "cbba", max_iterations=args.max_iterations)
@@ -66,30 +73,39 @@ def main(argv=None) -> int:
             p = percent_optimality(r.cost, o.cost)
             if o.optimal and r.converged:
                 pct.append(p)
+            # Brackets over every world: a proved optimum counts as itself; otherwise the
+            # solver's lower bound (percent too low) and its incumbent (percent too high).
+            lb = o.cost if o.optimal else float(o.extra.get("lower_bound", 0.0))
+            lo_all.append(percent_optimality(r.cost, lb))
+            hi_all.append(p)
             unproved += not o.optimal
             per_world.append({"n_robots": n, "world": k, "n_tasks": world.n_tasks,
                               "side": world.meta.get("side"), "cbba_cost": r.cost,
                               "optimal_cost": o.cost, "optimal_status": o.status,
+                              "optimal_lower_bound": lb,
                               "percent_optimality": p, "iterations": r.iterations,
                               "converged": r.converged, "cbba_ms": ms[-1], "optimal_s": o.solve_s})
             if pct:
                 bar.set_postfix(opt=f"{statistics.mean(pct):.1f}%", it=f"{statistics.mean(its):.1f}")
         bar.close()
-        rows.append((n, args.worlds, _fmt(pct, statistics.median), _fmt(pct, statistics.mean),
-                     _fmt(pct, min), _fmt(its, statistics.mean), _fmt(its, statistics.median, ".1f"),
+        rows.append((n, done, _fmt(pct, statistics.median), _fmt(pct, statistics.mean),
+                     _fmt(pct, min), _fmt(lo_all, statistics.mean), _fmt(hi_all, statistics.mean),
+                     _fmt(its, statistics.mean), _fmt(its, statistics.median, ".1f"),
                      max(its), timeouts, unproved, _fmt(opt_s, statistics.median, ".3f"),
                      _fmt(ms, statistics.median, ".1f"), _fmt(ms, statistics.mean, ".1f")))
         print(f"N_r={n} done", file=sys.stderr)
 
     print(f"\nMT-SR-IA, CBBA vs optimum: generate_mt (2-4 tasks/robot, side 25-55), "
           f"L_t {args.max_tasks}, graph {args.graph}, seed {args.seed}")
-    head = ("N_r", "worlds", "%opt med", "%opt mean", "%opt min", "it mean", "it med", "it max",
+    head = ("N_r", "worlds", "%opt med", "%opt mean", "%opt min", "all mean>=", "all mean<=", "it mean", "it med", "it max",
             "timeouts", "opt unproved", "opt s med", "cbba ms med", "cbba ms mean")
     widths = [max(len(h), 6) for h in head]
     print("  ".join(h.rjust(w) for h, w in zip(head, widths)))
     for row in rows:
         print("  ".join(str(v).rjust(w) for v, w in zip(row, widths)))
-    print("percent optimality over worlds with a converged CBBA run and a proved optimum")
+    print("%opt med/mean/min: over worlds with a converged CBBA run and a proved optimum;\n"
+          "all mean>= / <=: over every world, unproved optima replaced by the solver's lower\n"
+          "bound / its incumbent (so the true mean lies between them)")
     if args.csv:
         with open(args.csv, "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=list(per_world[0]))
