@@ -338,6 +338,18 @@ def _col(rb, name: str):
     return None if idx < 0 else rb.column(idx).to_pylist()
 
 
+def _seconds(rb, name: str):
+    """A duration/timestamp index column as float seconds (read as integer nanoseconds:
+    pyarrow cannot turn every nanosecond value into a Python timedelta)."""
+    import pyarrow as pa
+
+    idx = rb.schema.get_field_index(name)
+    if idx < 0:
+        return None
+    ns = rb.column(idx).cast(pa.int64()).to_pylist()
+    return [None if v is None else v / 1e9 for v in ns]
+
+
 def read_recording(path: str | Path) -> dict:
     """A summary of a recording written by ``Recorder`` (for tests and reports).
 
@@ -369,12 +381,10 @@ def read_recording(path: str | Path) -> dict:
         rb = chunk.to_record_batch()
         n = rb.num_rows
         its = _col(rb, "iteration") or [None] * n
-        walls = _col(rb, "wall_time") or [None] * n
+        walls = _seconds(rb, "wall_time") or [None] * n
         rowids = _col(rb, "rerun.controls.RowId") or [None] * n
         iterations.update(int(v) for v in its if v is not None)
-        for v in walls:
-            if v is not None:
-                wall_times.add(v.total_seconds() if hasattr(v, "total_seconds") else float(v) / 1e9)
+        wall_times.update(v for v in walls if v is not None)
         if ent == "world/allocation":
             labels = _col(rb, "Arrows2D:labels") or [None] * n
             for k in range(n):

@@ -35,7 +35,7 @@ def test_recording_round_trip(tmp_path):
             bids = np.where(np.arange(5) < it * 2, np.arange(5.0) + it, np.nan)
             rec.log_iteration(it, 0.1 * it, paths, bids, counters(it))
         rec.log_event("robot 3 lost", level="warning", iteration=2, wall_time_s=0.25)
-        rec.log_event("converged", iteration=2, wall_time_s=0.3)
+        rec.log_event("converged", iteration=2, wall_time_s=9.755077722)   # not whole microseconds
     rec.close()                      # idempotent
     rec.log_event("after close")     # ignored, no error
 
@@ -48,7 +48,7 @@ def test_recording_round_trip(tmp_path):
     expected |= {f"counters/total/{n}" for n in ("messages_sent", "messages_received")}
     assert expected <= set(s["entities"]), sorted(expected - set(s["entities"]))
     assert s["iterations"] == [0, 1, 2]
-    assert 0.0 in s["wall_times"] and 0.3 in s["wall_times"]
+    assert s["wall_times"][0] == 0.0 and s["wall_times"][-1] == pytest.approx(9.755077722, abs=1e-9)
     assert s["final_edges"] == edges(world, steps[-1])
     assert s["events"] == ["robot 0 ready", "start", "robot 3 lost", "converged"]
     assert s["event_levels"][2] == "WARN"
