@@ -31,6 +31,7 @@ import colorsys
 import math
 import socket
 import sys
+import threading
 import uuid
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -93,6 +94,17 @@ def default_blueprint(world: "World | None" = None):
     )
 
 
+def _locked(method):
+    """Serialise a Recorder method (the runner may log from several threads)."""
+    import functools
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+    return wrapper
+
+
 class Recorder:
     """Writes one run's recording; see the module docstring for what goes where.
 
@@ -121,6 +133,9 @@ class Recorder:
         self._closed = False
         self._colors = robot_colors(world.n_robots)
         self._counter_names: set[str] = set()
+        self._iteration: int | None = None
+        self._wall: float | None = None
+        self._lock = threading.RLock()
 
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=str(uuid.uuid4()))
         sinks: list[Any] = [rr.FileSink(str(self.path))]
@@ -207,11 +222,18 @@ class Recorder:
 
     # -- per iteration -----------------------------------------------------------------
     def _set_time(self, iteration: int | None, wall_time_s: float | None) -> None:
+        # Rerun's time cursor is per thread; keep ours on the recorder so that a call from
+        # another thread (a Zenoh callback) carries the same "last times".
         if iteration is not None:
-            self.rec.set_time("iteration", sequence=int(iteration))
+            self._iteration = int(iteration)
         if wall_time_s is not None:
-            self.rec.set_time("wall_time", duration=float(wall_time_s))
+            self._wall = float(wall_time_s)
+        if self._iteration is not None:
+            self.rec.set_time("iteration", sequence=self._iteration)
+        if self._wall is not None:
+            self.rec.set_time("wall_time", duration=self._wall)
 
+    @_locked
     def log_iteration(self, iteration: int, wall_time_s: float, paths, winning_bids=None,
                       counters: dict | None = None) -> None:
         """One observed iteration.
@@ -272,6 +294,7 @@ class Recorder:
                     rec.log(f"counters/total/{name}", rr.SeriesLines(names=name), static=True)
                 rec.log(f"counters/total/{name}", rr.Scalars(v))
 
+    @_locked
     def log_comm(self, adjacency, *, iteration: int | None = None,
                  wall_time_s: float | None = None) -> None:
         """The links usable from now on (e.g. during a partition), drawn on
@@ -289,6 +312,7 @@ class Recorder:
         self.rec.log("world/links_up", rr.LineStrips2D(strips, colors=[[90, 200, 255, 160]],
                                                        radii=0.5 * self._radius))
 
+    @_locked
     def log_event(self, text: str, *, level: str = "INFO", iteration: int | None = None,
                   wall_time_s: float | None = None) -> None:
         """A line of the event log (robot ready, start, converged, timeout, faults...).
@@ -301,6 +325,7 @@ class Recorder:
         self.rec.log("events", self._rr.TextLog(str(text), level=lvl))
 
     # -- closing -------------------------------------------------------------------
+    @_locked
     def close(self) -> None:
         """Flush and finish the file (idempotent). A served recording stays served until
         ``stop_serving()`` or the end of the process, so a viewer can still look."""
@@ -318,6 +343,7 @@ class Recorder:
             if self.grpc_url is None:
                 self.rec.disconnect()
 
+    @_locked
     def stop_serving(self) -> None:
         """Shut the gRPC server down (the web viewer keeps what it received)."""
         self.close()

@@ -144,3 +144,20 @@ def test_log_comm_marks_a_partition(tmp_path):
     s = read_recording(tmp_path / "p.rrd")
     assert "world/links_up" in s["entities"]
     assert s["events"] == ["partition on", "partition healed"]
+
+
+def test_events_from_another_thread_carry_the_last_times(tmp_path):
+    import threading
+
+    world = generate(3, seed=0)
+    with Recorder(tmp_path / "t.rrd", world, "threads") as rec:
+        rec.log_iteration(4, 1.5, [(0,), (1,), (2,)])
+        t = threading.Thread(target=rec.log_event, args=("robot 1 lost",), kwargs={"level": "error"})
+        t.start()
+        t.join()
+    from rerun.chunk import RrdReader
+
+    for chunk in RrdReader(str(tmp_path / "t.rrd")).stream():
+        if chunk.entity_path == "/events":
+            assert chunk.to_record_batch().column("iteration").to_pylist() == [4]
+    assert read_recording(tmp_path / "t.rrd")["event_levels"] == ["ERROR"]
