@@ -65,6 +65,8 @@ MIP_GAP_REL = 1e-9
 MIP_GAP_ABS = 1e-7
 #: time cap of the restricted MILP (small reduced costs only) that improves the incumbent
 RESTRICTED_S = 2.0
+#: HiGHS options of the final (proving) MILP, whose incumbent is usually already optimal
+FINAL_MIP_OPTIONS: dict = {}
 #: the restricted MILP keeps about this many arcs per task (those of least reduced cost)
 RESTRICTED_PER_TASK = 8
 _MSG = bool(__import__("os").environ.get("SWARM_MT_HIGHS_LOG"))
@@ -557,6 +559,7 @@ def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
     and reduced-cost fixing (the plain layered MILP).
     """
     t0 = time.perf_counter()
+    c0 = time.process_time()
     deadline = None if time_limit is None else t0 + float(time_limit)
     R, T, L = world.n_robots, world.n_tasks, world.max_tasks
     extra: dict = {"n_robots": R, "n_tasks": T, "max_tasks": L}
@@ -597,6 +600,7 @@ def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
         cost = world.team_cost(paths)
         gap = 0.0 if status == "optimal" else max(0.0, (cost - lb) / max(abs(cost), 1e-12))
         extra["lower_bound"] = lb
+        extra["cpu_s"] = time.process_time() - c0
         return OptimalResult(paths=list(paths), cost=cost, status=status, solver=solver,
                              solve_s=time.perf_counter() - t0, gap=gap,
                              objective=cost if math.isnan(objective) and status == "optimal" else objective,
@@ -644,7 +648,8 @@ def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
         return done(inc_paths, "time_limit", "heuristic", lower)
 
     # 3. the MILP on the surviving arcs
-    r = _solve_mip(world, arcs, inc_mask, None if deadline is None else left(), threads)
+    r = _solve_mip(world, arcs, inc_mask, None if deadline is None else left(), threads,
+                   FINAL_MIP_OPTIONS)
     for k in ("build_s", "variables", "constraints", "mip_s", "highs_status", "nodes"):
         if k in r:
             extra[k] = r[k]
@@ -661,13 +666,16 @@ def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
 
 
 def _solve_mip(world: World, arcs: _Arcs, inc_mask: np.ndarray, time_limit: float | None,
-               threads: int | None) -> dict:
+               threads: int | None, options: dict | None = None) -> dict:
     """The layered MILP over ``arcs`` (with its cuts), started from ``inc_mask``."""
     out: dict = {"paths": None, "cost": math.inf, "proven": False, "lb": -math.inf,
                  "objective": float("nan")}
     tb = time.perf_counter()
     prob = pulp.LpProblem("mt_sr_ia", pulp.LpMinimize)
-    x = [pulp.LpVariable(f"x{c}", cat="Binary") for c in range(len(arcs))]
+    if hasattr(prob, "add_variable"):
+        x = [prob.add_variable(f"x{c}", 0, 1, cat="Binary") for c in range(len(arcs))]
+    else:
+        x = [pulp.LpVariable(f"x{c}", cat="Binary") for c in range(len(arcs))]
     prob += pulp.lpSum(float(arcs.cost[c]) * x[c] for c in range(len(arcs)))
     A_ub, b_ub, A_eq, b_eq = arcs.matrices()
     for A, b, sense, tag in ((A_ub, b_ub, "<=", "u"), (A_eq, b_eq, "==", "e")):
@@ -683,13 +691,14 @@ def _solve_mip(world: World, arcs: _Arcs, inc_mask: np.ndarray, time_limit: floa
         x[c].setInitialValue(1.0 if inc_mask[c] else 0.0)
     out["build_s"] = time.perf_counter() - tb
     out["variables"] = len(x)
-    out["constraints"] = len(prob.constraints)
+    out["constraints"] = prob.numConstraints()
 
     base = pulp_solver(time_limit, threads)
     name = out["solver"] = solver_name(base)
     if name == "highs":
         solver = _HiGHSWarm(msg=_MSG, timeLimit=time_limit, threads=threads,
-                            gapRel=MIP_GAP_REL, gapAbs=MIP_GAP_ABS)
+                            gapRel=MIP_GAP_REL, gapAbs=MIP_GAP_ABS,
+                            **{k: v for k, v in (options or {}).items() if k != "threads"})
     else:
         solver = pulp.PULP_CBC_CMD(msg=False, timeLimit=time_limit, threads=threads,
                                    warmStart=True, gapRel=MIP_GAP_REL, gapAbs=MIP_GAP_ABS)
