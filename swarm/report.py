@@ -393,16 +393,36 @@ def _routes(sample_path: Path, algs: list[str], meta: dict, out: Path, notes: li
     seed = int(wm.get("seed", 0)) if isinstance(wm.get("seed", 0), int) else 0
     where = f"sample world: {world.n_robots} robots, {world.n_tasks} tasks, seed {wm.get('seed')}"
     files = []
-    opt = optimal(world)
-    files += route_figure(world, opt.paths, f"Optimal (MILP) routes, cost {opt.cost:.2f} - {where}",
+    opt_paths, opt_cost = _cached_sample_optimum(sample_path.parent, world)
+    if opt_paths is None:
+        opt = optimal(world)
+        opt_paths, opt_cost = opt.paths, opt.cost
+    files += route_figure(world, opt_paths, f"Optimal (MILP) routes, cost {opt_cost:.2f} - {where}",
                           out, "route_optimal")
     for a in algs:
         if a not in registry.names():
             notes.append(f"{a}: not registered here, its routes are not drawn")
             continue
         r = solve(world, a, seed=seed, max_iterations=meta.get("max_iterations"))
-        pct = 100.0 * opt.cost / r.cost if r.cost else float("nan")
+        pct = 100.0 * opt_cost / r.cost if r.cost else float("nan")
         status = "" if r.converged else ", TIMEOUT"
         files += route_figure(world, r.paths, f"{label(a)} routes, cost {r.cost:.2f} ({pct:.1f} % "
                               f"optimal, {r.iterations} it.{status}) - {where}", out, f"route_{a}")
     return files
+
+
+def _cached_sample_optimum(sweep_dir: Path, world):
+    """The sample world's optimum from the sweep's cache, when it is that same world."""
+    from .experiments import world_hash
+    m = world.meta
+    path = sweep_dir / "optimum" / str(m.get("size")) / f"{m.get('world')}.json"
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None, None
+    from .world import World
+    plain = World(world.robots, world.tasks, world.variant, world.max_tasks, world.comm,
+                  {k: v for k, v in m.items() if k not in ("sweep", "size", "world")})
+    if rec.get("world_sha256") != world_hash(plain) or rec.get("status") != "optimal":
+        return None, None
+    return [tuple(p) for p in rec["paths"]], float(rec["cost"])
