@@ -260,7 +260,8 @@ class Emulation:
                                                Callback(self._on_state, indirect=False)))
         self._keep.append(s.liveliness().declare_subscriber(
             f"{k.prefix}/alive/*", Callback(self._on_alive, indirect=False), history=True))
-        self._keep.append(s.declare_queryable(f"{k.prefix}/ctl/view/*", self._on_view))
+        self._keep.append(s.declare_queryable(f"{k.prefix}/ctl/view/*",
+                                              Callback(self._on_view, indirect=False)))
         self.ctl = {w: s.declare_publisher(k.ctl(w), congestion_control=zenoh.CongestionControl.BLOCK)
                     for w in ("start", "horizon", "stop")}
         self._keep += list(self.ctl.values())
@@ -563,14 +564,19 @@ class Emulation:
                 "messages_invalid": c.get("messages_invalid", 0),
                 "messages_stale": c.get("messages_stale", 0),
                 "peak_rss_kb": c.get("vmhwm_kb") or None,
+                "cpu_ready_s": c.get("cpu_ready_ms", 0) / 1000.0, "cpu_s": c.get("cpu_ms", 0) / 1000.0,
                 "final_state": i in self.final,
                 "last_iteration": f.iteration if f is not None else None,
                 "spawned": p is not None, "exit_code": self.exit_codes.get(i),
             })
         res["robots"] = robots
+        res["robot_cpu_ready_s_mean"] = sum(r["cpu_ready_s"] for r in robots) / max(1, len(robots))
         rss = [r["peak_rss_kb"] for r in robots if r["peak_rss_kb"]]
         res["robot_peak_rss_kb"] = {"max": max(rss), "mean": sum(rss) / len(rss)} if rss else None
+        tm = os.times()
         res["orchestrator"] = {"pid": os.getpid(), **read_proc_status()}
+        res["cpu_s"] = {"orchestrator_user": tm.user, "orchestrator_system": tm.system,
+                        "robots_user": tm.children_user, "robots_system": tm.children_system}
         res["optimal_cost"] = None
         res["percent_optimality"] = None
         res["engine"] = None

@@ -10,6 +10,7 @@ signal, 3 if the orchestrator never answered, 4 if the orchestrator went away.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from .net import add_connection_args, make_config, valid_run_id
@@ -37,8 +38,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from .agent import serve
     conf = make_config(args.mode, args.connect, args.listen, args.config, args.no_multicast_scouting)
-    return serve(conf, args.run, args.robot, view_timeout_s=args.view_timeout,
-                 parent_pid=args.parent_pid)
+    rc = serve(conf, args.run, args.robot, view_timeout_s=args.view_timeout,
+               parent_pid=args.parent_pid)
+    # The session is closed: skip the interpreter's teardown (numpy, zenoh modules), which
+    # costs more CPU than the run itself at 120 robots on 2 cores.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
 
 
 if __name__ == "__main__":

@@ -37,7 +37,8 @@ from __future__ import annotations
 
 import json
 import os
-import queue
+import collections
+import threading
 import signal
 import sys
 import time
@@ -62,6 +63,11 @@ _BID, _CTL, _ORCH, _SIGNAL = 0, 1, 2, 3
 MAX_AHEAD = 100_000
 
 
+def _cpu_ms() -> float:
+    t = os.times()
+    return 1000.0 * (t.user + t.system)
+
+
 def log(robot, text: str) -> None:
     print(f"robot {robot}: {text}", file=sys.stderr, flush=True)
 
@@ -79,7 +85,11 @@ class RobotAgent:
         self.robot = robot
         self.view_timeout_s = view_timeout_s
         self.parent_pid = parent_pid
-        self.events: queue.SimpleQueue = queue.SimpleQueue()
+        # Zenoh threads append here; the main thread is woken only when enough has
+        # arrived (``_wake_at`` items: the bids it still misses) or on any control event.
+        self.pending: collections.deque = collections.deque()
+        self._wake = threading.Event()
+        self._wake_at = 1
         self.counters = {k: 0 for k in wire.STATE_COUNTERS}
         self.counters["pid"] = os.getpid()
         self.started = False
@@ -93,32 +103,44 @@ class RobotAgent:
 
     # -- set-up ---------------------------------------------------------------------
     def _on_ctl(self, sample) -> None:
-        self.events.put((_CTL, str(sample.key_expr), sample.payload.to_bytes()))
+        self.notify((_CTL, str(sample.key_expr), sample.payload.to_bytes()))
 
     def _on_orchestrator(self, sample) -> None:
         if sample.kind == zenoh.SampleKind.DELETE:
-            self.events.put((_ORCH, None, None))
+            self.notify((_ORCH, None, None))
 
     def _bid_callback(self, k: int):
-        def cb(sample, _k=k, _put=self.events.put):
-            _put((_BID, _k, sample.payload.to_bytes()))
+        pending, wake = self.pending, self._wake
+
+        def cb(sample, _k=k, _append=pending.append):
+            _append((_BID, _k, sample.payload.to_bytes()))
+            if len(pending) >= self._wake_at:
+                wake.set()
         return cb
+
+    def notify(self, ev) -> None:
+        """Enqueue an event that always wakes the main thread (control, signals)."""
+        self.pending.append(ev)
+        self._wake.set()
 
     def fetch_view(self) -> dict:
         deadline = time.monotonic() + self.view_timeout_s
         key = self.keys.view(self.robot)
+        last = None
         while True:
             self._poll_control()
-            for reply in self.session.get(key, timeout=2.0):
+            for reply in self.session.get(key, timeout=5.0):
                 ok = reply.ok
-                if ok is None:
-                    raise RuntimeError(f"orchestrator refused the view: {reply.err.payload.to_string()}")
+                if ok is None:      # e.g. a timeout while the host is busy starting robots
+                    last = reply.err.payload.to_string()
+                    continue
                 try:
                     return json.loads(ok.payload.to_bytes())
                 except ValueError:
                     raise RuntimeError("orchestrator sent a malformed view") from None
             if time.monotonic() > deadline:
-                raise TimeoutError(f"no answer on {key} within {self.view_timeout_s:.0f} s")
+                raise TimeoutError(f"no answer on {key} within {self.view_timeout_s:.0f} s"
+                                   + (f" (last error: {last})" if last else ""))
             time.sleep(0.2)
 
     def setup(self) -> None:
@@ -137,6 +159,8 @@ class RobotAgent:
         self.max_frame = int(info.get("max_frame_bytes", wire.MAX_FRAME_BYTES))
         self.neighbours = tuple(self.view.neighbours)
         self._neigh_set = frozenset(self.neighbours)
+        self._decoders = {k: wire.BidDecoder(run=self.run, alg=self.alg_name, sender=k, schema=self.schema,
+                                             max_bytes=self.max_frame) for k in self.neighbours}
         for k in self.neighbours:
             self._keep.append(s.declare_subscriber(self.keys.bids(k), Callback(self._bid_callback(k), indirect=False)))
         self.bid_pub = s.declare_publisher(self.keys.bids(self.robot),
@@ -146,6 +170,7 @@ class RobotAgent:
         self._keep += [self.bid_pub, self.state_pub]
         # Last: the token says "all my subscriptions are in place".
         self.token = s.liveliness().declare_token(self.keys.alive(self.robot))
+        self.counters["cpu_ready_ms"] = int(_cpu_ms())
 
     # -- events ---------------------------------------------------------------------
     def _handle(self, ev) -> None:
@@ -162,8 +187,7 @@ class RobotAgent:
 
     def _on_bid(self, k: int, payload: bytes) -> None:
         try:
-            frame = wire.decode_bids(payload, run=self.run, alg=self.alg_name, sender=k,
-                                     schema=self.schema, max_bytes=self.max_frame)
+            frame = self._decoders[k](payload)
         except wire.WireError:
             self.counters["messages_invalid"] += 1
             self.counters["messages_dropped"] += 1
@@ -198,12 +222,7 @@ class RobotAgent:
             self.stop_reason = f"stop ({body.get('reason', 'orchestrator')})"
 
     def _poll_control(self) -> None:
-        while True:
-            try:
-                ev = self.events.get_nowait()
-            except queue.Empty:
-                break
-            self._handle(ev)
+        self._handle_pending()
         self._check_alive()
         if self.stop_reason:
             raise Stop
@@ -217,26 +236,32 @@ class RobotAgent:
             self.stop_reason = "parent process gone"
             self.exit_code = EXIT_ORCHESTRATOR_LOST
 
-    def _wait(self, done, timeout: float = 0.5) -> None:
-        """Handle events until ``done()``; raises Stop."""
-        while not done():
-            try:
-                ev = self.events.get(timeout=timeout)
-            except queue.Empty:
-                ev = None
-            if ev is not None:
-                self._handle(ev)
-            self._check_alive()
+    def _handle_pending(self) -> None:
+        pending, handle = self.pending, self._handle
+        while pending:
+            handle(pending.popleft())
+
+    def _wait(self, done, missing=None, timeout: float = 0.5) -> None:
+        """Handle events until ``done()``; raises Stop. ``missing()``: how many more
+        items are needed at least (wake-up threshold), default 1."""
+        while True:
+            self._handle_pending()
             if self.stop_reason:
                 raise Stop
-        if self.stop_reason:
-            raise Stop
+            if done():
+                return
+            self._wake_at = max(1, missing()) if missing is not None else 1
+            self._wake.clear()
+            if not self.pending:
+                self._wake.wait(timeout)
+            self._check_alive()
 
     # -- the run ----------------------------------------------------------------------
     def publish_state(self, final: bool = False) -> None:
         c = self.counters
         if final:
             c.update(read_proc_status())
+            c["cpu_ms"] = int(_cpu_ms())
         try:
             bids = self.machine.algorithm.outgoing(self.machine.state)
             y = bids.fields.get("y")
@@ -260,7 +285,8 @@ class RobotAgent:
             self.bid_pub.put(wire.encode_bids(m.outgoing(self.run), t))
             self.counters["messages_sent"] += 1
             self.buffer.setdefault(t, {})
-            self._wait(lambda: len(self.buffer[t]) >= need)
+            slot = self.buffer[t]
+            self._wait(lambda: len(slot) >= need, lambda: need - len(slot))
             inbox = self.buffer.pop(t)
             m.consensus(inbox)
             self.iteration = t + 1
@@ -309,13 +335,43 @@ class RobotAgent:
         self._keep.clear()
 
 
+def _thread_cpu() -> str:
+    out = []
+    try:
+        for tid in sorted(os.listdir("/proc/self/task")):
+            with open(f"/proc/self/task/{tid}/stat") as fh:
+                rest = fh.read().rsplit(")", 1)
+                name = rest[0].split("(", 1)[1]
+                f = rest[1].split()
+            out.append(f"{name}:{(int(f[11]) + int(f[12])) / os.sysconf('SC_CLK_TCK'):.2f}")
+    except OSError:
+        pass
+    return " ".join(out)
+
+
 def serve(conf, run: str, robot: int, *, view_timeout_s: float = 60.0,
           parent_pid: int | None = None) -> int:
+    prof_dir = os.environ.get("ROBOT_AGENT_PROFILE")
+    if prof_dir:      # developer aid: profile the main thread, log CPU per thread
+        import cProfile
+        prof = cProfile.Profile()
+        prof.enable()
+        try:
+            return _serve(conf, run, robot, view_timeout_s=view_timeout_s, parent_pid=parent_pid)
+        finally:
+            prof.disable()
+            prof.dump_stats(os.path.join(prof_dir, f"robot-{robot}.prof"))
+            log(robot, "threads " + _thread_cpu())
+    return _serve(conf, run, robot, view_timeout_s=view_timeout_s, parent_pid=parent_pid)
+
+
+def _serve(conf, run: str, robot: int, *, view_timeout_s: float = 60.0,
+           parent_pid: int | None = None) -> int:
     with zenoh.open(conf) as session:
         agent = RobotAgent(session, run, robot, view_timeout_s=view_timeout_s, parent_pid=parent_pid)
 
         def on_signal(signum, _frame):
-            agent.events.put((_SIGNAL, signum, None))
+            agent.notify((_SIGNAL, signum, None))
 
         signal.signal(signal.SIGTERM, on_signal)
         signal.signal(signal.SIGINT, on_signal)

@@ -71,6 +71,9 @@ def make_config(mode: str | None = None, connect=(), listen=(), config_file: str
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if no_multicast_scouting:
         conf.insert_json5("scouting/multicast/enabled", "false")
+    if not config_file:
+        # Bid frames are ~2 KB: shared memory buys nothing and maps ~17 MB per process.
+        conf.insert_json5("transport/shared_memory/enabled", "false")
     return conf
 
 

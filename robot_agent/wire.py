@@ -64,7 +64,7 @@ _DTYPES = {ord("d"): np.dtype("<f8"), ord("q"): np.dtype("<i8")}
 
 #: Order of the ``counters`` array of a state frame.
 STATE_COUNTERS = ("messages_sent", "messages_received", "messages_dropped", "messages_invalid",
-                  "messages_stale", "pid", "vmhwm_kb", "vmrss_kb")
+                  "messages_stale", "pid", "vmhwm_kb", "vmrss_kb", "cpu_ready_ms", "cpu_ms")
 
 
 class WireError(ValueError):
@@ -280,3 +280,45 @@ def decode_state(buf: bytes, *, run: str, sender: int | None = None,
 def digest(data: bytes) -> bytes:
     """16 bytes that identify ``data`` (the convergence key's repr)."""
     return hashlib.blake2b(data, digest_size=16).digest()
+
+
+class BidDecoder:
+    """``decode_bids`` for one (run, algorithm, sender, schema), fast.
+
+    A valid bid frame from a given sender has a fixed layout: only ``round`` and
+    ``iteration`` and the array data vary. The decoder compares the fixed bytes with a
+    template and views the arrays in place (read-only; ``Bids.stack`` copies them).
+    A frame that does not match the template byte for byte (other field order, flags,
+    anything malformed) goes through ``decode_bids``, so both accept the same frames
+    with the same result.
+    """
+
+    def __init__(self, *, run: str, alg: str, sender: int, schema: Mapping[str, tuple],
+                 max_bytes: int = MAX_FRAME_BYTES):
+        self.run, self.alg, self.sender, self.schema, self.max_bytes = run, alg, sender, schema, max_bytes
+        arrays = {name: np.zeros(shape, dtype=dtype) for name, (dtype, shape) in schema.items()}
+        tmpl = encode(KIND_BIDS, run=run, alg=alg, sender=sender, round=0, iteration=0, arrays=arrays)
+        self.size = len(tmpl)
+        # fixed spans: [0, 12) and from 24 up to each array's data, between the arrays
+        spans, self.fields = [(0, 12)], []
+        off = _HEADER.size + len(run.encode()) + len(alg.encode())
+        start = 24
+        for name, (dtype, shape) in schema.items():
+            off += 1 + len(name.encode()) + 2 + 4 * len(shape)
+            spans.append((start, off))
+            count = int(np.prod(shape, dtype=np.int64)) if len(shape) else 1
+            self.fields.append((name, np.dtype(dtype).newbyteorder("<"), count, off, tuple(shape)))
+            off += 8 * count
+            start = off
+        self.spans = [(a, b, tmpl[a:b]) for a, b in spans if b > a]
+        self._rt = struct.Struct("<qI")
+
+    def __call__(self, buf: bytes) -> Frame:
+        if len(buf) == self.size and all(buf[a:b] == t for a, b, t in self.spans):
+            rnd, iteration = self._rt.unpack_from(buf, 12)
+            arrays = {name: np.frombuffer(buf, dtype=dt, count=count, offset=off).reshape(shape)
+                      for name, dt, count, off, shape in self.fields}
+            return Frame(kind=KIND_BIDS, version=MESSAGE_VERSION, sender=self.sender, round=rnd,
+                         iteration=iteration, flags=0, run=self.run, alg=self.alg, arrays=arrays)
+        return decode_bids(buf, run=self.run, alg=self.alg, sender=self.sender, schema=self.schema,
+                           max_bytes=self.max_bytes)
