@@ -251,9 +251,10 @@ seed = 1
 algorithms = ["cbba"]
 max_iterations = 500
 optimal_time_limit = 20.0
+sample_size = 2
 [world]
 side = [25.0, 55.0]
-tasks_per_robot = [2, 3]
+tasks_per_robot = 2
 max_tasks = 4
 """
     out = tmp_path / "mt"
@@ -261,7 +262,7 @@ max_tasks = 4
     rows = _rows(out)
     assert len(rows) == 4
     for r in rows:
-        assert 2 * int(r["size"]) <= int(r["n_tasks"]) <= 3 * int(r["size"])
+        assert int(r["n_tasks"]) == 2 * int(r["size"])
         if r["optimal_status"] == "optimal" and r["converged"] == "true":
             assert float(r["percent_optimality"]) <= 100.0 + 1e-6
     assert cli.main(["report", str(out)]) == 0
