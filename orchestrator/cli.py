@@ -12,12 +12,25 @@ import sys
 import time
 
 
+class _UsageError(Exception):
+    pass
+
+
 def _user_error(text: str):
-    from swarm.cli import UserError
-    return UserError(text)
+    return _UsageError(text)
 
 
 def cmd_run(args) -> int:
+    """Report user errors here (one line, exit 2): ``swarm.cli`` may run as ``__main__``,
+    where its own UserError class is another object than an imported one."""
+    try:
+        return _cmd_run(args)
+    except _UsageError as exc:
+        print(f"swarm: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _cmd_run(args) -> int:
     t0 = time.monotonic()
     from .scenario import ScenarioError, build_world, dump_toml, load_scenario, parse_override, resolved_dict
     try:

@@ -1,0 +1,319 @@
+"""The multi-process emulator: real robot processes over Zenoh on loopback.
+
+In-process engine vs emulator equality (paths and iteration count), the results
+contract, the recording, bad scenarios, malformed traffic, a crashed robot, a robot
+started by hand, and Ctrl-C. Worlds are small (5-8 robots) to keep this quick.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from orchestrator.runner import Emulation, RunSpec
+from robot_agent import wire
+from robot_agent.net import make_config
+from swarm import algorithms, generate, generate_mt
+from swarm.engine import run_sync
+
+pytestmark = pytest.mark.multiprocess
+
+SWARM = [sys.executable, "-m", "swarm.cli"]
+
+
+def _has_cbba() -> bool:
+    try:
+        algorithms.get("cbba")
+        return True
+    except Exception:
+        return False
+
+
+def _procs_with(text: str) -> list[int]:
+    """Live (non-zombie) processes whose command line contains ``text``."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if text in cmd and state != "Z":
+            found.append(int(d.name))
+    return found
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return True
+
+
+def emulate(world, algorithm, tmp_path, cls=Emulation, **kw):
+    spec = RunSpec(name="t", algorithm=algorithm, out_dir=tmp_path / f"run-{algorithm}",
+                   record=False, progress=False, max_iterations=kw.pop("max_iterations", 500),
+                   timeout_s=kw.pop("timeout_s", 60.0), **kw)
+    emu = cls(world, spec)
+    res = emu.execute()
+    for r in res["robots"]:
+        assert r["pid"] is None or _gone(r["pid"]), f"robot {r['id']} left running"
+    assert not _procs_with(emu.run_id)
+    return emu, res
+
+
+CASES = [(alg, seed, graph) for alg in ("cbaa", "gcaa", "acalm")
+         for seed, graph in ((0, "complete"), (1, "complete"), (2, "ring"), (3, "random"))]
+
+
+@pytest.mark.parametrize("alg,seed,graph", CASES)
+def test_matches_in_process_engine(alg, seed, graph, tmp_path):
+    world = generate(6, 6, seed=seed, graph=graph)
+    eng = run_sync(world, alg, max_iterations=500)
+    _, res = emulate(world, alg, tmp_path)
+    assert res["status"] == "converged", res["reason"]
+    assert res["paths"] == [list(p) for p in eng.paths]
+    assert res["iterations"] == eng.iterations
+    assert res["matches_engine"] is True
+    assert res["recorded_iterations"] == res["iterations"] + 1
+
+
+@pytest.mark.skipif(not _has_cbba(), reason="cbba not available yet")
+@pytest.mark.parametrize("seed,graph", [(0, "complete"), (1, "ring")])
+def test_cbba_matches_in_process_engine(seed, graph, tmp_path):
+    world = generate_mt(5, seed=seed, graph=graph)
+    eng = run_sync(world, "cbba", max_iterations=500)
+    _, res = emulate(world, "cbba", tmp_path)
+    assert res["status"] == ("converged" if eng.converged else "timeout")
+    assert res["paths"] == [list(p) for p in eng.paths]
+    assert res["iterations"] == eng.iterations
+
+
+def test_max_iterations_is_a_timeout_with_the_engines_paths(tmp_path):
+    world = generate(8, 8, seed=2, graph="ring")
+    eng = run_sync(world, "cbaa", max_iterations=2)
+    assert not eng.converged
+    _, res = emulate(world, "cbaa", tmp_path, max_iterations=2)
+    assert res["status"] == "timeout" and res["converged"] is False
+    assert res["iterations"] == 2 and res["paths"] == [list(p) for p in eng.paths]
+    # robots never ran past the cap
+    assert all(r["last_iteration"] <= 2 for r in res["robots"])
+
+
+class _Injecting(Emulation):
+    """Publishes malformed frames on robot 0's bid key from a foreign session."""
+
+    injected = 0
+
+    def _watch(self):
+        good = wire.encode_bids({"v": 1, "alg": self.spec.algorithm, "run": self.run_id, "sender": 1,
+                                 "round": 0, "fields": {"y": [0.0] * 5, "z": [0] * 5}}, 0)
+        other = good.replace(self.run_id.encode(), b"x" * len(self.run_id))
+        frames = [b"garbage", good[:-3], good,          # good: robot 1's frame on robot 0's key
+                  other, b"SWRM" + bytes(200), good[:5] + b"\x09" + good[6:]]
+        conf = make_config("client", self.router.robot_endpoints, (), None, True)
+        with zenoh.open(conf) as s:
+            for f in frames:
+                s.put(self.keys.bids(0), f, congestion_control=zenoh.CongestionControl.BLOCK)
+            time.sleep(1.0)
+        type(self).injected = len(frames)
+        super()._watch()
+
+
+def test_malformed_messages_are_dropped_and_counted(tmp_path):
+    world = generate(5, 5, seed=4)
+    eng = run_sync(world, "acalm")
+    _, res = emulate(world, "acalm", tmp_path, cls=_Injecting)
+    assert res["status"] == "converged"
+    assert res["paths"] == [list(p) for p in eng.paths] and res["iterations"] == eng.iterations
+    n = _Injecting.injected
+    for r in res["robots"][1:]:                 # every neighbour of robot 0 got them
+        assert r["messages_invalid"] >= n and r["messages_dropped"] >= n
+    assert res["robots"][0]["messages_invalid"] == 0
+
+
+class _Killing(Emulation):
+    def _record_iteration(self, t, paths, got):
+        if t == 1:
+            os.kill(self.procs[3].pid, signal.SIGKILL)
+
+
+def test_robot_killed_mid_run(tmp_path):
+    world = generate(8, 8, seed=2, graph="ring")
+    assert run_sync(world, "acalm").iterations > 3
+    emu, res = emulate(world, "acalm", tmp_path, cls=_Killing, window=1)
+    assert res["status"] == "failed" and res["converged"] is False
+    assert "robot 3" in res["reason"]
+    on_disk = json.loads((emu.folder / "results.json").read_text())
+    assert on_disk["status"] == "failed" and "robot 3" in on_disk["reason"]
+    assert on_disk["robots"][3]["exit_code"] == -signal.SIGKILL
+    for r in on_disk["robots"]:
+        assert _gone(r["pid"])
+
+
+# -- through the command line ---------------------------------------------------------------
+
+SCENARIO = """\
+[run]
+name = "emu_test"
+seed = {seed}
+mode = "sync"
+max_iterations = 500
+timeout_s = 60.0
+
+[world]
+variant = "st"
+robots = {robots}
+tasks = {robots}
+side = 15.0
+
+[algorithm]
+name = "{alg}"
+
+[network]
+graph = "{graph}"
+"""
+
+
+def _scenario(tmp_path, robots=6, alg="acalm", graph="complete", seed=3) -> Path:
+    p = tmp_path / "s.toml"
+    p.write_text(SCENARIO.format(robots=robots, alg=alg, graph=graph, seed=seed))
+    return p
+
+
+def test_cli_run_results_and_recording(tmp_path):
+    from orchestrator.recording import read_recording
+    from orchestrator.scenario import build_world, load_scenario
+    sc_path = _scenario(tmp_path, graph="ring")
+    out = tmp_path / "out"
+    proc = subprocess.run(SWARM + ["run", str(sc_path), "--out", str(out), "--quiet"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "CONVERGED" in proc.stdout
+    res = json.loads((out / "results.json").read_text())
+    for key in ("paths", "cost", "optimal_cost", "iterations", "converged", "wall_s", "robots",
+                "percent_optimality", "status", "algorithm", "engine", "matches_engine",
+                "ready_s", "converge_s"):
+        assert key in res, key
+    for r in res["robots"]:
+        assert set(r) >= {"id", "pid", "messages_sent", "messages_received", "messages_dropped"}
+        assert r["messages_sent"] > 0 and r["messages_received"] > 0 and r["messages_dropped"] == 0
+        assert _gone(r["pid"])
+    world = build_world(load_scenario(sc_path))
+    eng = run_sync(world, "acalm", params={"seed": 3})
+    assert res["paths"] == [list(p) for p in eng.paths] and res["iterations"] == eng.iterations
+    assert res["matches_engine"] and res["converged"] and res["status"] == "converged"
+    assert res["cost"] == pytest.approx(world.team_cost(res["paths"]))
+    assert res["optimal_cost"] <= res["cost"] + 1e-9 and 0 < res["percent_optimality"] <= 100
+    assert (out / "scenario.toml").exists()
+
+    rec = read_recording(out / "recording.rrd")
+    assert {"world/robots", "world/tasks", "world/allocation", "events"} <= set(rec["entities"])
+    assert rec["iterations"] == list(range(1, res["iterations"] + 2))     # iterations + 1
+    edges = {(a, b) for a, b, _ in world.allocation_edges(res["paths"])}
+    assert set(rec["final_edges"]) == edges
+    assert any("converged" in e for e in rec["events"])
+
+
+def test_cli_bad_scenario_exits_2(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text(SCENARIO.format(robots=4, alg="acalm", graph="complete", seed=0)
+                 .replace("side = 15.0", "sidez = 15.0"))
+    proc = subprocess.run(SWARM + ["run", str(p), "--out", str(tmp_path / "o")],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("swarm: error:")
+    assert str(p) in lines[0] and "sidez" in lines[0]
+    assert not (tmp_path / "o" / "results.json").exists()
+
+
+def _read_until(stream, pattern: str, deadline: float) -> re.Match:
+    seen = []
+    while time.monotonic() < deadline:
+        line = stream.readline()
+        if not line:
+            break
+        seen.append(line)
+        m = re.search(pattern, line)
+        if m:
+            return m
+    raise AssertionError(f"no {pattern!r} in output:\n{''.join(seen)}")
+
+
+def test_cli_robot_started_by_hand(tmp_path):
+    sc_path = _scenario(tmp_path, robots=5)
+    out = tmp_path / "out"
+    orch = subprocess.Popen(SWARM + ["run", str(sc_path), "--out", str(out), "--spawn", "0-3",
+                                     "--no-record"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    hand = None
+    try:
+        m = _read_until(orch.stderr, r"robot-agent (--connect \S+) --run (\S+) --robot 4",
+                        time.monotonic() + 30)
+        hand = subprocess.Popen([sys.executable, "-m", "robot_agent", *m.group(1).split(),
+                                 "--run", m.group(2), "--robot", "4"])
+        stdout, _ = orch.communicate(timeout=90)
+        assert orch.returncode == 0, stdout
+        assert hand.wait(timeout=20) == 0
+    finally:
+        for p in (orch, hand):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+    res = json.loads((out / "results.json").read_text())
+    assert res["status"] == "converged" and res["matches_engine"]
+    assert res["robots"][4]["pid"] == hand.pid and res["robots"][4]["spawned"] is False
+
+
+def test_cli_sigint_and_missing_robot_leave_nothing_behind(tmp_path):
+    sc_path = _scenario(tmp_path, robots=5)
+    out = tmp_path / "out"
+    orch = subprocess.Popen(SWARM + ["run", str(sc_path), "--out", str(out), "--spawn", "0-3",
+                                     "--no-record", "--ready-timeout", "60"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        m = _read_until(orch.stderr, r"--run (\S+) --robot 4", time.monotonic() + 30)
+        run_id = m.group(1)
+        deadline = time.monotonic() + 30
+        while len(_procs_with(f"--run {run_id} ")) < 4 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)
+        orch.send_signal(signal.SIGINT)
+        orch.communicate(timeout=30)
+    finally:
+        if orch.poll() is None:
+            orch.kill()
+            orch.wait()
+    assert orch.returncode == 130
+    assert not _procs_with(run_id)
+    res = json.loads((out / "results.json").read_text())
+    assert res["status"] == "interrupted" and res["converged"] is False
+
+
+def test_cli_ready_timeout_names_missing_robots(tmp_path):
+    sc_path = _scenario(tmp_path, robots=4)
+    out = tmp_path / "out"
+    proc = subprocess.run(SWARM + ["run", str(sc_path), "--out", str(out), "--spawn", "0,1",
+                                   "--no-record", "--ready-timeout", "4", "--quiet"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1
+    res = json.loads((out / "results.json").read_text())
+    assert res["status"] == "failed" and "2, 3" in res["reason"]
+    assert all(_gone(r["pid"]) for r in res["robots"] if r["pid"])

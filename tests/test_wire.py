@@ -1,0 +1,132 @@
+"""The emulator's wire format: exact round trips and rejection of bad frames."""
+
+import struct
+
+import numpy as np
+import pytest
+
+from robot_agent import wire
+from swarm.algorithms.protocol import MESSAGE_VERSION, NO_ROBOT
+
+SCHEMA = {"y": (np.float64, (5,)), "z": (np.int64, (5,))}
+Y = [1.5, float("inf"), -float("inf"), -0.0, 5e-324]
+Z = [0, NO_ROBOT, 3, -1, 2 ** 62]
+
+
+def message(run="run-1", alg="acalm", sender=3, rnd=7, y=Y, z=Z):
+    return {"v": MESSAGE_VERSION, "alg": alg, "run": run, "sender": sender, "round": rnd,
+            "fields": {"y": list(y), "z": list(z)}}
+
+
+def decode(buf, sender=3, run="run-1", alg="acalm", schema=SCHEMA):
+    return wire.decode_bids(buf, run=run, alg=alg, sender=sender, schema=schema)
+
+
+def fast(sender=3, run="run-1", alg="acalm", schema=SCHEMA):
+    return wire.BidDecoder(run=run, alg=alg, sender=sender, schema=schema)
+
+
+@pytest.mark.parametrize("dec", ["generic", "fast"])
+def test_bids_round_trip_bit_exact(dec, rng):
+    y = np.concatenate([rng.normal(size=2) * 1e300, [np.inf, -np.inf, np.nan]])
+    m = message(y=y.tolist())
+    buf = wire.encode_bids(m, iteration=11)
+    f = decode(buf) if dec == "generic" else fast()(buf)
+    assert (f.sender, f.round, f.iteration, f.run, f.alg, f.version) == (3, 7, 11, "run-1", "acalm", MESSAGE_VERSION)
+    assert f.arrays["y"].dtype == np.float64 and f.arrays["z"].dtype == np.int64
+    assert f.arrays["y"].tobytes() == np.asarray(y, dtype="<f8").tobytes()      # bit for bit
+    assert f.arrays["z"].tolist() == Z
+    out = f.message()
+    assert out["sender"] == 3 and out["round"] == 7 and out["v"] == MESSAGE_VERSION
+
+
+def test_special_values_survive():
+    f = decode(wire.encode_bids(message(), 0))
+    y = f.arrays["y"]
+    assert y[1] == np.inf and y[2] == -np.inf and np.signbit(y[3]) and y[4] == 5e-324
+    assert int(f.arrays["z"][1]) == NO_ROBOT
+
+
+def test_fast_and_generic_decoders_agree_on_other_field_order():
+    buf = wire.encode(wire.KIND_BIDS, run="run-1", alg="acalm", sender=3, round=1, iteration=2,
+                      arrays={"z": Z, "y": Y})      # not the template's order: slow path
+    a, b = decode(buf), fast()(buf)
+    assert a.arrays["y"].tobytes() == b.arrays["y"].tobytes()
+    assert a.arrays["z"].tolist() == b.arrays["z"].tolist()
+
+
+def _bad_frames():
+    good = wire.encode_bids(message(), 0)
+    yield "empty", b""
+    yield "truncated", good[:-1]
+    yield "trailing", good + b"\x00"
+    yield "garbage", b"hello, robots" * 10
+    yield "bad magic", b"XXXX" + good[4:]
+    yield "wire version", good[:4] + bytes([wire.WIRE_VERSION + 1]) + good[5:]
+    yield "message version", good[:5] + bytes([MESSAGE_VERSION + 1]) + good[6:]
+    yield "kind", good[:6] + bytes([wire.KIND_STATE]) + good[7:]
+    yield "foreign run", wire.encode_bids(message(run="other-run"), 0)
+    yield "wrong algorithm", wire.encode_bids(message(alg="cbaa"), 0)
+    yield "wrong sender", wire.encode_bids(message(sender=4), 0)
+    yield "wrong shape", wire.encode_bids(message(y=Y[:4], z=Z[:4]), 0)
+    yield "missing field", wire.encode(wire.KIND_BIDS, run="run-1", alg="acalm", sender=3, round=0,
+                                       iteration=0, arrays={"y": Y})
+    yield "extra field", wire.encode(wire.KIND_BIDS, run="run-1", alg="acalm", sender=3, round=0,
+                                     iteration=0, arrays={"y": Y, "z": Z, "w": Y})
+    yield "wrong dtype", wire.encode(wire.KIND_BIDS, run="run-1", alg="acalm", sender=3, round=0,
+                                     iteration=0, arrays={"y": Z, "z": Z})
+    huge = struct.pack("<B1sBBI", 1, b"y", ord("d"), 1, 2 ** 31)
+    yield "lying shape", good[:24] + bytes([5, 5, 1, 0]) + b"run-1acalm" + huge
+
+
+@pytest.mark.parametrize("name,buf", list(_bad_frames()), ids=[n for n, _ in _bad_frames()])
+@pytest.mark.parametrize("dec", ["generic", "fast"])
+def test_rejects_bad_frames(name, buf, dec):
+    with pytest.raises(wire.WireError):
+        decode(buf) if dec == "generic" else fast()(buf)
+
+
+def test_rejects_oversized():
+    buf = wire.encode_bids(message(), 0)
+    with pytest.raises(wire.WireError, match="oversized"):
+        wire.decode_bids(buf, run="run-1", alg="acalm", sender=3, schema=SCHEMA, max_bytes=len(buf) - 1)
+
+
+def test_random_bytes_never_crash(rng):
+    good = wire.encode_bids(message(), 0)
+    dec = fast()
+    for _ in range(2000):
+        b = bytearray(good)
+        for _ in range(int(rng.integers(1, 4))):
+            b[int(rng.integers(len(b)))] = int(rng.integers(256))
+        try:
+            f = dec(bytes(b))
+        except wire.WireError:
+            continue
+        # accepted: then it is a structurally valid frame from sender 3
+        assert f.sender == 3 and f.arrays["y"].shape == (5,)
+
+
+def test_state_round_trip():
+    counters = {k: i * 10 for i, k in enumerate(wire.STATE_COUNTERS)}
+    buf = wire.encode_state(run="r", alg="cbba", sender=5, iteration=9, round=9, path=(4, 1, 7),
+                            counters=counters, y=[np.inf, 2.0], ckey=b"key", final=True)
+    f = wire.decode_state(buf, run="r", sender=5)
+    assert f.path() == (4, 1, 7) and f.final and f.iteration == 9
+    assert f.counters() == counters
+    assert f.ckey() == wire.digest(b"key")
+    assert f.arrays["y"][0] == np.inf
+    with pytest.raises(wire.WireError):
+        wire.decode_state(buf, run="other", sender=5)
+    with pytest.raises(wire.WireError):
+        wire.decode_state(buf, run="r", sender=6)
+    with pytest.raises(wire.WireError):
+        wire.decode_state(wire.encode_bids(message(run="r"), 0), run="r")
+
+
+def test_idle_path_and_compactness():
+    buf = wire.encode_state(run="r", alg="acalm", sender=0, iteration=1, round=1, path=(),
+                            counters={})
+    assert wire.decode_state(buf, run="r").path() == ()
+    m = message(y=[0.5] * 120, z=list(range(120)))
+    assert len(wire.encode_bids(m, 0)) < 2 * 8 * 120 + 64
