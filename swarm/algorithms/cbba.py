@@ -11,12 +11,13 @@ Phase 1 (``select``, bundle construction). While |b_i| < L_t:
 - **cap** (choice): the bid is c_ij = min(K - Delta D_ij, y_i,b_last), where b_last is the
   last task of the bundle (no cap on the first task). With an open path K - Delta D is
   *not* diminishing: a task placed near the far end of the path can make a later task
-  cheaper to add than it would have been first. The paper's convergence proof needs
-  diminishing marginal gain (DMG) of the bids that are sent; capping each new bid at
-  the previous bid of the bundle makes the sequence of bids along a bundle
-  non-increasing, so every bid a robot publishes is one it would also make for that
-  task at that bundle position or later, which restores the DMG that the proof uses
-  (the "bid warping" fix of Johnson, Ponda, Choi & How, 2010). The path and its
+  cheaper to add than it would have been first. The paper's convergence argument needs
+  diminishing marginal gain (DMG) of the bids that are sent. Capping each new bid at
+  the previous bid of the bundle makes the bids along every bundle non-increasing
+  (y_i,b_1 >= y_i,b_2 >= ...), the property of DMG that argument uses: a bid placed
+  later in a bundle never outbids one placed before it, so the tail that a lost task
+  invalidates never holds a higher bid than the lost task (the "bid warping" proposed
+  for non-DMG scores by Johnson, Ponda, Choi & How, 2010). The path and its
   length still use the true Delta D; only the published bid is capped;
 - h_ij = 1(c_ij > y_ij) (strict, as in the paper and CBAA: a robot never bids on a
   tie); J_i = argmax_j c_ij h_ij, ties to the lower task index; J_i is inserted at
@@ -28,8 +29,9 @@ max task-task distance on MT worlds). Any Delta D is at most max(max d_ij, max t
 distance) (insertion at the end costs one edge), so every score, capped or not, is
 positive and beats the initial y = 0.
 
-Phase 2 (``consensus``): Table I of the paper (``bundle_consensus``), senders in
-ascending id, timestamps = iteration numbers (1-based; 0 = never heard), then bundle
+Phase 2 (``consensus``): Table I of the paper (``bundle_consensus``; bid ties to the lower
+robot index), senders in ascending id, timestamps = iteration numbers (a message sent in
+iteration t carries s_k[k] = t = round + 1; 0 = never heard), then bundle
 release: the first lost bundle task and every later one leave b_i and p_i, and the
 later ones' y/z are reset where i still named itself.
 
