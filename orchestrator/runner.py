@@ -232,10 +232,10 @@ class Emulation:
         self._views = [json.dumps({"run": self.run_id, "algorithm": spec.algorithm, "mode": spec.mode,
                                    "view": robot_view(self.world, i, params).to_dict()},
                                   default=_json_default).encode() for i in range(self.n)]
-        if spec.record:
-            self._open_recorder()
 
     def _open_recorder(self) -> None:
+        """Opened while the robots start (importing rerun costs ~0.6 s); events logged
+        before are replayed into it."""
         spec = self.spec
         path = Path(spec.rrd) if spec.rrd else self.folder / "recording.rrd"
         self.rrd_path = path
@@ -248,6 +248,8 @@ class Emulation:
             path.parent.mkdir(parents=True, exist_ok=True)
             self.recorder = Recorder(str(path), self.world, self.run_id, algorithm=spec.algorithm,
                                      serve=spec.serve)
+            for e in self.log:
+                self.recorder.log_event(e["text"], level=e["level"], wall_time_s=e["t"])
         except Exception as exc:
             self.say(f"[run] recording disabled: {exc}")
             self.recorder = None
@@ -617,6 +619,8 @@ class Emulation:
             self._open_session()
             self.event(f"router {' '.join(self.router.robot_endpoints)}, run id {self.run_id}")
             self._spawn()
+            if spec.record:
+                self._open_recorder()
             self._wait_ready()
             if self.status is None:
                 self._watch()

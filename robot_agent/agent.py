@@ -61,6 +61,8 @@ EXIT_ORCHESTRATOR_LOST = 4
 _BID, _CTL, _ORCH, _SIGNAL = 0, 1, 2, 3
 #: Frames further ahead than this are not buffered (no honest neighbour can be there).
 MAX_AHEAD = 100_000
+#: Seconds without any router before a client robot gives up.
+ROUTER_LOSS_S = 5.0
 
 
 def _cpu_ms() -> float:
@@ -100,6 +102,8 @@ class RobotAgent:
         self.buffer: dict[int, dict[int, dict]] = {}
         self._keep = []            # declared entities, kept alive until close
         self._last_check = time.monotonic()
+        self._router_seen = False
+        self._router_lost_at = None
 
     # -- set-up ---------------------------------------------------------------------
     def _on_ctl(self, sample) -> None:
@@ -235,6 +239,21 @@ class RobotAgent:
         if self.parent_pid is not None and os.getppid() != self.parent_pid:
             self.stop_reason = "parent process gone"
             self.exit_code = EXIT_ORCHESTRATOR_LOST
+            return
+        # A client whose router went away (the orchestrator's embedded router died with
+        # it) for ROUTER_LOSS_S: nobody can tell it to stop any more.
+        try:
+            has_router = bool(self.session.info.routers_zid())
+        except Exception:
+            has_router = False
+        if has_router:
+            self._router_seen, self._router_lost_at = True, None
+        elif self._router_seen:
+            if self._router_lost_at is None:
+                self._router_lost_at = now
+            elif now - self._router_lost_at > ROUTER_LOSS_S:
+                self.stop_reason = "router gone"
+                self.exit_code = EXIT_ORCHESTRATOR_LOST
 
     def _handle_pending(self) -> None:
         pending, handle = self.pending, self._handle

@@ -1,0 +1,126 @@
+"""Benchmark the multi-process emulator: N robot processes over Zenoh, end to end.
+
+    .venv/bin/python bench/emulator.py [--sizes 5 15 30 60 120] [--algorithm acalm]
+
+For each N it runs ``swarm run`` (as a subprocess, so start-up is included) on an
+ST-SR-IA world with N robots and N tasks on the complete graph (``--scenario``, default
+scenarios/st_120.toml with the counts overridden), reads the run's results.json and
+prints: time from ``swarm run`` to its summary, time to ready, time to converge, wall
+per iteration, messages delivered per second, peak RSS per robot (VmHWM, reported by
+each robot in its final state) and of the orchestrator, the in-process engine's time
+on the same world, and whether both agree. It also measures a bare robot process
+(connected, waiting for its view) once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def bare_robot_rss_kb() -> int:
+    """VmHWM of a robot-agent that is connected and idle (nobody answers its view)."""
+    sys.path.insert(0, str(ROOT))
+    from orchestrator.router import open_router
+    from orchestrator.runner import robot_agent_command
+    from robot_agent.net import read_proc_status
+    router = open_router()
+    try:
+        cmd = robot_agent_command() + ["--connect", router.robot_endpoints[0], "--run", "bare-rss",
+                                       "--robot", "0", "--view-timeout", "30"]
+        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             start_new_session=True)
+        time.sleep(3.0)
+        rss = read_proc_status(p.pid)["vmhwm_kb"]
+        os.killpg(p.pid, signal.SIGTERM)
+        try:
+            p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+        return rss
+    finally:
+        router.close()
+
+
+def run_one(n: int, algorithm: str, scenario: str, seed: int, record: bool, out: Path) -> dict:
+    cmd = [sys.executable, "-m", "swarm.cli", "run", scenario, "--out", str(out), "--quiet",
+           "--set", f"world.robots={n}", "--set", f"world.tasks={n}",
+           "--set", f"algorithm.name=\"{algorithm}\"", "--set", f"run.seed={seed}",
+           "--set", "network.graph=\"complete\""]
+    if not record:
+        cmd.append("--no-record")
+    t = time.monotonic()
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    e2e = time.monotonic() - t
+    try:
+        res = json.loads((out / "results.json").read_text())
+    except (OSError, ValueError):
+        print(proc.stdout, proc.stderr, file=sys.stderr)
+        raise SystemExit(f"N={n}: no results.json (exit {proc.returncode})")
+    res["_e2e_s"] = e2e
+    res["_rc"] = proc.returncode
+    return res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[5, 15, 30, 60, 120])
+    ap.add_argument("--algorithm", default="acalm")
+    ap.add_argument("--scenario", default=str(ROOT / "scenarios" / "st_120.toml"))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-record", action="store_true", help="runs without the .rrd recording")
+    ap.add_argument("--json", default=None, help="also write all rows to this JSON file")
+    args = ap.parse_args(argv)
+
+    bare = bare_robot_rss_kb()
+    print(f"bare robot process (connected, idle): peak RSS {bare / 1024:.1f} MB")
+    rows = []
+    hdr = (f"{'N':>4} {'status':>9} {'its':>4} {'match':>5} {'e2e s':>7} {'ready s':>8} "
+           f"{'conv s':>7} {'s/iter':>7} {'msg/s':>8} {'robot MB':>9} {'orch MB':>8} "
+           f"{'engine s':>9} {'ready cpu':>9}")
+    print(hdr, flush=True)
+    with tempfile.TemporaryDirectory(prefix="bench-emu-") as tmp:
+        for n in args.sizes:
+            res = run_one(n, args.algorithm, args.scenario, args.seed, not args.no_record,
+                          Path(tmp) / f"n{n}")
+            recv = sum(r["messages_received"] for r in res["robots"])
+            conv = res.get("converge_s") or float("nan")
+            rss = res.get("robot_peak_rss_kb") or {}
+            row = {"n": n, "status": res["status"], "iterations": res["iterations"],
+                   "matches_engine": res["matches_engine"], "e2e_s": res["_e2e_s"],
+                   "ready_s": res["ready_s"], "converge_s": conv,
+                   "wall_per_iteration_s": res.get("wall_per_iteration_s"),
+                   "messages_per_s": recv / conv if conv == conv and conv > 0 else None,
+                   "robot_peak_rss_mb_max": rss.get("max", 0) / 1024,
+                   "robot_peak_rss_mb_mean": rss.get("mean", 0) / 1024,
+                   "orchestrator_peak_rss_mb": res["orchestrator"]["vmhwm_kb"] / 1024,
+                   "engine_s": (res.get("engine") or {}).get("wall_s"),
+                   "robot_cpu_ready_s": res.get("robot_cpu_ready_s_mean"),
+                   "wall_s": res["wall_s"]}
+            rows.append(row)
+            f = lambda v, s="{:.2f}": "-" if v is None else s.format(v)
+            print(f"{n:>4} {row['status']:>9} {row['iterations']:>4} {str(row['matches_engine']):>5} "
+                  f"{row['e2e_s']:>7.2f} {f(row['ready_s']):>8} {f(conv):>7} "
+                  f"{f(row['wall_per_iteration_s'], '{:.3f}'):>7} {f(row['messages_per_s'], '{:.0f}'):>8} "
+                  f"{row['robot_peak_rss_mb_max']:>9.1f} {row['orchestrator_peak_rss_mb']:>8.1f} "
+                  f"{f(row['engine_s'], '{:.3f}'):>9} {f(row['robot_cpu_ready_s'], '{:.3f}'):>9}",
+                  flush=True)
+    print(f"cores: {os.cpu_count()}; robot MB = max peak RSS (VmHWM) over the robots; "
+          f"e2e = `swarm run` start to summary")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"bare_robot_rss_kb": bare, "rows": rows}, indent=2))
+    return 0 if all(r["status"] == "converged" and r["matches_engine"] for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
