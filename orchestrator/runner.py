@@ -141,18 +141,13 @@ def write_json(path: Path, obj) -> None:
     os.replace(tmp, path)
 
 
-def _pid_alive(pid: int) -> bool:
+def _proc_state(pid: int) -> str:
+    """The state letter of /proc/<pid>/stat (R, S, T = stopped, Z = zombie...)."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:    # a zombie is not alive
         with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
+            return fh.read().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return "?"
 
 
 class Emulation:
@@ -415,22 +410,24 @@ class Emulation:
             prev, self._prev_key = self._prev_key, key
             self.history.append(paths)
             self.paths = paths
-            self._record_iteration(t, paths, got)
             if key == prev and not self.world.check_paths(paths):
                 self.status, self.iterations = STATUS_CONVERGED, t - 1
                 self.t_end = time.monotonic()
+                self._record_iteration(t, paths, got)
                 self.event(f"converged: {t - 1} iterations (confirmed at iteration {t})", iteration=t)
                 return
             if t >= cap:
                 self.status, self.iterations = STATUS_TIMEOUT, cap
                 self.reason = f"max_iterations ({cap}) reached"
                 self.t_end = time.monotonic()
+                self._record_iteration(t, paths, got)
                 self.event(f"timeout: {self.reason}", level="warning", iteration=t)
                 return
             h = min(t + self.spec.window, cap)
-            if h > self.horizon:
+            if h > self.horizon:        # first let the robots go on, then record
                 self.horizon = h
                 self._publish("horizon", {"horizon": h})
+            self._record_iteration(t, paths, got)
 
     def _record_iteration(self, t: int, paths, got) -> None:
         if self.recorder is None:
@@ -471,7 +468,14 @@ class Emulation:
             if self.status is None and now > deadline:
                 self.status = STATUS_TIMEOUT
                 self.iterations = len(self.history)
-                self.reason = f"timeout_s ({spec.timeout_s:g} s) reached"
+                t = len(self.history) + 1
+                behind = sorted(set(range(self.n)) - set(self.rounds.get(t, {})))
+                self.reason = (f"timeout_s ({spec.timeout_s:g} s) reached; iteration {t} never "
+                               f"completed: no state from robots {', '.join(map(str, behind[:20]))}"
+                               + (" ..." if len(behind) > 20 else ""))
+                stopped = [i for i in behind if i in self.procs and _proc_state(self.procs[i].pid) == "T"]
+                if stopped:
+                    self.reason += f" (stopped processes: robots {', '.join(map(str, stopped))})"
                 self.t_end = now
                 self.event(f"timeout: {self.reason}", level="warning", iteration=len(self.history))
             if spec.progress and now - last > 1.0:
@@ -615,6 +619,10 @@ class Emulation:
                              "in the emulator so far")
         self._prepare()
         interrupted = False
+        error: BaseException | None = None
+        running = self.results(compare=False)
+        running["status"] = "running"
+        write_json(self.folder / "results.json", running)
         try:
             self._open_session()
             self.event(f"router {' '.join(self.router.robot_endpoints)}, run id {self.run_id}")
@@ -629,20 +637,34 @@ class Emulation:
             if self.status is None or self.status in (STATUS_CONVERGED, STATUS_TIMEOUT):
                 self.status, self.reason = STATUS_INTERRUPTED, "interrupted"
             self.event("interrupted", level="error")
+        except Exception as exc:          # a bug or an I/O error: still clean up and report
+            error = exc
+            self._fail(f"orchestrator error: {type(exc).__name__}: {exc}")
         finally:
             try:
                 self._stop_and_reap()
+            except (KeyboardInterrupt, Interrupted):     # a second Ctrl-C: no more grace
+                interrupted = True
+                self.status, self.reason = STATUS_INTERRUPTED, "interrupted"
+                self._kill_all(signal.SIGKILL)
+                for p in self.procs.values():
+                    try:
+                        p.wait(timeout=5)
+                    except subprocess.TimeoutExpired:
+                        pass
             finally:
                 self._close()
             if spec.progress and getattr(self.out, "isatty", lambda: False)():
                 print(file=self.out)
-        res = self.results(compare=not interrupted)
+        res = self.results(compare=not interrupted and error is None)
         if self.recorder is not None:
             try:
                 self.recorder.close()
             except Exception as exc:
                 self.say(f"[run] recording: {exc}")
         write_json(self.folder / "results.json", res)
+        if error is not None:
+            raise error
         return res
 
 

@@ -217,11 +217,15 @@ class RobotAgent:
                 raise ValueError
         except ValueError:
             return
+        try:
+            horizon = int(body.get("horizon", 0))
+        except (TypeError, ValueError):
+            return
         if what == "start":
             self.started = True
-            self.horizon = max(self.horizon, int(body.get("horizon", 0)))
+            self.horizon = max(self.horizon, horizon)
         elif what == "horizon":
-            self.horizon = max(self.horizon, int(body.get("horizon", 0)))
+            self.horizon = max(self.horizon, horizon)
         elif what == "stop":
             self.stop_reason = f"stop ({body.get('reason', 'orchestrator')})"
 

@@ -317,3 +317,18 @@ def test_cli_ready_timeout_names_missing_robots(tmp_path):
     res = json.loads((out / "results.json").read_text())
     assert res["status"] == "failed" and "2, 3" in res["reason"]
     assert all(_gone(r["pid"]) for r in res["robots"] if r["pid"])
+
+
+class _Pausing(Emulation):
+    def _record_iteration(self, t, paths, got):
+        if t == 1:
+            os.kill(self.procs[2].pid, signal.SIGSTOP)
+
+
+def test_hung_robot_is_a_timeout_that_names_it_and_leaves_nothing(tmp_path):
+    world = generate(6, 6, seed=2, graph="ring")
+    assert run_sync(world, "acalm").iterations > 3
+    emu, res = emulate(world, "acalm", tmp_path, cls=_Pausing, window=1, timeout_s=4.0)
+    assert res["status"] == "timeout" and res["converged"] is False
+    assert "stopped processes: robots 2)" in res["reason"]
+    assert res["robots"][2]["exit_code"] == -signal.SIGKILL
