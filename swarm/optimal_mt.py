@@ -146,31 +146,41 @@ class _Heuristic:
     def total(self, paths) -> float:
         return sum(self.pcost(i, p) for i, p in enumerate(paths))
 
-    # construction: cheapest insertion, vectorised over the unassigned tasks
+    # construction: regret-2 insertion, vectorised over the unassigned tasks
     def insert(self, paths, tasks, noise: float = 0.0) -> None:
-        Dr, Dt = self.Dr_np, self.Dt_np
-        todo = np.array(sorted(tasks), dtype=int)
-        while len(todo):
-            best = (math.inf, -1, -1, -1)
-            for i, p in enumerate(paths):
-                if len(p) >= self.L:
-                    continue
-                for pos in range(len(p) + 1):
-                    prev = Dr[i, todo] if pos == 0 else Dt[p[pos - 1], todo]
-                    if pos < len(p):
-                        nxt = p[pos]
-                        base = Dr[i, nxt] if pos == 0 else Dt[p[pos - 1], nxt]
-                        delta = prev + Dt[todo, nxt] - base
-                    else:
-                        delta = prev
-                    if noise:
-                        delta = delta * (1.0 + noise * self.rng.random(len(todo)))
-                    k = int(np.argmin(delta))
-                    if delta[k] < best[0]:
-                        best = (float(delta[k]), i, pos, k)
-            _, i, pos, k = best
-            paths[i].insert(pos, int(todo[k]))
-            todo = np.delete(todo, k)
+        """Insert ``tasks`` into ``paths``: repeatedly the task whose best and second-best
+        robots differ most (regret), at its cheapest position (optionally with noise)."""
+        todo = np.zeros(self.T, dtype=bool)
+        todo[list(tasks)] = True
+        if not todo.any():
+            return
+        C = np.full((self.R, self.T), np.inf)
+        P = np.zeros((self.R, self.T), dtype=int)
+
+        def refresh(i):
+            if len(paths[i]) >= self.L:
+                C[i] = np.inf
+            else:
+                C[i], P[i] = self._best_insertion(i, paths[i])
+                if noise:
+                    C[i] *= 1.0 + noise * self.rng.random(self.T)
+
+        for i in range(self.R):
+            refresh(i)
+        while todo.any():
+            cols = np.flatnonzero(todo)
+            sub = C[:, cols]
+            if self.R > 1:
+                two = np.partition(sub, 1, axis=0)[:2]
+                regret = np.where(np.isfinite(two[1]), two[1] - two[0], 1e18)
+            else:
+                regret = -sub[0]
+            k = int(np.argmax(regret))
+            t = int(cols[k])
+            i = int(np.argmin(C[:, t]))
+            paths[i].insert(int(P[i, t]), t)
+            todo[t] = False
+            refresh(i)
 
     def best_order(self, i: int, p: list) -> list:
         """Best order of the tasks of one path (exact for up to 7 tasks, else 2-opt)."""
@@ -195,6 +205,63 @@ class _Heuristic:
                     if c < best_c - 1e-12:
                         p, best_c, improved = q, c, True
         return p
+
+    def _best_insertion(self, i: int, p: list) -> tuple[np.ndarray, np.ndarray]:
+        """For every task: the cheapest cost increase of inserting it into path p of
+        robot i, and the position that achieves it."""
+        Dr, Dt = self.Dr_np, self.Dt_np
+        best = np.full(self.T, np.inf)
+        where = np.zeros(self.T, dtype=int)
+        for pos in range(len(p) + 1):
+            prev = Dr[i] if pos == 0 else Dt[p[pos - 1]]
+            if pos < len(p):
+                nxt = p[pos]
+                base = Dr[i, nxt] if pos == 0 else Dt[p[pos - 1], nxt]
+                delta = prev + Dt[:, nxt] - base
+            else:
+                delta = prev
+            better = delta < best
+            best[better] = delta[better]
+            where[better] = pos
+        return best, where
+
+    def swap_star(self, paths, costs) -> bool:
+        """Best-improvement exchange of two tasks of different paths, each inserted at its
+        best position of the other path (vectorised over all pairs). True if improved."""
+        eps = 1e-9
+        any_move = False
+        for _ in range(10 * self.T):
+            slots = [(A, a) for A in range(self.R) for a in range(len(paths[A]))]
+            if len(slots) < 2:
+                return any_move
+            n = len(slots)
+            owner = np.array([A for A, _ in slots])
+            task = np.array([paths[A][a] for A, a in slots])
+            M = np.empty((n, self.T))
+            W = np.empty((n, self.T), dtype=int)
+            for s, (A, a) in enumerate(slots):
+                rest = paths[A][:a] + paths[A][a + 1:]
+                ins, where = self._best_insertion(A, rest)
+                M[s] = self.pcost(A, rest) + ins
+                W[s] = where
+            cost = np.asarray(costs, dtype=float)
+            # new cost of pair (s, t): M[s, task[t]] + M[t, task[s]]
+            new = M[:, task] + M[:, task].T
+            gain = cost[owner][:, None] + cost[owner][None, :] - new
+            gain[owner[:, None] == owner[None, :]] = -np.inf
+            s, t = np.unravel_index(int(np.argmax(gain)), gain.shape)
+            if gain[s, t] <= eps:
+                return any_move
+            (A, a), (B, b) = slots[s], slots[t]
+            ta, tb = paths[A][a], paths[B][b]
+            ra = paths[A][:a] + paths[A][a + 1:]
+            rb = paths[B][:b] + paths[B][b + 1:]
+            ra.insert(int(W[s, tb]), tb)
+            rb.insert(int(W[t, ta]), ta)
+            paths[A], paths[B] = self.best_order(A, ra), self.best_order(B, rb)
+            costs[A], costs[B] = self.pcost(A, paths[A]), self.pcost(B, paths[B])
+            any_move = True
+        return any_move
 
     def local_search(self, paths) -> None:
         eps = 1e-9
@@ -235,7 +302,10 @@ class _Heuristic:
                         improved = True
                     else:
                         a += 1
-            # swap two tasks between paths; exchange path tails (2-opt*)
+            # swap two tasks between paths, each reinserted at its best position
+            if self.swap_star(paths, costs):
+                improved = True
+            # swap two tasks between paths in place; exchange path tails (2-opt*)
             for A in range(self.R):
                 for B in range(A + 1, self.R):
                     pa, pb = paths[A], paths[B]
