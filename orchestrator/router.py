@@ -10,7 +10,6 @@ where the embedded router listens, e.g. ``tcp/0.0.0.0:7447`` for robots on other
 
 from __future__ import annotations
 
-import json
 import socket
 from dataclasses import dataclass, field
 
@@ -31,6 +30,15 @@ def _local_endpoint(ep: str) -> str:
     host, _, port = addr.rpartition(":")
     if host in ("0.0.0.0", "[::]", ""):
         host = "127.0.0.1"
+    return f"{proto}/{host}:{port}"
+
+
+def _reachable_endpoint(ep: str) -> str:
+    """An endpoint other hosts can use (0.0.0.0 / [::] -> this host's name)."""
+    proto, _, addr = ep.partition("/")
+    host, _, port = addr.rpartition(":")
+    if host in ("0.0.0.0", "[::]", ""):
+        host = socket.gethostname()
     return f"{proto}/{host}:{port}"
 
 
@@ -69,9 +77,6 @@ def open_router(connect=(), listen=(), config_file: str | None = None,
             if listen:
                 break
             continue
-        return Router(session, robot_endpoints=[_local_endpoint(e) for e in eps], listen=eps)
+        return Router(session, robot_endpoints=[_local_endpoint(e) for e in eps],
+                      listen=[_reachable_endpoint(e) for e in eps])
     raise RuntimeError(f"cannot open the zenoh router on {listen or 'loopback'}: {last}")
-
-
-def reply_json(query, obj) -> None:
-    query.reply(query.key_expr, json.dumps(obj).encode())

@@ -41,7 +41,6 @@ import math
 import os
 import queue
 import secrets
-import shlex
 import signal
 import subprocess
 import sys
@@ -58,7 +57,7 @@ from robot_agent.net import Keys, read_proc_status
 from swarm.views import params_for, robot_view
 from swarm.world import World
 
-from .router import Router, open_router, reply_json
+from .router import Router, open_router
 
 STATUS_CONVERGED, STATUS_TIMEOUT, STATUS_FAILED, STATUS_INTERRUPTED = (
     "converged", "timeout", "failed", "interrupted")
@@ -590,7 +589,9 @@ class Emulation:
         if compare:
             try:
                 from swarm import optimal
+                t_opt = time.monotonic()
                 opt = optimal(w)
+                res["optimal_s"] = time.monotonic() - t_opt
                 res["optimal_cost"] = opt.cost
                 res["optimal_status"] = opt.status
                 if feasible:
