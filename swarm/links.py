@@ -89,37 +89,43 @@ class Link:
         self._tokens = max(1.0, spec.rate_per_s)
         self._last_t: float | None = None
         self._gap = 0.0            # running mean of the time between sends (for reorder)
+        self._u = self.rng.random(256)
+        self._k = 0
         self.sent = self.lost = self.duplicated = 0
 
+    def _uniform(self) -> float:
+        """The link's next U[0, 1) draw (drawn in blocks: the stream is the same, faster)."""
+        if self._k == len(self._u):
+            self._u = self.rng.random(256)
+            self._k = 0
+        self._k += 1
+        return float(self._u[self._k - 1])
+
     def _delay(self) -> float:
-        s, rng = self.spec, self.rng
+        s = self.spec
+        d = 0.0
         if s.delay_ms > 0:
             if s.delay_kind == "constant":
                 d = s.delay_ms
             elif s.delay_kind == "uniform":
-                d = rng.uniform(0.0, 2.0 * s.delay_ms)
+                d = 2.0 * s.delay_ms * self._uniform()
             else:
-                d = rng.exponential(s.delay_ms)
-        else:
-            d = 0.0
+                d = -s.delay_ms * math.log1p(-self._uniform())
         if s.jitter_ms > 0:
-            d += rng.uniform(0.0, s.jitter_ms)
+            d += s.jitter_ms * self._uniform()
         return d / 1e3
 
     def transmit(self, t: float) -> list[float]:
         """Delivery times (seconds) of the copies of a message sent at time t."""
         s = self.spec
         self.sent += 1
-        if self._last_t is not None:
+        if self._last_t is not None and (s.reorder_window or s.rate_per_s):
             gap = max(0.0, t - self._last_t)
             self._gap = gap if self._gap == 0.0 else 0.8 * self._gap + 0.2 * gap
             if s.rate_per_s > 0:
                 self._tokens = min(max(1.0, s.rate_per_s), self._tokens + gap * s.rate_per_s)
         self._last_t = t
-        if self.down:
-            self.lost += 1
-            return []
-        if s.drop > 0 and self.rng.random() < s.drop:
+        if self.down or (s.drop > 0 and self._uniform() < s.drop):
             self.lost += 1
             return []
         if s.rate_per_s > 0:
@@ -128,14 +134,14 @@ class Link:
                 return []
             self._tokens -= 1.0
         copies = 1
-        if s.duplicate > 0 and self.rng.random() < s.duplicate:
+        if s.duplicate > 0 and self._uniform() < s.duplicate:
             copies = 2
             self.duplicated += 1
         out = []
         for _ in range(copies):
-            d = self._delay()
+            d = self._delay() if (s.delay_ms or s.jitter_ms) else 0.0
             if s.reorder_window > 0:
-                d += int(self.rng.integers(0, s.reorder_window + 1)) * self._gap
+                d += int(self._uniform() * (s.reorder_window + 1)) * self._gap
             out.append(t + d)
         return out
 

@@ -38,9 +38,16 @@ a complete graph it gives the code's assignment and iteration count:
    an unchanged, complete, conflict-free assignment (``swarm.engine``).
 7. K = 22 in the code (15 x 15 worlds); ``World.reward_constant`` keeps that.
 
-Extension beyond the thesis (N_r > N_t, where the code never terminates): each robot has
-an "idle" alternative of reward 0 after its last task, so the last task's loss is finite
-(c_i,last) and a robot that loses it without a propagation left goes idle.
+Extensions beyond the thesis:
+
+- N_r > N_t (the code never terminates there): each robot has an "idle" alternative of
+  reward 0 after its last task, so the last task's loss is finite (c_i,last) and a
+  robot that loses it without a propagation left goes idle.
+- Crashes: survivors drop the dead robot's bids (``Algorithm.forget``) and ignore them in
+  late messages; robots without a task restart their walk from the top of o_i.
+- Asynchronous links: the consensus is a max over (y, z) pairs, and bids on a task only
+  ever grow, so a late, duplicated or reordered message cannot undo newer information;
+  a lost one only delays it (the asynchronous engine rebroadcasts every activation).
 """
 
 from __future__ import annotations
@@ -65,6 +72,7 @@ class ACALMState:
     y: np.ndarray         # (R, N_t) winning bids
     z: np.ndarray         # (R, N_t) winners
     round: np.ndarray     # (R,)
+    dead: np.ndarray      # (R, N_r) robots each row knows to have crashed
 
 
 def initial_losses(c: np.ndarray, idle_option: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -121,7 +129,8 @@ class ACALM(Algorithm):
         zeros = np.zeros(R, dtype=np.int64)
         return ACALMState(ids=team.ids.copy(), order=order, loss=loss, s=zeros.copy(),
                           u=zeros.copy(), holding=np.zeros(R, dtype=bool), y=np.zeros((R, T)),
-                          z=np.full((R, T), NO_ROBOT, dtype=np.int64), round=zeros.copy())
+                          z=np.full((R, T), NO_ROBOT, dtype=np.int64), round=zeros.copy(),
+                          dead=np.zeros((R, team.n_robots), dtype=bool))
 
     def select(self, state: ACALMState) -> ACALMState:
         s = copy_state(state)
@@ -166,7 +175,7 @@ class ACALM(Algorithm):
     def consensus(self, state: ACALMState, inbox: Inbox) -> ACALMState:
         # Phase 2 (Figure 4.3): who wins my task, then keep the best bids heard.
         s = copy_state(state)
-        y, z = neighbourhood_best(state.y, state.z, inbox)
+        y, z = neighbourhood_best(state.y, state.z, inbox, dead=state.dead)
         held = np.flatnonzero(s.holding)
         m = s.order[held, s.s[held]]
         lost = held[z[held, m] != s.ids[held]]
@@ -175,6 +184,12 @@ class ACALM(Algorithm):
         s.y, s.z = y, z
         s.round = s.round + 1
         return s
+
+    def released(self, state: ACALMState) -> ACALMState:
+        """After a crash, robots without a task walk their preference vector again from the
+        top (keeping their propagated losses), so the dead robot's task is re-auctioned."""
+        state.s[~state.holding] = 0
+        return state
 
     def assignment(self, state: ACALMState) -> list[tuple[int, ...]]:
         out = []

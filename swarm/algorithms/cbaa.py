@@ -33,6 +33,7 @@ class CBAAState:
     z: np.ndarray        # (R, N_t) winners (NO_ROBOT: nobody)
     task: np.ndarray     # (R,) task held, -1 for none
     round: np.ndarray    # (R,) completed consensus rounds
+    dead: np.ndarray     # (R, N_r) robots each row knows to have crashed
 
 
 def reward_matrix(team: TeamView) -> np.ndarray:
@@ -48,7 +49,8 @@ class CBAA(Algorithm):
         R, T = team.size, team.n_tasks
         return CBAAState(ids=team.ids.copy(), c=reward_matrix(team), y=np.zeros((R, T)),
                          z=np.full((R, T), NO_ROBOT, dtype=np.int64),
-                         task=np.full(R, -1, dtype=np.int64), round=np.zeros(R, dtype=np.int64))
+                         task=np.full(R, -1, dtype=np.int64), round=np.zeros(R, dtype=np.int64),
+                         dead=np.zeros((R, team.n_robots), dtype=bool))
 
     def select(self, state: CBAAState) -> CBAAState:
         s = copy_state(state)
@@ -70,12 +72,19 @@ class CBAA(Algorithm):
 
     def consensus(self, state: CBAAState, inbox: Inbox) -> CBAAState:
         s = copy_state(state)
-        s.y, s.z = neighbourhood_best(state.y, state.z, inbox)
+        s.y, s.z = neighbourhood_best(state.y, state.z, inbox, dead=state.dead)
         held = np.flatnonzero(s.task >= 0)
         lost = held[s.z[held, s.task[held]] != s.ids[held]]
         s.task[lost] = -1
         s.round = s.round + 1
         return s
+
+    def released(self, state: CBAAState) -> CBAAState:
+        # A robot whose own bid was dropped (it cannot be dead itself) keeps nothing stale.
+        held = np.flatnonzero(state.task >= 0)
+        lost = held[state.z[held, state.task[held]] != state.ids[held]]
+        state.task[lost] = -1
+        return state
 
     def assignment(self, state: CBAAState) -> list[tuple[int, ...]]:
         return [(int(t),) if t >= 0 else () for t in state.task]

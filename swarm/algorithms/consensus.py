@@ -26,14 +26,21 @@ def _better(y1, z1, y2, z2) -> np.ndarray:
     return (y1 > y2) | ((y1 == y2) & (z1 < z2))
 
 
-def neighbourhood_best(y: np.ndarray, z: np.ndarray, inbox: Inbox,
-                       yname: str = "y", zname: str = "z") -> tuple[np.ndarray, np.ndarray]:
+def neighbourhood_best(y: np.ndarray, z: np.ndarray, inbox: Inbox, yname: str = "y",
+                       zname: str = "z", dead: np.ndarray | None = None,
+                       empty: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Per robot and task, the best (y, z) among its own and every message it heard.
 
-    y, z: (R, N_t) the batch's own values. Returns new (R, N_t) arrays.
+    y, z: (R, N_t) the batch's own values. ``dead`` (R, N_r) marks the robots each row
+    knows to be dead: their bids in incoming messages count as no bid (``empty``,
+    nobody), so a crashed robot's tasks are released and cannot be revived by a stale
+    message still in flight. Returns new (R, N_t) arrays.
     """
     Y = inbox.bids.fields[yname]
     Z = inbox.bids.fields[zname]
+    anyone_dead = dead is not None and dead.any()
+    if inbox.everyone and anyone_dead:
+        inbox = Inbox(inbox.bids, ~np.eye(len(y), len(Y), dtype=bool))
     if inbox.everyone:
         if len(Y) == 0:
             return y.copy(), z.copy()
@@ -52,6 +59,18 @@ def neighbourhood_best(y: np.ndarray, z: np.ndarray, inbox: Inbox,
     rows, cols = np.nonzero(heard)
     pos = np.arange(len(rows)) - np.repeat(np.cumsum(counts) - counts, counts)
     idx[rows, pos + 1] = cols
-    ext_y = np.concatenate([Y, y], axis=0)
-    ext_z = np.concatenate([Z, z], axis=0)
-    return _lexbest(ext_y[idx], ext_z[idx], axis=1)
+    ext_y = np.concatenate([Y, y], axis=0)[idx]
+    ext_z = np.concatenate([Z, z], axis=0)[idx]
+    if anyone_dead:
+        named = ext_z != NO_ROBOT
+        stale = named & dead[np.arange(R)[:, None, None], np.where(named, ext_z, 0)]
+        ext_y = np.where(stale, empty, ext_y)
+        ext_z = np.where(stale, NO_ROBOT, ext_z)
+    return _lexbest(ext_y, ext_z, axis=1)
+
+
+def forget_dead(y: np.ndarray, z: np.ndarray, dead: np.ndarray, empty: float = 0.0):
+    """Drop every bid a row attributes to a robot it knows dead: (empty, nobody)."""
+    named = z != NO_ROBOT
+    gone = named & dead[np.arange(len(z))[:, None], np.where(named, z, 0)]
+    return np.where(gone, empty, y), np.where(gone, NO_ROBOT, z)

@@ -37,12 +37,16 @@ class GCAAState:
     task: np.ndarray     # (R,) task bid on or fixed to, -1 for none
     phase: np.ndarray    # (R,) exchanges done in the current round
     round: np.ndarray    # (R,) exchanges done in total
+    dead: np.ndarray     # (R, N_r) robots each row knows to have crashed
     exchanges: int       # D
 
 
 class GCAA(Algorithm):
     name = "gcaa"
     variants = ("st",)
+    #: Its auction rounds must line up: under asynchronous links it runs on the engine's
+    #: local synchroniser (resend until every live neighbour's round-r message is in).
+    synchronous_rounds = True
 
     def message_schema(self, n_tasks, n_robots):
         return {"y": (np.float64, (n_tasks,)), "z": (np.int64, (n_tasks,)),
@@ -55,7 +59,8 @@ class GCAA(Algorithm):
                          z=np.full((R, T), NO_ROBOT, dtype=np.int64),
                          fixed=np.full((R, T), NO_ROBOT, dtype=np.int64),
                          task=np.full(R, -1, dtype=np.int64), phase=zeros.copy(),
-                         round=zeros.copy(), exchanges=max(1, int(team.params.get("diameter", 1))))
+                         round=zeros.copy(), dead=np.zeros((R, team.n_robots), dtype=bool),
+                         exchanges=max(1, int(team.params.get("diameter", 1))))
 
     def _is_fixed(self, s: GCAAState) -> np.ndarray:
         rows = np.flatnonzero(s.task >= 0)
@@ -87,8 +92,8 @@ class GCAA(Algorithm):
 
     def consensus(self, state: GCAAState, inbox: Inbox) -> GCAAState:
         s = copy_state(state)
-        s.y, s.z = neighbourhood_best(state.y, state.z, inbox)
-        s.fixed = _union_fixed(state.fixed, inbox)
+        s.y, s.z = neighbourhood_best(state.y, state.z, inbox, dead=state.dead, empty=-np.inf)
+        s.fixed = _drop_dead(_union_fixed(state.fixed, inbox), state.dead)
         s.phase = s.phase + 1
         s.round = s.round + 1
         closing = np.flatnonzero(s.phase >= s.exchanges)
@@ -102,8 +107,22 @@ class GCAA(Algorithm):
             s.phase[closing] = 0
         return s
 
+    empty_bid = -np.inf
+
+    def released(self, state: GCAAState) -> GCAAState:
+        """Tasks fixed to a dead robot are open again and go to the next auction round."""
+        state.fixed = _drop_dead(state.fixed, state.dead)
+        return state
+
     def assignment(self, state: GCAAState) -> list[tuple[int, ...]]:
         return [(int(t),) if t >= 0 else () for t in state.task]
+
+
+def _drop_dead(fixed: np.ndarray, dead: np.ndarray) -> np.ndarray:
+    """Fixed owners that are known dead no longer own anything."""
+    named = fixed != NO_ROBOT
+    gone = named & dead[np.arange(len(fixed))[:, None], np.where(named, fixed, 0)]
+    return np.where(gone, NO_ROBOT, fixed)
 
 
 def _union_fixed(fixed: np.ndarray, inbox: Inbox) -> np.ndarray:

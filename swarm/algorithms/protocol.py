@@ -167,6 +167,29 @@ class Algorithm:
     def round_of(self, state) -> np.ndarray:
         return state.round
 
+    def forget(self, state, dead_ids):
+        """Survivors learn that ``dead_ids`` crashed (liveliness lost): every bid those
+        robots held is dropped, so their tasks are released and auctioned again.
+        Algorithms whose state has ``y``, ``z`` and a ``dead`` (R, N_r) mask get this for
+        free; ``released`` lets them react (e.g. idle robots start bidding again)."""
+        from .consensus import forget_dead
+        s = copy_state(state)
+        s.dead[:, list(dead_ids)] = True
+        s.y, s.z = forget_dead(s.y, s.z, s.dead, self.empty_bid)
+        return self.released(s)
+
+    def revive(self, state, ids):
+        """Robots ``ids`` are alive again (a restart): accept their bids from now on."""
+        s = copy_state(state)
+        s.dead[:, list(ids)] = False
+        return s
+
+    def released(self, state):
+        return state
+
+    #: The "no bid" value of y (0 for K - d rewards; -inf where bids may be negative).
+    empty_bid: float = 0.0
+
     def convergence_key(self, state) -> list:
         """Per robot, what the convergence test compares between iterations (thesis 3.5:
         no robot changes its internal assignment state). Defaults to the assignment;
