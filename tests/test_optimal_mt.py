@@ -212,3 +212,21 @@ def test_moderate_time_limit_semantics():
         assert res.gap > 0.0
         assert res.extra["lower_bound"] < res.cost
     assert res.solve_s < 15.0
+
+
+def test_cbc_fallback(monkeypatch):
+    import pulp
+
+    import swarm.optimal_mt as mod
+    if not pulp.PULP_CBC_CMD(msg=False).available():
+        pytest.skip("CBC not available")
+    monkeypatch.setattr(mod, "pulp_solver", lambda time_limit=None, threads=None: pulp.PULP_CBC_CMD(msg=False))
+    for seed in range(3):
+        w = generate(3, 6, side=10.0, variant="mt", max_tasks=3, seed=seed)
+        res = mod.solve_mt(w, heuristic_s=0.0)
+        assert res.status == "optimal"
+        assert res.cost == pytest.approx(brute_force_mt(w)[1], abs=1e-6)
+    w = generate(8, 20, side=20.0, variant="mt", max_tasks=3, seed=4)
+    res = mod.solve_mt(w)
+    assert res.status == "optimal"
+    assert res.cost == pytest.approx(solve_mt(w).cost, abs=1e-6)
