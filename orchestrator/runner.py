@@ -489,17 +489,23 @@ class Emulation:
                 pass
         grace = self.spec.grace_s + 0.02 * self.n
         deadline = time.monotonic() + grace
-        by_hand = self.ever_alive - set(self.procs)
+        exited_at = None
         while time.monotonic() < deadline:
             running = [i for i, p in self.procs.items() if p.poll() is None]
-            if not running and by_hand <= set(self.final):
-                break
+            if not running:
+                # final states may still be on their way through the router
+                if self.ever_alive <= set(self.final) or self.router is None:
+                    break
+                exited_at = exited_at or time.monotonic()
+                if time.monotonic() - exited_at > 1.0 and not (self.ever_alive - set(self.procs)):
+                    break
             if self.router is not None:
                 self._drain(0.05)
             else:
                 time.sleep(0.05)
         if self.router is not None:
             self._drain(0.0)
+            self._endpoints = self.router.robot_endpoints
         self._kill_all(signal.SIGTERM)
         deadline = time.monotonic() + 2.0
         while time.monotonic() < deadline and any(p.poll() is None for p in self.procs.values()):
@@ -553,7 +559,8 @@ class Emulation:
             "converge_s": (self.t_end - self.t_start) if (self.t_end and self.t_start) else None,
             "wall_per_iteration_s": ((self.t_end - self.t_start) / len(self.history))
                                     if (self.t_end and self.t_start and self.history) else None,
-            "window": spec.window, "router": self.router.robot_endpoints if self.router else None,
+            "window": spec.window,
+            "router": self.router.robot_endpoints if self.router else getattr(self, "_endpoints", None),
             "invalid_states": self.invalid_states,
         }
         robots = []

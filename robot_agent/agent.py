@@ -282,9 +282,8 @@ class RobotAgent:
     # -- the run ----------------------------------------------------------------------
     def publish_state(self, final: bool = False) -> None:
         c = self.counters
-        if final:
-            c.update(read_proc_status())
-            c["cpu_ms"] = int(_cpu_ms())
+        c.update(read_proc_status())      # ~20 us: every state carries the peak RSS
+        c["cpu_ms"] = int(_cpu_ms())
         try:
             bids = self.machine.algorithm.outgoing(self.machine.state)
             y = bids.fields.get("y")

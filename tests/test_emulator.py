@@ -213,6 +213,7 @@ def test_cli_run_results_and_recording(tmp_path):
     for r in res["robots"]:
         assert set(r) >= {"id", "pid", "messages_sent", "messages_received", "messages_dropped"}
         assert r["messages_sent"] > 0 and r["messages_received"] > 0 and r["messages_dropped"] == 0
+        assert r["final_state"] and 0 < r["peak_rss_kb"] < 200 * 1024
         assert _gone(r["pid"])
     world = build_world(load_scenario(sc_path))
     eng = run_sync(world, "acalm", params={"seed": 3})
