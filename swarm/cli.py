@@ -22,7 +22,7 @@ from . import algorithms
 from .world import World, generate, generate_mt
 
 #: Core modules that add subcommands (each has ``register(subparsers)``).
-CORE_COMMAND_MODULES = ("swarm.experiments", "swarm.learn.commands")
+CORE_COMMAND_MODULES = ("swarm.experiments", "swarm.fault_sweep", "swarm.learn.commands")
 
 
 class UserError(Exception):

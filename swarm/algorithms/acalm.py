@@ -56,7 +56,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .consensus import neighbourhood_best
+from .consensus import bid_schema, neighbourhood_best
 from .protocol import NO_ROBOT, Algorithm, Bids, Inbox, TeamView, copy_state
 from .cbaa import reward_matrix
 
@@ -73,6 +73,7 @@ class ACALMState:
     z: np.ndarray         # (R, N_t) winners
     round: np.ndarray     # (R,)
     dead: np.ndarray      # (R, N_r) robots each row knows to have crashed
+    e: np.ndarray         # (R, N_t) release epochs (raised when a crashed robot's task is freed)
 
 
 def initial_losses(c: np.ndarray, idle_option: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -123,6 +124,9 @@ class ACALM(Algorithm):
     name = "acalm"
     variants = ("st",)
 
+    def message_schema(self, n_tasks, n_robots):
+        return bid_schema(n_tasks)
+
     def init(self, team: TeamView) -> ACALMState:
         R, T = team.size, team.n_tasks
         order, loss = initial_losses(reward_matrix(team), idle_option=team.n_robots > T)
@@ -130,7 +134,8 @@ class ACALM(Algorithm):
         return ACALMState(ids=team.ids.copy(), order=order, loss=loss, s=zeros.copy(),
                           u=zeros.copy(), holding=np.zeros(R, dtype=bool), y=np.zeros((R, T)),
                           z=np.full((R, T), NO_ROBOT, dtype=np.int64), round=zeros.copy(),
-                          dead=np.zeros((R, team.n_robots), dtype=bool))
+                          dead=np.zeros((R, team.n_robots), dtype=bool),
+                         e=np.zeros((R, T), dtype=np.int64))
 
     def select(self, state: ACALMState) -> ACALMState:
         s = copy_state(state)
@@ -170,12 +175,12 @@ class ACALM(Algorithm):
         return s
 
     def outgoing(self, state: ACALMState) -> Bids:
-        return Bids(sender=state.ids, round=state.round, fields={"y": state.y, "z": state.z})
+        return Bids(sender=state.ids, round=state.round, fields={"y": state.y, "z": state.z, "e": state.e})
 
     def consensus(self, state: ACALMState, inbox: Inbox) -> ACALMState:
         # Phase 2 (Figure 4.3): who wins my task, then keep the best bids heard.
         s = copy_state(state)
-        y, z = neighbourhood_best(state.y, state.z, inbox, dead=state.dead)
+        y, z, s.e = neighbourhood_best(state.y, state.z, inbox, dead=state.dead, e=state.e)
         held = np.flatnonzero(s.holding)
         m = s.order[held, s.s[held]]
         lost = held[z[held, m] != s.ids[held]]

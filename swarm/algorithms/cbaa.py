@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .consensus import neighbourhood_best
+from .consensus import bid_schema, neighbourhood_best
 from .protocol import NO_ROBOT, Algorithm, Bids, Inbox, TeamView, copy_state
 
 
@@ -34,6 +34,7 @@ class CBAAState:
     task: np.ndarray     # (R,) task held, -1 for none
     round: np.ndarray    # (R,) completed consensus rounds
     dead: np.ndarray     # (R, N_r) robots each row knows to have crashed
+    e: np.ndarray        # (R, N_t) release epochs (raised when a crashed robot's task is freed)
 
 
 def reward_matrix(team: TeamView) -> np.ndarray:
@@ -45,12 +46,16 @@ class CBAA(Algorithm):
     name = "cbaa"
     variants = ("st",)
 
+    def message_schema(self, n_tasks, n_robots):
+        return bid_schema(n_tasks)
+
     def init(self, team: TeamView) -> CBAAState:
         R, T = team.size, team.n_tasks
         return CBAAState(ids=team.ids.copy(), c=reward_matrix(team), y=np.zeros((R, T)),
                          z=np.full((R, T), NO_ROBOT, dtype=np.int64),
                          task=np.full(R, -1, dtype=np.int64), round=np.zeros(R, dtype=np.int64),
-                         dead=np.zeros((R, team.n_robots), dtype=bool))
+                         dead=np.zeros((R, team.n_robots), dtype=bool),
+                         e=np.zeros((R, T), dtype=np.int64))
 
     def select(self, state: CBAAState) -> CBAAState:
         s = copy_state(state)
@@ -68,11 +73,11 @@ class CBAA(Algorithm):
         return s
 
     def outgoing(self, state: CBAAState) -> Bids:
-        return Bids(sender=state.ids, round=state.round, fields={"y": state.y, "z": state.z})
+        return Bids(sender=state.ids, round=state.round, fields={"y": state.y, "z": state.z, "e": state.e})
 
     def consensus(self, state: CBAAState, inbox: Inbox) -> CBAAState:
         s = copy_state(state)
-        s.y, s.z = neighbourhood_best(state.y, state.z, inbox, dead=state.dead)
+        s.y, s.z, s.e = neighbourhood_best(state.y, state.z, inbox, dead=state.dead, e=state.e)
         held = np.flatnonzero(s.task >= 0)
         lost = held[s.z[held, s.task[held]] != s.ids[held]]
         s.task[lost] = -1

@@ -13,7 +13,8 @@ round, so GCAA ends within N_t rounds.
 Unlike CBAA (which keeps the highest bid ever placed on a task and only lets a robot
 bid where it beats it), GCAA starts every round afresh among the unfixed robots: a
 parallel greedy. Messages carry this round's bids (y, z) and the fixed owner of each
-task (f, NO_ROBOT where not fixed), merged by union.
+task (f, NO_ROBOT where not fixed) with a release epoch (fe), merged by union; a
+crashed robot's tasks are released with a new epoch, so a stale claim cannot return.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cbaa import reward_matrix
-from .consensus import neighbourhood_best
+from .consensus import forget_dead, neighbourhood_best
 from .protocol import NO_ROBOT, Algorithm, Bids, Inbox, TeamView, copy_state
 
 
@@ -34,6 +35,7 @@ class GCAAState:
     y: np.ndarray        # (R, N_t) this round's best bids (-inf: none)
     z: np.ndarray        # (R, N_t) this round's best bidders
     fixed: np.ndarray    # (R, N_t) owner of each task known fixed, NO_ROBOT if not
+    fe: np.ndarray       # (R, N_t) release epochs of the fixed owners
     task: np.ndarray     # (R,) task bid on or fixed to, -1 for none
     phase: np.ndarray    # (R,) exchanges done in the current round
     round: np.ndarray    # (R,) exchanges done in total
@@ -50,7 +52,7 @@ class GCAA(Algorithm):
 
     def message_schema(self, n_tasks, n_robots):
         return {"y": (np.float64, (n_tasks,)), "z": (np.int64, (n_tasks,)),
-                "f": (np.int64, (n_tasks,))}
+                "f": (np.int64, (n_tasks,)), "fe": (np.int64, (n_tasks,))}
 
     def init(self, team: TeamView) -> GCAAState:
         R, T = team.size, team.n_tasks
@@ -58,6 +60,7 @@ class GCAA(Algorithm):
         return GCAAState(ids=team.ids.copy(), c=reward_matrix(team), y=np.full((R, T), -np.inf),
                          z=np.full((R, T), NO_ROBOT, dtype=np.int64),
                          fixed=np.full((R, T), NO_ROBOT, dtype=np.int64),
+                         fe=np.zeros((R, T), dtype=np.int64),
                          task=np.full(R, -1, dtype=np.int64), phase=zeros.copy(),
                          round=zeros.copy(), dead=np.zeros((R, team.n_robots), dtype=bool),
                          exchanges=max(1, int(team.params.get("diameter", 1))))
@@ -88,12 +91,21 @@ class GCAA(Algorithm):
 
     def outgoing(self, state: GCAAState) -> Bids:
         return Bids(sender=state.ids, round=state.round,
-                    fields={"y": state.y, "z": state.z, "f": state.fixed})
+                    fields={"y": state.y, "z": state.z, "f": state.fixed, "fe": state.fe})
 
     def consensus(self, state: GCAAState, inbox: Inbox) -> GCAAState:
         s = copy_state(state)
         s.y, s.z = neighbourhood_best(state.y, state.z, inbox, dead=state.dead, empty=-np.inf)
-        s.fixed = _drop_dead(_union_fixed(state.fixed, inbox), state.dead)
+        # Fixed owners: a union (lowest owner at the highest release epoch). A robot that
+        # finds itself named owner of a task it is not fixed to (a round cut short by a
+        # crash can leave such a claim) releases it with a new epoch.
+        _, s.fixed, s.fe = neighbourhood_best(np.zeros(state.fixed.shape), state.fixed, inbox,
+                                              yname=None, zname="f", dead=state.dead,
+                                              e=state.fe, ename="fe")
+        cols = np.arange(s.fixed.shape[1])[None, :]
+        wrong = (s.fixed == s.ids[:, None]) & (cols != s.task[:, None])
+        s.fixed = np.where(wrong, NO_ROBOT, s.fixed)
+        s.fe = s.fe + wrong
         s.phase = s.phase + 1
         s.round = s.round + 1
         closing = np.flatnonzero(s.phase >= s.exchanges)
@@ -110,29 +122,10 @@ class GCAA(Algorithm):
     empty_bid = -np.inf
 
     def released(self, state: GCAAState) -> GCAAState:
-        """Tasks fixed to a dead robot are open again and go to the next auction round."""
-        state.fixed = _drop_dead(state.fixed, state.dead)
+        """Tasks fixed to a dead robot are open again (new epoch) for the next round."""
+        _, state.fixed, state.fe = forget_dead(np.zeros(state.fixed.shape), state.fixed,
+                                               state.dead, 0.0, state.fe)
         return state
 
     def assignment(self, state: GCAAState) -> list[tuple[int, ...]]:
         return [(int(t),) if t >= 0 else () for t in state.task]
-
-
-def _drop_dead(fixed: np.ndarray, dead: np.ndarray) -> np.ndarray:
-    """Fixed owners that are known dead no longer own anything."""
-    named = fixed != NO_ROBOT
-    gone = named & dead[np.arange(len(fixed))[:, None], np.where(named, fixed, 0)]
-    return np.where(gone, NO_ROBOT, fixed)
-
-
-def _union_fixed(fixed: np.ndarray, inbox: Inbox) -> np.ndarray:
-    """Own fixed owners, completed with every neighbour's (all agree where both know)."""
-    F = inbox.bids.fields["f"]
-    if inbox.everyone:
-        merged = F.min(axis=0) if len(F) else np.full(fixed.shape[1], NO_ROBOT)
-        return np.minimum(fixed, merged[None, :])
-    out = fixed.copy()
-    for k in range(len(F)):
-        rows = np.flatnonzero(inbox.heard[:, k])
-        out[rows] = np.minimum(out[rows], F[k][None, :])
-    return out

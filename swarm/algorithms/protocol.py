@@ -175,7 +175,10 @@ class Algorithm:
         from .consensus import forget_dead
         s = copy_state(state)
         s.dead[:, list(dead_ids)] = True
-        s.y, s.z = forget_dead(s.y, s.z, s.dead, self.empty_bid)
+        if getattr(s, "e", None) is not None:
+            s.y, s.z, s.e = forget_dead(s.y, s.z, s.dead, self.empty_bid, s.e)
+        else:
+            s.y, s.z = forget_dead(s.y, s.z, s.dead, self.empty_bid)
         return self.released(s)
 
     def revive(self, state, ids):
