@@ -19,25 +19,34 @@ with the constraints
 where inflow(j, 1) = sum_i a_ij and inflow(j, l) = sum_m b_{l-1,m,j}. The layered graph is
 acyclic, so no subtour constraints are needed, and a path has at most K tasks by
 construction, so the L_t capacity (eq. 3.23) needs no constraint either; an integer point
-decomposes into disjoint robot paths. Its LP relaxation is much tighter than the
-single-commodity flow / MTZ models.
+decomposes into disjoint robot paths. There are no big-M (MTZ) constraints.
 
 Speed-ups, all of which keep the optimum exact:
 
-1. An incumbent from a heuristic written here (cheapest insertion, then relocate / swap /
-   tail-exchange / exact in-path reordering, then ruin-and-recreate until a small time
-   budget), or from ``warm_start``; the better one is handed to HiGHS as a start solution.
-2. Reduced-cost fixing before the MILP is built: the LP relaxation is solved once (HiGHS
-   through SciPy) and its duals y, after being projected onto their sign constraints, give
-   a Lagrangian bound that holds for *every* feasible point: for any feasible x with
+1. Elimination cuts. The plain layered LP lets half a robot "cover" a task twice
+   (r -> j -> k -> j at half flow). Two valid inequality families are separated on the
+   LP (a few rounds, HiGHS through SciPy) and kept in the MILP:
+   2-cycle  b[(k,l) -> (j,l+1)] <= sum_{m != j} b[(m,l-1) -> (k,l)]
+   3-cycle  b[(m,p+2) -> (j,p+3)] <= sum_{q != k} b[(q,p+1) -> (m,p+2)]
+                                     + sum_{q != j} b[(q,p) -> (k,p+1)]
+   (see ``_Arcs.separate`` for why every integer solution satisfies them). On uniform
+   20 x 60 worlds they lift the LP bound from ~5-8 % to ~0.5-3.5 % below the optimum.
+2. An incumbent: a heuristic written here (regret-2 insertion, then relocate / swap with
+   best reinsertion / in-place swap / tail exchange / exact in-path reordering, then
+   ruin-and-recreate for a small time budget), or ``warm_start`` if better; then a
+   *restricted* MILP over the ~8 N_t arcs of least LP reduced cost (plus the incumbent's)
+   improves it. The restricted MILP is only a heuristic: its bound is never used.
+3. Reduced-cost fixing. The final LP's duals y, projected onto their sign constraints,
+   give a Lagrangian bound that holds for *every* feasible point: for any feasible x with
    x_e = 1, cost(x) >= L(y) + max(0, d_e), where d = c - A^T y is recomputed here (so the
    bound does not trust the solver's tolerances) and L(y) = y^T b + sum_k min(0, d_k).
    Any arc with L(y) + d_e > UB (+ a small margin) can only be used by solutions strictly
    worse than the incumbent we already hold, so it is dropped. The incumbent's own arcs
-   satisfy L(y) + d_e <= UB and always survive, so the pruned MILP stays feasible and its
-   optimum is the true optimum. In uniform 20 x 60 worlds this removes ~90 % of the arcs.
-3. HiGHS solves the pruned MILP with a relative gap of 1e-9 (not the default 1e-4), so
-   "optimal" means optimal, not "within 0.01 %".
+   satisfy L(y) + d_e <= UB and are always kept, so the pruned MILP stays feasible and
+   its optimum is the true optimum. On 20 x 60 worlds this keeps ~4-20 % of the arcs.
+4. The pruned MILP goes to HiGHS with the incumbent as a start solution (PuLP's HiGHS
+   does not pass one, ``_HiGHSWarm`` does) and a relative gap of 1e-9 (not the default
+   1e-4), so "optimal" means optimal, not "within 0.01 %".
 
 Status is reported honestly: "optimal" only when HiGHS (or CBC) proved optimality, or when
 the Lagrangian bound already meets the incumbent. A time limit gives "time_limit" with the
@@ -69,6 +78,7 @@ RESTRICTED_S = 2.0
 FINAL_MIP_OPTIONS: dict = {}
 #: the restricted MILP keeps about this many arcs per task (those of least reduced cost)
 RESTRICTED_PER_TASK = 8
+#: set SWARM_MT_HIGHS_LOG=1 to see HiGHS' log of every MILP (debugging)
 _MSG = bool(__import__("os").environ.get("SWARM_MT_HIGHS_LOG"))
 
 
@@ -728,8 +738,7 @@ def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
         best_paths, best_cost = r["paths"], r["cost"]
     lb = max(lower, r["lb"])
     if r["proven"]:
-        return done(best_paths, "optimal", r["solver"], max(lb, best_cost - (best_cost - lb)),
-                    r["objective"])
+        return done(best_paths, "optimal", r["solver"], lb, r["objective"])
     status = "time_limit" if left() <= 0.5 or r.get("highs_status", "").lower().startswith("time") \
         else "not_solved"
     return done(best_paths, status, r["solver"], lb, r["objective"])

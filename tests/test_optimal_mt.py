@@ -131,6 +131,30 @@ def test_pruning_is_exact_on_medium_worlds():
         assert_sound(w, fast)
 
 
+def _cuts_needed(world):
+    from swarm.optimal_mt import _Arcs, _lp_bound
+    arcs = _Arcs(world)
+    _lp_bound(arcs, math.inf, None)
+    return len(arcs.cuts2) + len(arcs.cuts3)
+
+
+def test_worlds_that_need_the_elimination_cuts():
+    # these worlds' LPs violate 2-cycle and 3-cycle cuts (checked below), so the cuts are
+    # exercised: the optimum must still match brute force / the plain layered MILP
+    for seed in (201, 205):
+        w = generate(2, 8, side=20.0, variant="mt", max_tasks=4, seed=seed)
+        assert _cuts_needed(w) > 0
+        res = solve_mt(w)
+        assert res.status == "optimal"
+        assert res.cost == pytest.approx(brute_force_mt(w, max_tasks_bf=8)[1], abs=1e-6)
+    for seed in (204, 205):
+        w = generate(4, 12, side=20.0, variant="mt", max_tasks=5, seed=seed)
+        assert _cuts_needed(w) > 0
+        res = solve_mt(w)
+        assert res.cost == pytest.approx(solve_mt(w, prune=False).cost, abs=1e-6)
+        assert_sound(w, res)
+
+
 # -- API, warm start, edge cases --------------------------------------------------------
 
 def test_optimal_dispatches_mt_and_reports_extra():
