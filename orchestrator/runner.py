@@ -91,6 +91,7 @@ class RunSpec:
     links_ideal: bool = True
     progress: bool = True
     grace_s: float = 3.0
+    robot_nice: int = 0                        # niceness for spawned robots (0: as is)
 
 
 def parse_spawn(text: str, n_robots: int) -> str | list[int]:
@@ -281,6 +282,11 @@ class Emulation:
                                                  env=env, close_fds=True)
             finally:
                 logf.close()
+            if spec.robot_nice:
+                try:      # the router lives in this process: it must not starve behind robots
+                    os.setpriority(os.PRIO_PROCESS, self.procs[i].pid, spec.robot_nice)
+                except OSError:
+                    pass
         by_hand = [i for i in range(self.n) if i not in self.procs]
         if by_hand:
             ep = " ".join(f"--connect {e}" for e in self.router.listen)
