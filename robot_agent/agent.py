@@ -340,6 +340,10 @@ class RobotAgent:
             self.publish_state(final=True)
         except Exception as exc:     # the session may already be gone
             log(self.robot, f"final state not sent: {exc}")
+        c = self.counters
+        log(self.robot, f"done after {self.iteration} iterations ({self.stop_reason or 'end'}); "
+                        f"sent {c['messages_sent']}, received {c['messages_received']}, dropped "
+                        f"{c['messages_dropped']}; cpu s per thread: {_thread_cpu()}")
         return self.exit_code
 
     def close(self) -> None:
@@ -383,7 +387,6 @@ def serve(conf, run: str, robot: int, *, view_timeout_s: float = 60.0,
         finally:
             prof.disable()
             prof.dump_stats(os.path.join(prof_dir, f"robot-{robot}.prof"))
-            log(robot, "threads " + _thread_cpu())
     return _serve(conf, run, robot, view_timeout_s=view_timeout_s, parent_pid=parent_pid)
 
 
