@@ -332,3 +332,17 @@ def test_hung_robot_is_a_timeout_that_names_it_and_leaves_nothing(tmp_path):
     assert res["status"] == "timeout" and res["converged"] is False
     assert "stopped processes: robots 2)" in res["reason"]
     assert res["robots"][2]["exit_code"] == -signal.SIGKILL
+
+
+class _Vanishing(Emulation):
+    def _watch(self):
+        self._keep.pop().undeclare()        # the orchestrator's liveliness token goes away
+        super()._watch()
+
+
+def test_robots_leave_when_the_orchestrator_token_vanishes(tmp_path):
+    from robot_agent.agent import EXIT_ORCHESTRATOR_LOST
+    world = generate(4, 4, seed=1)
+    _, res = emulate(world, "acalm", tmp_path, cls=_Vanishing, timeout_s=20.0)
+    assert res["status"] == "failed"
+    assert all(r["exit_code"] == EXIT_ORCHESTRATOR_LOST for r in res["robots"])
