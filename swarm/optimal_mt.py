@@ -72,8 +72,10 @@ Paths = list[tuple[int, ...]]
 #: relative / absolute MIP gap at which HiGHS may stop: tight enough to call it exact.
 MIP_GAP_REL = 1e-9
 MIP_GAP_ABS = 1e-7
-#: time cap of the restricted MILP (small reduced costs only) that improves the incumbent
-RESTRICTED_S = 2.0
+#: caps of the restricted MILP (small reduced costs only) that improves the incumbent: a
+#: wall-clock cap, and a node cap that keeps it short (and steadier) on a loaded machine
+RESTRICTED_S = 5.0
+RESTRICTED_OPTIONS: dict = {"mip_max_nodes": 200}
 #: HiGHS options of the final (proving) MILP, whose incumbent is usually already optimal
 FINAL_MIP_OPTIONS: dict = {}
 #: the restricted MILP keeps about this many arcs per task (those of least reduced cost)
@@ -132,7 +134,7 @@ def brute_force_mt(world: World, max_tasks_bf: int = 7) -> tuple[Paths, float]:
 # -- heuristic -----------------------------------------------------------------------------
 
 class _Heuristic:
-    """Cheapest insertion + local search + ruin-and-recreate, on plain Python lists."""
+    """Regret-2 insertion + local search + ruin-and-recreate, on plain Python lists."""
 
     def __init__(self, world: World, rng: np.random.Generator):
         self.R, self.T, self.L = world.n_robots, world.n_tasks, world.max_tasks
@@ -707,7 +709,7 @@ def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
                 sub = arcs.copy()
                 sub.subset(small)
                 r = _solve_mip(world, sub, inc_mask[small],
-                               min(RESTRICTED_S, 0.25 * left()), threads)
+                               min(RESTRICTED_S, 0.25 * left()), threads, RESTRICTED_OPTIONS)
                 extra["restricted_arcs"] = int(small.sum())
                 extra["restricted_s"] = time.perf_counter() - tr
                 if r["paths"] is not None and r["cost"] < inc_cost:
