@@ -1,0 +1,176 @@
+"""Learned bidding inside CBBA (thesis chapter V): NAM, LSTM, Set Transformer, hybrid.
+
+Phase 1 (``select``) is Algorithm 1 of chapter V ("Learned Bundle Construction"):
+
+1. o_i(t) = phi(y_i, z_i, b_i, p_i, Q) (``swarm.learn.features``: one row of features per task);
+2. c_i(t) = pi_theta(o_i(t)), computed ONCE per iteration; tasks already in b_i get -inf;
+3. h_ij = 1(c_ij > y_ij) (strict, as in CBBA);
+4. while |b_i| < L_t and some h_ij = 1: J = argmax_j c_ij h_ij (ties to the lower task index),
+   inserted into p_i at its least-added-distance position (eq. 5.1, ties to the earlier
+   position), appended to b_i, y_iJ = c_iJ, z_iJ = i. The bids are not recomputed inside
+   the loop (line 9 of Algorithm 1 is outside it), so a robot takes its top bids that beat
+   the current winners, in descending order.
+
+Phase 2 (``consensus``) is CBBA's consensus table and bundle release, inherited unchanged
+from ``swarm.algorithms.cbba.CBBA`` (``bundle_consensus``). There is NO diminishing-marginal-
+gain cap on the learned bids (thesis 5.2.3), so CBBA's convergence guarantee does not hold:
+a run can reach the engine's iteration cap, which the engine reports as a timeout.
+
+Execution is deterministic (the policy's mean bid, no sampling) and runs in NumPy: the
+shipped checkpoints are ``.npz`` weights and ``swarm.learn.nets`` holds the one definition of
+each architecture's math, shared with the PyTorch training code. This module never imports
+torch (a robot process running a learned bidder stays at NumPy's footprint; see
+``swarm/learn/checkpoints/README.md`` for the measurements behind that choice).
+
+Recurrent bidders (LSTM, hybrid) keep their (h, c) in the robot's state (``memory_h``,
+``memory_c``: one (N_t, H) pair per robot), updated once per ``select`` and carried across
+auction iterations. The forward pass runs robot by robot, so a batch of one (a robot
+process) computes the same floating-point numbers as the whole-team engine.
+
+``params["checkpoint"]`` overrides the shipped checkpoint path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..learn import nets
+from ..learn.features import in_bundle_mask, phi, scale_of
+from .cbba import CBBA, CBBAState, insertion_costs
+from .protocol import TeamView, copy_state
+
+CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "learn" / "checkpoints"
+
+_MODELS: dict[str, tuple[str, dict, dict]] = {}
+
+
+def load_model(path) -> tuple[str, dict, dict]:
+    """(arch, params, config) of a checkpoint, cached per resolved path."""
+    key = str(Path(path).resolve())
+    if key not in _MODELS:
+        if not Path(key).exists():
+            raise ValueError(f"learned bidder checkpoint not found: {path}")
+        _MODELS[key] = nets.load_npz(key)
+    return _MODELS[key]
+
+
+@dataclass
+class LearnedState(CBBAState):
+    tasks: np.ndarray = None       # (N_t, 2) task positions
+    positions: np.ndarray = None   # (R, 2) robot positions
+    n_robots: int = 0
+    memory_h: np.ndarray = None    # (R, N_t, H) recurrent state (H = 0 when memoryless)
+    memory_c: np.ndarray = None
+
+
+def observe(state: LearnedState) -> tuple[np.ndarray, np.ndarray]:
+    """o_i(t) for every robot of the batch, and the in-bundle mask."""
+    return phi(state.ids, state.positions, state.tasks, state.d_robot, state.d_task, state.y,
+               state.z, state.bundle, state.path, state.length, state.round, state.n_robots,
+               state.max_tasks,
+               state.bids[np.arange(len(state.ids)), np.maximum(state.length - 1, 0)])
+
+
+def build_bundles(state: LearnedState, bids: np.ndarray, memory=None) -> LearnedState:
+    """Lines 10-23 of Algorithm 1 with the bid vectors ``bids`` (R, N_t); returns a new state.
+
+    ``memory`` (h, c), when given, becomes the state's recurrent memory.
+    """
+    s = copy_state(state)
+    if memory is not None and len(memory):
+        s.memory_h, s.memory_c = memory[0].copy(), memory[1].copy()
+    R, T = s.y.shape
+    L = s.max_tasks
+    inb = in_bundle_mask(s.bundle, T)
+    c = np.where(inb, -np.inf, bids)
+    h = (c > s.y) & ~inb
+    rows_all = np.arange(R)
+    active = (s.length < L) & h.any(axis=1)
+    while active.any():
+        rows = rows_all[active]
+        J = np.argmax(np.where(h[rows], c[rows], -np.inf), axis=1)
+        _, where = insertion_costs(s.d_robot[rows], s.d_task, s.path[rows], s.length[rows])
+        k = np.arange(len(rows))
+        at = where[k, J]
+        n = s.length[rows]
+        p = s.path[rows]
+        cols = np.arange(L)[None, :]
+        shifted = np.concatenate([p[:, :1], p[:, :-1]], axis=1)
+        s.path[rows] = np.where(cols < at[:, None], p, np.where(cols == at[:, None], J[:, None], shifted))
+        s.bundle[rows, n] = J
+        s.bids[rows, n] = c[rows, J]
+        s.length[rows] = n + 1
+        s.y[rows, J] = c[rows, J]
+        s.z[rows, J] = s.ids[rows]
+        h[rows, J] = False
+        active = (s.length < L) & h.any(axis=1)
+    return s
+
+
+class LearnedBidder(CBBA):
+    """CBBA with a learned bid function (Algorithm 1 of chapter V); see the module docstring."""
+
+    name = "learned"
+    variants = ("mt",)
+    default_checkpoint = ""
+
+    def __init__(self, checkpoint: str | Path | None = None):
+        self._checkpoint = checkpoint
+
+    def _model(self, params) -> tuple[str, dict, dict]:
+        path = params.get("checkpoint") or self._checkpoint or CHECKPOINT_DIR / self.default_checkpoint
+        return load_model(path)
+
+    def init(self, team: TeamView) -> LearnedState:
+        base = super().init(team)
+        arch, p, config = self._model(team.params)
+        self._arch, self._p = arch, p
+        H = int(config["hidden"]) if nets.RECURRENT[arch] else 0
+        R, T = team.size, team.n_tasks
+        return LearnedState(**vars(base), tasks=np.asarray(team.tasks, dtype=float).copy(),
+                            positions=np.asarray(team.positions, dtype=float).copy(),
+                            n_robots=int(team.n_robots), memory_h=np.zeros((R, T, H)),
+                            memory_c=np.zeros((R, T, H)))
+
+    def bids(self, state: LearnedState) -> tuple[np.ndarray, tuple]:
+        """The deterministic bid vectors c_i(t) (R, N_t) and the next memory, robot by robot."""
+        x, _ = observe(state)
+        R, T = state.y.shape
+        mask = np.ones((1, T))
+        out = np.empty((R, T))
+        hs, cs = state.memory_h.copy(), state.memory_c.copy()
+        recurrent = nets.RECURRENT[self._arch]
+        for r in range(R):
+            mem = (state.memory_h[r:r + 1], state.memory_c[r:r + 1]) if recurrent else ()
+            b, mem = nets.forward(self._arch, self._p, x[r:r + 1], mask, mem)
+            out[r] = b[0]
+            if recurrent:
+                hs[r], cs[r] = mem[0][0], mem[1][0]
+        return out, ((hs, cs) if recurrent else ())
+
+    def select(self, state: LearnedState) -> LearnedState:
+        bids, memory = self.bids(state)
+        return build_bundles(state, bids, memory)
+
+
+class LearnedNAM(LearnedBidder):
+    name = "learned-nam"
+    default_checkpoint = "nam.npz"
+
+
+class LearnedLSTM(LearnedBidder):
+    name = "learned-lstm"
+    default_checkpoint = "lstm.npz"
+
+
+class LearnedSetTransformer(LearnedBidder):
+    name = "learned-st"
+    default_checkpoint = "st.npz"
+
+
+class LearnedHybrid(LearnedBidder):
+    name = "learned-hybrid"
+    default_checkpoint = "hybrid.npz"

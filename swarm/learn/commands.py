@@ -1,0 +1,82 @@
+"""``swarm train`` and ``swarm evaluate``: the learned bidders' subcommands.
+
+``swarm train`` takes its options from ``swarm.learn.ppo.Args`` (one option per field, the
+field's docstring as help). ``swarm evaluate`` is ``swarm.learn.evaluate``. Torch is imported
+only when ``swarm train`` runs.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import math
+
+
+def _field_docs(cls) -> dict[str, str]:
+    """The docstring under each dataclass field (CleanRL/tyro style)."""
+    docs = {}
+    try:
+        tree = ast.parse(inspect.getsource(cls))
+    except (OSError, TypeError):
+        return docs
+    body = tree.body[0].body
+    for a, b in zip(body, body[1:]):
+        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant):
+            docs[a.target.id] = str(b.value.value).strip()
+    return docs
+
+
+def _bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise ValueError(f"expected true/false, got {text!r}")
+
+
+def cmd_train(args) -> int:
+    from .ppo import args_from_namespace, train
+    history = train(args_from_namespace(args))
+    last = history["eval"][-1] if history["eval"] else {}
+    print(f"trained {history['args']['name']}: {history['update']} PPO updates, "
+          f"{history['elapsed_s'] / 60:.1f} min in all; dev {last.get('pct', float('nan')):.2f}% optimality, "
+          f"{last.get('timeouts', 0)} timeouts; best checkpoint {history['args']['runs']}/{history['args']['name']}/best.npz")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from .evaluate import run_evaluation
+    run_evaluation(args)
+    return 0
+
+
+def register(subparsers) -> None:
+    from .ppo import Args
+    p = subparsers.add_parser("train", help="train a learned bidder with PPO (CTDE, eq. 5.2 reward)")
+    docs = _field_docs(Args)
+    for f in dataclasses.fields(Args):
+        default = f.default
+        kind = {bool: _bool, int: int, float: float, str: str}[type(default)] if not isinstance(default, bool) else _bool
+        if isinstance(default, float) and not isinstance(default, bool):
+            kind = float
+        p.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=kind, default=default,
+                       help=f"{docs.get(f.name, '')} (default {default:.4g})" if isinstance(default, float)
+                       else f"{docs.get(f.name, '')} (default {default})")
+    p.set_defaults(func=cmd_train)
+
+    p = subparsers.add_parser("evaluate", help="paired evaluation of CBBA and the learned bidders")
+    p.add_argument("--sizes", type=int, nargs="+", default=[5, 10, 15, 20], help="robot counts")
+    p.add_argument("--worlds", type=int, default=500, help="validation worlds per size")
+    p.add_argument("--algorithms", nargs="+", default=None,
+                   help="default: cbba, learned-nam, learned-lstm (+ st/hybrid if shipped)")
+    p.add_argument("--checkpoint", action="append", default=[], metavar="ALG=PATH",
+                   help="use this checkpoint for a learned algorithm")
+    p.add_argument("--cache", default=None, help="optimum cache folder (default runs/learn_cache)")
+    p.add_argument("--max-iterations", type=int, default=100, help="auction iteration cap (timeout)")
+    p.add_argument("--solve-missing", action="store_true",
+                   help="solve optima not in the cache (slow for 15-20 robots); else worlds without a cached optimum get no percent optimality")
+    p.add_argument("--time-limit", type=float, default=30.0, help="MILP time limit with --solve-missing")
+    p.add_argument("--out", "-o", default="runs/evaluate", help="output folder")
+    p.add_argument("--quiet", "-q", action="store_true")
+    p.set_defaults(func=cmd_evaluate)

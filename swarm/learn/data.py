@@ -1,0 +1,134 @@
+"""World sets for training and validation, with the MILP optimum cached on disk.
+
+A *set* is a name, a robot count and a seed: world k of set (n_robots, seed) is
+``generate_mt(n_robots, np.random.default_rng([seed, n_robots, k]))`` (thesis 5.6.1: 2-4
+tasks per robot, sides 25-55, L_t = 4, complete graph). Training and validation sets use
+different seeds, so they never share a world.
+
+The optimum (``swarm.optimal``, the MT MILP) of world k is stored as one JSON line in
+``<cache>/<set>.jsonl``: ``{"k", "sha256", "cost", "status", "paths", "solve_s"}``. A line
+is used only when its hash matches the world (``sha256`` of the world JSON), so a
+changed generator never reuses a stale optimum. The file is appended to as worlds are
+solved, so an interrupted precompute resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+#: Seeds of the shipped sets (train and validation never overlap).
+TRAIN_SEED = 1000
+VALID_SEED = 2000
+DEV_SEED = 3000
+DEFAULT_CACHE = Path("runs") / "learn_cache"
+
+
+@dataclass(frozen=True)
+class WorldSet:
+    name: str
+    n_robots: int
+    seed: int
+    count: int
+
+    def world(self, k: int):
+        from ..world import generate_mt
+        return generate_mt(self.n_robots, np.random.default_rng([self.seed, self.n_robots, k]))
+
+    def worlds(self, count: int | None = None):
+        return [self.world(k) for k in range(self.count if count is None else count)]
+
+
+def train_set(count: int = 1000, n_robots: int = 5) -> WorldSet:
+    return WorldSet(f"train{n_robots}", n_robots, TRAIN_SEED, count)
+
+
+def dev_set(count: int = 100, n_robots: int = 5) -> WorldSet:
+    """Worlds for periodic evaluation and checkpoint choice during training (not validation)."""
+    return WorldSet(f"dev{n_robots}", n_robots, DEV_SEED, count)
+
+
+def valid_set(n_robots: int, count: int = 500) -> WorldSet:
+    return WorldSet(f"valid{n_robots}", n_robots, VALID_SEED, count)
+
+
+def world_sha(world) -> str:
+    return hashlib.sha256(world.to_json().encode()).hexdigest()
+
+
+def load_optima(ws: WorldSet, cache: str | Path = DEFAULT_CACHE) -> dict[int, dict]:
+    """k -> cached optimum record, for the records whose hash matches world k."""
+    path = Path(cache) / f"{ws.name}.jsonl"
+    out: dict[int, dict] = {}
+    if not path.exists():
+        return out
+    for line in path.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            continue    # a torn last line of an interrupted run
+        k = int(rec["k"])
+        if k < ws.count and rec["sha256"] == world_sha(ws.world(k)):
+            out[k] = rec
+    return out
+
+
+def precompute(ws: WorldSet, cache: str | Path = DEFAULT_CACHE, count: int | None = None,
+               time_limit: float | None = None, progress: bool = True) -> dict[int, dict]:
+    """Solve and cache the optimum of worlds 0..count-1 of ``ws`` (those not cached yet)."""
+    from .. import optimal
+    count = ws.count if count is None else min(count, ws.count)
+    have = load_optima(ws, cache)
+    todo = [k for k in range(count) if k not in have]
+    path = Path(cache) / f"{ws.name}.jsonl"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    bar = None
+    if progress and todo:
+        from tqdm import tqdm
+        bar = tqdm(total=len(todo), desc=f"optimum {ws.name}", file=sys.stderr)
+    with open(path, "a") as fh:
+        for k in todo:
+            w = ws.world(k)
+            t = time.perf_counter()
+            res = optimal(w, **({} if time_limit is None else {"time_limit": time_limit}))
+            rec = {"k": k, "sha256": world_sha(w), "cost": float(res.cost), "status": res.status,
+                   "paths": [list(map(int, p)) for p in res.paths],
+                   "solve_s": round(time.perf_counter() - t, 3), "time_limit": time_limit}
+            fh.write(json.dumps(rec) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+            have[k] = rec
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    return have
+
+
+def main(argv=None) -> int:
+    """python -m swarm.learn.data: precompute the shipped train/validation optima."""
+    import argparse
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("--cache", default=str(DEFAULT_CACHE))
+    ap.add_argument("--train", type=int, default=1000)
+    ap.add_argument("--valid", nargs="*", default=["5:500", "10:300", "15:150:30", "20:80:30"],
+                    help="N:count[:time_limit_s] per validation size")
+    a = ap.parse_args(argv)
+    precompute(train_set(a.train), a.cache)
+    for spec in a.valid:
+        parts = spec.split(":")
+        n, c = int(parts[0]), int(parts[1])
+        tl = float(parts[2]) if len(parts) > 2 else None
+        precompute(valid_set(n, max(c, 500)), a.cache, count=c, time_limit=tl)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

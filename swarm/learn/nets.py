@@ -1,0 +1,235 @@
+"""The bidders' math, written ONCE for NumPy and PyTorch (no torch import here).
+
+Every architecture is a pure function ``forward(p, x, mask, memory, ops) -> (bids, memory)``:
+
+- ``p``: a mapping name -> array (NumPy arrays at execution, torch Parameters in training);
+- ``x``: (..., N_t, F) observations (``swarm.learn.features.phi``), ``mask`` (..., N_t) 1.0
+  for real tasks, 0.0 for padding (training pads task sets of different sizes);
+- ``memory``: the recurrent state carried between auction iterations, a tuple of arrays
+  of shape (..., N_t, H) (empty tuple for memoryless bidders);
+- ``ops``: ``NP`` (``NumpyOps``) or ``swarm.learn.models.TORCH``: the handful of primitives
+  that differ between the two libraries. ``@``, ``+``, ``*``, indexing and ``.sum`` are
+  shared syntax.
+
+The same function runs in a robot process (NumPy, float64) and in PPO (torch, float32);
+``tests/test_learned.py`` checks that the two give the same bids to 1e-6.
+
+Architectures (hidden width H, default 32):
+
+``nam``    Neural Additive Model: bid = b + sum_f g_f(x_f), one small MLP
+           (1 -> H/2 -> H/2 -> 1, ReLU) per feature (thesis 5.5.1). Memoryless.
+``lstm``   per-task encoder e = ReLU(W_e x); robot context = [masked mean_j e, masked max_j e];
+           an LSTM cell per task over auction iterations with input [e, context] (its (h, c)
+           is the belief state the robot carries between iterations, thesis 5.5.2); head
+           MLP [h, e] -> H -> 1.
+``st``     Set Transformer: encoder, two SABs (4-head self-attention over the robot's task
+           set with residuals and LayerNorm, then a row-wise feed-forward), head MLP
+           (thesis 5.5.3). Memoryless.
+``hybrid`` one SAB, then the LSTM cell per task, then the head (ST + LSTM).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class NumpyOps:
+    """The primitives of the shared math, in NumPy."""
+
+    @staticmethod
+    def relu(x):
+        return np.maximum(x, 0.0)
+
+    tanh = staticmethod(np.tanh)
+    exp = staticmethod(np.exp)
+    sqrt = staticmethod(np.sqrt)
+
+    @staticmethod
+    def sigmoid(x):
+        return 1.0 / (1.0 + np.exp(-x))
+
+    @staticmethod
+    def cat(xs, axis=-1):
+        return np.concatenate(xs, axis=axis)
+
+    @staticmethod
+    def einsum(eq, *xs):
+        return np.einsum(eq, *xs)
+
+    @staticmethod
+    def amax(x, axis, keepdims=False):
+        return np.max(x, axis=axis, keepdims=keepdims)
+
+    @staticmethod
+    def sum(x, axis, keepdims=False):
+        return np.sum(x, axis=axis, keepdims=keepdims)
+
+    @staticmethod
+    def mean(x, axis, keepdims=False):
+        return np.mean(x, axis=axis, keepdims=keepdims)
+
+    @staticmethod
+    def expand_as(x, like):
+        return np.broadcast_to(x, like.shape)
+
+    @staticmethod
+    def zeros(shape, like):
+        return np.zeros(shape, dtype=like.dtype)
+
+    @staticmethod
+    def reshape(x, shape):
+        return np.reshape(x, shape)
+
+    @staticmethod
+    def swap(x, a, b):
+        return np.swapaxes(x, a, b)
+
+
+NP = NumpyOps()
+
+ARCHS = ("nam", "lstm", "st", "hybrid")
+RECURRENT = {"nam": False, "lstm": True, "st": False, "hybrid": True}
+N_HEADS = 4
+
+
+# -- parameter shapes and initialisation ------------------------------------------------
+
+def param_shapes(arch: str, n_features: int, hidden: int) -> dict[str, tuple]:
+    """name -> shape of every parameter of an architecture."""
+    F, H = n_features, hidden
+    if arch == "nam":
+        h = max(hidden // 2, 4)
+        return {"nam_w1": (F, h), "nam_b1": (F, h), "nam_w2": (F, h, h), "nam_b2": (F, h),
+                "nam_w3": (F, h), "nam_b": (1,)}
+    shapes = {"enc_w": (F, H), "enc_b": (H,)}
+    if arch in ("st", "hybrid"):
+        for k in range(2 if arch == "st" else 1):
+            shapes.update({f"sab{k}_q": (H, H), f"sab{k}_k": (H, H), f"sab{k}_v": (H, H),
+                           f"sab{k}_o": (H, H), f"sab{k}_ln1g": (H,), f"sab{k}_ln1b": (H,),
+                           f"sab{k}_f1": (H, H), f"sab{k}_f1b": (H,), f"sab{k}_f2": (H, H),
+                           f"sab{k}_f2b": (H,), f"sab{k}_ln2g": (H,), f"sab{k}_ln2b": (H,)})
+    if arch in ("lstm", "hybrid"):
+        shapes.update({"lstm_wi": (3 * H, 4 * H), "lstm_wh": (H, 4 * H), "lstm_b": (4 * H,)})
+    shapes.update({"head_w1": (2 * H, H), "head_b1": (H,), "head_w2": (H, 1), "head_b2": (1,)})
+    return shapes
+
+
+def init_params(arch: str, n_features: int, hidden: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Glorot-style initial weights (float64); LayerNorm gains 1, biases 0, LSTM forget bias 1."""
+    out = {}
+    for name, shape in param_shapes(arch, n_features, hidden).items():
+        if name.endswith(("ln1g", "ln2g")):
+            out[name] = np.ones(shape)
+        elif len(shape) == 1 or name in ("nam_b1", "nam_b2") or name.endswith("b"):
+            out[name] = np.zeros(shape)
+            if name == "lstm_b":
+                out[name][hidden:2 * hidden] = 1.0
+            if name == "nam_b1":
+                out[name] = rng.normal(0.0, 0.5, shape)
+        else:
+            fan_in, fan_out = (shape[-2], shape[-1]) if len(shape) >= 2 else (1, shape[0])
+            if name == "nam_w1":
+                fan_in = 1
+            lim = math.sqrt(6.0 / (fan_in + fan_out))
+            out[name] = rng.uniform(-lim, lim, shape)
+    return out
+
+
+# -- building blocks --------------------------------------------------------------------
+
+def _masked_pool(e, mask, ops):
+    """[masked mean, masked max] over the task axis, broadcast back to every task."""
+    m = mask[..., None]
+    n = ops.sum(m, -2, True)
+    mean = ops.sum(e * m, -2, True) / (n + (n == 0) * 1.0)
+    mx = ops.amax(e * m - (1.0 - m) * 1e9, axis=-2, keepdims=True)
+    mx = mx * (n > 0)
+    return ops.cat([ops.expand_as(mean, e), ops.expand_as(mx, e)], axis=-1)
+
+
+def _layer_norm(x, g, b, ops, eps=1e-5):
+    mu = ops.mean(x, -1, True)
+    var = ops.mean((x - mu) * (x - mu), -1, True)
+    return (x - mu) / ops.sqrt(var + eps) * g + b
+
+
+def _sab(p, k, x, mask, ops):
+    """Set attention block: LN(X + MHA(X, X)), then LN(H + FF(H)); padded keys masked out."""
+    H = x.shape[-1]
+    dh = H // N_HEADS
+    lead = tuple(x.shape[:-1])
+
+    def heads(t):
+        return ops.swap(ops.reshape(t, lead + (N_HEADS, dh)), -2, -3)   # (..., heads, T, dh)
+
+    q, kk, v = heads(x @ p[f"sab{k}_q"]), heads(x @ p[f"sab{k}_k"]), heads(x @ p[f"sab{k}_v"])
+    logits = (q @ ops.swap(kk, -1, -2)) / math.sqrt(dh)                  # (..., heads, T, T)
+    logits = logits - (1.0 - mask[..., None, None, :]) * 1e9
+    logits = logits - ops.amax(logits, axis=-1, keepdims=True)
+    w = ops.exp(logits)
+    w = w / ops.sum(w, -1, True)
+    att = ops.reshape(ops.swap(w @ v, -2, -3), lead + (H,)) @ p[f"sab{k}_o"]
+    h = _layer_norm(x + att, p[f"sab{k}_ln1g"], p[f"sab{k}_ln1b"], ops)
+    ff = ops.relu(h @ p[f"sab{k}_f1"] + p[f"sab{k}_f1b"]) @ p[f"sab{k}_f2"] + p[f"sab{k}_f2b"]
+    return _layer_norm(h + ff, p[f"sab{k}_ln2g"], p[f"sab{k}_ln2b"], ops)
+
+
+def _lstm_cell(p, inp, memory, ops):
+    h, c = memory
+    H = h.shape[-1]
+    g = inp @ p["lstm_wi"] + h @ p["lstm_wh"] + p["lstm_b"]
+    i, f = ops.sigmoid(g[..., :H]), ops.sigmoid(g[..., H:2 * H])
+    gg, o = ops.tanh(g[..., 2 * H:3 * H]), ops.sigmoid(g[..., 3 * H:])
+    c = f * c + i * gg
+    h = o * ops.tanh(c)
+    return h, c
+
+
+def _head(p, h, e, ops):
+    z = ops.relu(ops.cat([h, e], axis=-1) @ p["head_w1"] + p["head_b1"])
+    return (z @ p["head_w2"] + p["head_b2"])[..., 0]
+
+
+def forward(arch: str, p, x, mask, memory, ops=NP):
+    """Bids (..., N_t) and the next memory, for one auction iteration."""
+    if arch == "nam":
+        # g_f(x_f) for every feature f at once: (..., T, F, h)
+        h1 = ops.relu(x[..., None] * p["nam_w1"] + p["nam_b1"])
+        h2 = ops.relu(ops.einsum("...fi,fij->...fj", h1, p["nam_w2"]) + p["nam_b2"])
+        contrib = ops.sum(h2 * p["nam_w3"], -1)                              # (..., T, F)
+        return ops.sum(contrib, -1) + p["nam_b"][0], ()
+    e = ops.relu(x @ p["enc_w"] + p["enc_b"])
+    if arch == "st":
+        s = _sab(p, 1, _sab(p, 0, e, mask, ops), mask, ops)
+        return _head(p, s, e, ops), ()
+    if arch == "hybrid":
+        e = _sab(p, 0, e, mask, ops)
+    inp = ops.cat([e, _masked_pool(e, mask, ops)], axis=-1)
+    h, c = _lstm_cell(p, inp, memory, ops)
+    return _head(p, h, e, ops), (h, c)
+
+
+def nam_contributions(p, x):
+    """NumPy only: (..., T, F) per-feature contributions g_f(x_f) of a NAM (interpretability)."""
+    h1 = np.maximum(x[..., None] * p["nam_w1"] + p["nam_b1"], 0.0)
+    h2 = np.maximum(np.einsum("...fi,fij->...fj", h1, p["nam_w2"]) + p["nam_b2"], 0.0)
+    return (h2 * p["nam_w3"]).sum(axis=-1)
+
+
+# -- shipped checkpoints (NumPy .npz, no torch needed) ------------------------------------
+
+def save_npz(path, arch: str, params: dict, config: dict) -> None:
+    import json
+    arrays = {f"p.{k}": np.asarray(v, dtype=np.float32) for k, v in params.items()}
+    np.savez_compressed(path, config=np.array(json.dumps(dict(config, arch=arch))), **arrays)
+
+
+def load_npz(path) -> tuple[str, dict[str, np.ndarray], dict]:
+    """(arch, params as float64 arrays, config) of a shipped checkpoint."""
+    import json
+    with np.load(path, allow_pickle=False) as f:
+        config = json.loads(str(f["config"]))
+        params = {k[2:]: f[k].astype(np.float64) for k in f.files if k.startswith("p.")}
+    return config["arch"], params, config

@@ -1,0 +1,586 @@
+"""PPO with centralized training and decentralized execution for the learned bidders (thesis 5.3-5.4).
+
+One readable file, CleanRL style: ``Args`` (every field documented), the environment (the
+auction-consensus run itself), the shaped reward of eq. 5.2, behaviour cloning as a
+documented warm start, PPO, evaluation, checkpoints and the training curve.
+
+Environment. An episode is one auction on one training world (5 robots, 10-20 tasks, sides
+25-55; ``swarm.learn.data``). At iteration t every robot observes o_i(t) = phi(...), the
+actor gives its mean bid vector, PPO adds Gaussian noise (sigma = exp(log_std)) to the bids
+of the tasks that are not in the bundle, and the *same* code the robots run executes Algorithm
+1's bundle construction (``swarm.algorithms.learned.build_bundles``) and CBBA's consensus.
+The episode ends by the engine's convergence rule, or at ``max_iterations`` (a timeout).
+
+Reward (eq. 5.2) r(t) = w_D r_D(t) + w_C r_C(t) + w_A r_A(t), written as differences of
+three potentials measured on the robots' paths after consensus at iteration t (each
+potential is in [0, 1], so each difference is in [-1, 1]):
+
+- coverage  C(t) = fraction of tasks held by exactly one robot;
+- agreement A(t) = fraction of tasks held by exactly one robot, the one the MILP optimum
+  assigns them to;
+- distance  D(t) = C(t) * min(1, C* / team cost(t)): the team's percent optimality / 100
+  once the allocation is complete, less while tasks are missing (C* = the MILP optimum).
+
+r_X(t) = X(t) - X(t-1) with X(0) = 0, so the return of an episode is the final weighted
+quality (telescoping): the dense signal says which iteration improved or spoiled it. At a
+timeout ``timeout_penalty`` is subtracted (an addition to eq. 5.2, documented as such).
+
+CTDE: the actor sees only o_i(t); the critic sees ``global_obs``: pooled features of all
+robots, C(t), A(t), D(t), the conflict rate and the iteration, which no robot knows.
+All robots of a world share the team reward and the advantage (one value per world-step);
+each robot-step is one PPO sample whose action is its whole bid vector.
+
+Warm start (documented part of the recipe): ``bc_rounds`` rounds of DAgger-style behaviour
+cloning towards ``swarm.learn.features.reference_bids`` (a sequential greedy insertion bidder
+that lifts CBBA's DMG cap for the first iterations), then PPO with eq. 5.2 fine-tunes it.
+
+Outputs under ``runs/<name>/``: ``checkpoint.pt`` (everything needed to resume), ``best.npz``
+(the NumPy actor with the best dev-set score), ``last.npz``, ``history.json`` and
+``curve.png`` (percent optimality on the dev worlds vs PPO updates).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from ..algorithms.cbba import CBBA
+from ..algorithms.learned import LearnedState, build_bundles, observe
+from ..views import params_for, team_view
+from . import data, nets
+from .features import N_FEATURES, reference_bids
+
+
+@dataclass
+class Args:
+    name: str = "lstm"
+    """run name: everything is written under <runs>/<name>/"""
+    arch: str = "lstm"
+    """actor architecture: nam | lstm | st | hybrid"""
+    hidden: int = 32
+    """hidden width of the actor"""
+    seed: int = 1
+    """seed of weights, noise and world order"""
+    runs: str = "runs"
+    """folder that holds the run folders"""
+    cache: str = str(data.DEFAULT_CACHE)
+    """folder of the cached MILP optima (swarm.learn.data)"""
+    train_worlds: int = 1000
+    """number of training worlds (5 robots, 10-20 tasks, sides 25-55)"""
+    dev_worlds: int = 100
+    """worlds of the separate dev set used for periodic evaluation and checkpoint choice"""
+    max_iterations: int = 60
+    """auction iteration cap of a training episode (reaching it is a timeout)"""
+    eval_max_iterations: int = 200
+    """iteration cap of the periodic deterministic evaluation"""
+    bc_rounds: int = 3
+    """DAgger rounds of behaviour cloning before PPO (0: PPO from scratch)"""
+    bc_episodes: int = 200
+    """episodes collected per behaviour-cloning round"""
+    bc_epochs: int = 6
+    """passes over the aggregated behaviour-cloning data per round"""
+    bc_lr: float = 3e-3
+    """learning rate of behaviour cloning"""
+    updates: int = 100
+    """PPO updates"""
+    episodes_per_update: int = 32
+    """episodes (worlds) per PPO rollout"""
+    update_epochs: int = 4
+    """PPO epochs over each rollout"""
+    minibatches: int = 4
+    """minibatches per PPO epoch (split by episodes, sequences stay whole)"""
+    lr: float = 1e-4
+    """Adam learning rate of PPO (actor and critic)"""
+    gamma: float = 0.99
+    """discount factor"""
+    gae_lambda: float = 0.95
+    """GAE lambda"""
+    clip_coef: float = 0.2
+    """PPO ratio clipping"""
+    ent_coef: float = 0.0
+    """entropy bonus"""
+    vf_coef: float = 0.5
+    """value loss weight"""
+    max_grad_norm: float = 0.5
+    """gradient clipping"""
+    init_log_std: float = math.log(0.2)
+    """initial log standard deviation of the Gaussian over bids"""
+    w_distance: float = 1.0
+    """w_D of eq. 5.2"""
+    w_coverage: float = 0.5
+    """w_C of eq. 5.2"""
+    w_agreement: float = 0.5
+    """w_A of eq. 5.2"""
+    timeout_penalty: float = 1.0
+    """subtracted from the reward of the last iteration of a timed-out episode"""
+    eval_every: int = 10
+    """PPO updates between dev-set evaluations (and checkpoints)"""
+    time_budget_min: float = 0.0
+    """stop PPO (saving everything) after this many minutes of wall time; 0 = no limit"""
+    threads: int = 1
+    """torch CPU threads"""
+    progress: bool = True
+    """show tqdm progress bars"""
+
+
+# ------------------------------------------------------------------------------------
+# the environment: one auction run, the robots' code, the shaped reward
+# ------------------------------------------------------------------------------------
+
+class Episode:
+    """What one auction on one world produced, step by step (numpy)."""
+
+    def __init__(self):
+        self.x, self.inb, self.act, self.logp, self.g = [], [], [], [], []
+        self.rew, self.comp = [], []
+        self.converged = False
+        self.iterations = 0
+        self.cost = float("nan")
+        self.pct = float("nan")
+
+    def __len__(self):
+        return len(self.rew)
+
+
+def potentials(world, paths, opt_cost: float, opt_owner: np.ndarray) -> np.ndarray:
+    """(D, C, A) of the reward's docstring, each in [0, 1]."""
+    T = world.n_tasks
+    owners = np.zeros(T, dtype=int)
+    who = np.full(T, -1)
+    for i, p in enumerate(paths):
+        for j in p:
+            owners[j] += 1
+            who[j] = i
+    single = owners == 1
+    C = single.mean()
+    A = (single & (who == opt_owner)).mean()
+    cost = world.team_cost(paths)
+    D = C * (min(1.0, opt_cost / cost) if cost > 0 else (1.0 if opt_cost == 0 else 0.0))
+    return np.array([D, C, A])
+
+
+def global_obs(x: np.ndarray, pot: np.ndarray, conflicts: float, t: int, args: Args, R: int) -> np.ndarray:
+    """The critic's global observation (CTDE): what no single robot knows."""
+    T = x.shape[1]
+    return np.concatenate([x.mean(axis=(0, 1)), x.max(axis=(0, 1)), pot,
+                           [conflicts, t / args.max_iterations, T / 20.0, R / 20.0]])
+
+
+N_GLOBAL = 2 * N_FEATURES + 3 + 4
+
+
+def run_episode(world, opt: dict | None, policy, args: Args, sigma: float, rng, cap: int,
+                record: bool = True) -> Episode:
+    """Run one auction with ``policy(x, memory) -> (mean bids, memory)``.
+
+    With sigma > 0 the bids are sampled (training); sigma = 0 is the deterministic bidder
+    that the robots run. Follows the engine's convergence rule and iteration count.
+    """
+    alg = CBBA()
+    team = team_view(world, params_for(world))
+    base = alg.init(team)
+    R, T = team.size, team.n_tasks
+    state = LearnedState(**vars(base), tasks=np.asarray(team.tasks, dtype=float).copy(),
+                         positions=np.asarray(team.positions, dtype=float).copy(),
+                         n_robots=R, memory_h=np.zeros((R, T, 0)), memory_c=np.zeros((R, T, 0)))
+    opt_cost = float(opt["cost"]) if opt else float("nan")
+    opt_owner = np.full(T, -1)
+    if opt:
+        for i, p in enumerate(opt["paths"]):
+            for j in p:
+                opt_owner[j] = i
+    ep = Episode()
+    memory = None
+    prev_pot = np.zeros(3)
+    previous = None
+    w = np.array([args.w_distance, args.w_coverage, args.w_agreement])
+    for it in range(1, cap + 1):
+        x, inb = observe(state)
+        mean, memory = policy(x, memory)
+        if sigma > 0:
+            act = mean + sigma * rng.standard_normal(mean.shape)
+            free = ~inb
+            lp = (-0.5 * ((act - mean) / sigma) ** 2 - math.log(sigma) - 0.5 * math.log(2 * math.pi))
+            logp = np.where(free, lp, 0.0).sum(axis=1)
+        else:
+            act, logp = mean, np.zeros(R)
+        if record:
+            conflicts = 0.0
+            ep.g.append(global_obs(x, prev_pot, conflicts, it - 1, args, R))
+            ep.x.append(x.astype(np.float32))
+            ep.inb.append(inb)
+            ep.act.append(act.astype(np.float32))
+            ep.logp.append(logp)
+        state = build_bundles(state, act)
+        state = alg.consensus(state, _inbox(alg, state))
+        paths = alg.assignment(state)
+        key = alg.convergence_key(state)
+        done = key == previous and not world.check_paths(paths)
+        previous = key
+        if opt:
+            pot = potentials(world, paths, opt_cost, opt_owner)
+            r = float(w @ (pot - prev_pot))
+            comp = pot - prev_pot
+            prev_pot = pot
+        else:
+            r, comp = 0.0, np.zeros(3)
+        if done:
+            ep.converged = True
+            ep.iterations = it - 1
+        elif it == cap:
+            r -= args.timeout_penalty
+            ep.iterations = cap
+        if record:
+            ep.rew.append(r)
+            ep.comp.append(comp)
+        if done:
+            break
+    ep.cost = world.team_cost(paths)
+    if opt and ep.converged:
+        ep.pct = 100.0 * opt_cost / ep.cost if ep.cost > 0 else 100.0
+    return ep
+
+
+def _inbox(alg, state):
+    from ..algorithms.protocol import Inbox
+    return Inbox(alg.outgoing(state), None)   # training worlds use the complete graph
+
+
+def numpy_policy(arch: str, params: dict):
+    """The execution-path actor (NumPy) as a ``policy(x, memory)`` for ``run_episode``."""
+    recurrent = nets.RECURRENT[arch]
+
+    def policy(x, memory):
+        R, T, _ = x.shape
+        if recurrent and memory is None:
+            H = params["lstm_wh"].shape[0]
+            memory = (np.zeros((R, T, H)), np.zeros((R, T, H)))
+        bids, mem = nets.forward(arch, params, x, np.ones((R, T)), memory if recurrent else ())
+        return bids, (mem if recurrent else None)
+    return policy
+
+
+def teacher_policy(x, memory):
+    return reference_bids(x), None
+
+
+# ------------------------------------------------------------------------------------
+# batching episodes for torch
+# ------------------------------------------------------------------------------------
+
+def _pad_batch(episodes: list[Episode], targets: list | None = None):
+    """Pad episodes into (B = E*R agents, S steps, T tasks, ...) torch tensors."""
+    import torch
+    E = len(episodes)
+    R = episodes[0].x[0].shape[0]
+    S = max(len(e.x) for e in episodes)
+    T = max(e.x[0].shape[1] for e in episodes)
+    X = np.zeros((E, S, R, T, N_FEATURES), np.float32)
+    A = np.zeros((E, S, R, T), np.float32)
+    M = np.zeros((E, S, R, T), bool)          # action mask: real step, real task, not in bundle
+    TM = np.zeros((E, R, T), np.float32)       # task mask (padding)
+    SM = np.zeros((E, S), bool)
+    for k, e in enumerate(episodes):
+        n, t = len(e.x), e.x[0].shape[1]
+        X[k, :n, :, :t] = np.stack(e.x)
+        A[k, :n, :, :t] = np.stack(e.act) if targets is None else np.stack(targets[k])
+        M[k, :n, :, :t] = ~np.stack(e.inb)
+        TM[k, :, :t] = 1.0
+        SM[k, :n] = True
+    to = torch.from_numpy
+    B = E * R
+    X = to(X).permute(0, 2, 1, 3, 4).reshape(B, S, T, N_FEATURES)
+    A = to(A).permute(0, 2, 1, 3).reshape(B, S, T)
+    M = to(M).permute(0, 2, 1, 3).reshape(B, S, T)
+    TM = to(TM).reshape(B, T)
+    return X, A, M, TM, to(SM), R
+
+
+def _actor_means(actor, X, TM):
+    """Mean bids (B, S, T) of the actor over whole sequences (memory carried step to step)."""
+    import torch
+    B, S, T, _ = X.shape
+    memory = actor.initial_memory((B, T))
+    outs = []
+    for s in range(S):
+        mu, memory = actor(X[:, s], TM, memory)
+        outs.append(mu)
+    return torch.stack(outs, dim=1)
+
+
+# ------------------------------------------------------------------------------------
+# training
+# ------------------------------------------------------------------------------------
+
+def evaluate(arch: str, params: dict, worlds, optima, args: Args) -> dict:
+    """Deterministic bidder on the dev worlds: percent optimality, iterations, timeouts."""
+    pol = numpy_policy(arch, params)
+    pct, its, timeouts = [], [], 0
+    for k, w in enumerate(worlds):
+        ep = run_episode(w, optima.get(k), pol, args, 0.0, None, args.eval_max_iterations, record=False)
+        if ep.converged:
+            pct.append(ep.pct)
+            its.append(ep.iterations)
+        else:
+            timeouts += 1
+    return {"pct": float(np.mean(pct)) if pct else float("nan"),
+            "pct_median": float(np.median(pct)) if pct else float("nan"),
+            "iterations": float(np.mean(its)) if its else float("nan"),
+            "timeouts": timeouts, "worlds": len(worlds)}
+
+
+def _score(ev: dict) -> float:
+    """Checkpoint choice: percent optimality, a timeout counts as 0 % optimality."""
+    n = ev["worlds"]
+    ok = n - ev["timeouts"]
+    return (ev["pct"] * ok) / n if ok else 0.0
+
+
+def plot_curve(history: dict, path: Path, title: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    ev = history.get("eval", [])
+    if not ev:
+        return
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot([e["update"] for e in ev], [e["pct"] for e in ev], marker="o", label="dev mean % optimality")
+    if history.get("reference"):
+        ax.axhline(history["reference"]["pct"], ls="--", c="gray", label="reference bidder (BC teacher)")
+    if history.get("cbba"):
+        ax.axhline(history["cbba"]["pct"], ls=":", c="k", label="CBBA")
+    ax.set_xlabel("PPO updates (0 = after behaviour cloning)")
+    ax.set_ylabel("percent optimality (converged)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def train(args: Args) -> dict:
+    import torch
+    from tqdm import tqdm
+    torch.set_num_threads(max(1, int(args.threads)))
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    out = Path(args.runs) / args.name
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+
+    # worlds and their cached optima (solved now if missing)
+    train_ws = data.train_set(args.train_worlds)
+    dev_ws = data.dev_set(args.dev_worlds)
+    train_opt = data.precompute(train_ws, args.cache, progress=args.progress)
+    dev_opt = data.precompute(dev_ws, args.cache, progress=args.progress)
+    train_worlds = train_ws.worlds()
+    dev_worlds = dev_ws.worlds()
+
+    from .models import Actor, Critic
+    actor = Actor(args.arch, args.hidden, seed=args.seed, init_log_std=args.init_log_std)
+    critic = Critic(N_GLOBAL)
+    opt = torch.optim.Adam(list(actor.parameters()) + list(critic.parameters()), lr=args.lr, eps=1e-5)
+    history = {"args": asdict(args), "eval": [], "train": [], "bc": [], "phase": "bc", "update": 0,
+               "elapsed_s": 0.0, "best_score": -1.0}
+    ckpt = out / "checkpoint.pt"
+    if ckpt.exists():
+        saved = torch.load(ckpt, weights_only=False)
+        actor.load_state_dict(saved["actor"])
+        critic.load_state_dict(saved["critic"])
+        opt.load_state_dict(saved["opt"])
+        history = saved["history"]
+        rng = np.random.default_rng()
+        rng.bit_generator.state = saved["rng"]
+        torch.set_rng_state(saved["torch_rng"])
+        print(f"resuming {args.name}: phase {history['phase']}, update {history['update']}", file=sys.stderr)
+    elapsed0 = history["elapsed_s"]
+
+    def save():
+        history["elapsed_s"] = elapsed0 + time.perf_counter() - started
+        tmp = out / "checkpoint.pt.tmp"
+        torch.save({"actor": actor.state_dict(), "critic": critic.state_dict(), "opt": opt.state_dict(),
+                    "history": history, "rng": rng.bit_generator.state,
+                    "torch_rng": torch.get_rng_state()}, tmp)
+        os.replace(tmp, ckpt)
+        actor.save_npz(out / "last.npz")
+        (out / "history.json").write_text(json.dumps(history, indent=1))
+        plot_curve(history, out / "curve.png", f"{args.arch} actor ({args.name})")
+
+    def do_eval(update: int):
+        ev = evaluate(args.arch, actor.numpy_params(), dev_worlds, dev_opt, args)
+        ev["update"] = update
+        ev["elapsed_s"] = elapsed0 + time.perf_counter() - started
+        history["eval"].append(ev)
+        sc = _score(ev)
+        if sc > history["best_score"]:
+            history["best_score"] = sc
+            actor.save_npz(out / "best.npz")
+        print(f"[{args.name}] update {update}: dev {ev['pct']:.2f}% (median {ev['pct_median']:.2f}), "
+              f"iterations {ev['iterations']:.1f}, timeouts {ev['timeouts']}/{ev['worlds']}", file=sys.stderr)
+
+    if "reference" not in history:
+        history["reference"] = evaluate_policy(teacher_policy, dev_worlds, dev_opt, args)
+        history["cbba"] = evaluate_cbba(dev_worlds, dev_opt)
+
+    # -- phase 1: behaviour cloning warm start (DAgger towards reference_bids) -------------
+    if history["phase"] == "bc":
+        bc_opt = torch.optim.Adam(actor.p.parameters(), lr=args.bc_lr)
+        buffer: list[Episode] = []
+        targets: list = []
+        for rnd in range(len(history["bc"]), args.bc_rounds):
+            pol = teacher_policy if rnd == 0 else numpy_policy(args.arch, actor.numpy_params())
+            ks = rng.choice(len(train_worlds), size=args.bc_episodes, replace=False)
+            for k in tqdm(ks, desc=f"BC round {rnd + 1} rollouts", disable=not args.progress, file=sys.stderr):
+                ep = run_episode(train_worlds[k], train_opt.get(int(k)), pol, args, 0.0, None, args.max_iterations)
+                buffer.append(ep)
+                targets.append([reference_bids(x.astype(np.float64)) for x in ep.x])
+            losses = []
+            for _ in range(args.bc_epochs):
+                order = rng.permutation(len(buffer))
+                for b0 in range(0, len(order), 16):
+                    idx = order[b0:b0 + 16]
+                    X, Y, M, TM, SM, _ = _pad_batch([buffer[i] for i in idx], [targets[i] for i in idx])
+                    mu = _actor_means(actor, X, TM)
+                    m = M.float()
+                    loss = (((mu - Y) ** 2) * m).sum() / m.sum().clamp(min=1.0)
+                    bc_opt.zero_grad()
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(actor.p.parameters(), 1.0)
+                    bc_opt.step()
+                    losses.append(loss.item())
+            history["bc"].append({"round": rnd + 1, "loss": float(np.mean(losses[-20:])),
+                                  "episodes": len(buffer)})
+            print(f"[{args.name}] BC round {rnd + 1}: mse {history['bc'][-1]['loss']:.4f}", file=sys.stderr)
+            save()
+        history["phase"] = "ppo"
+        do_eval(0)
+        save()
+
+    # -- phase 2: PPO with the shaped reward of eq. 5.2 --------------------------------------
+    bar = tqdm(total=args.updates, initial=history["update"], desc=f"PPO {args.name}",
+               disable=not args.progress, file=sys.stderr)
+    while history["update"] < args.updates:
+        if args.time_budget_min and (elapsed0 + time.perf_counter() - started) > 60 * args.time_budget_min:
+            print(f"[{args.name}] time budget reached at update {history['update']}", file=sys.stderr)
+            break
+        sigma = float(torch.exp(actor.log_std).detach())
+        pol = numpy_policy(args.arch, actor.numpy_params())
+        ks = rng.choice(len(train_worlds), size=args.episodes_per_update, replace=False)
+        eps = [run_episode(train_worlds[k], train_opt.get(int(k)), pol, args, sigma, rng, args.max_iterations)
+               for k in ks]
+        # values and GAE (one value per world-step, shared by the robots)
+        with torch.no_grad():
+            vals = [critic(torch.tensor(np.stack(e.g), dtype=torch.float32)).numpy() for e in eps]
+        advs, rets = [], []
+        for e, v in zip(eps, vals):
+            n = len(e)
+            adv = np.zeros(n)
+            last = 0.0
+            for t in reversed(range(n)):
+                nv = v[t + 1] if t + 1 < n else 0.0
+                delta = e.rew[t] + args.gamma * nv - v[t]
+                last = delta + args.gamma * args.gae_lambda * last
+                adv[t] = last
+            advs.append(adv)
+            rets.append(adv + v)
+        stats = []
+        for _ in range(args.update_epochs):
+            order = rng.permutation(len(eps))
+            for mb in np.array_split(order, args.minibatches):
+                batch = [eps[i] for i in mb]
+                X, A, M, TM, SM, R = _pad_batch(batch)
+                S = SM.shape[1]
+                adv = np.zeros((len(mb), S), np.float32)
+                ret = np.zeros((len(mb), S), np.float32)
+                G = np.zeros((len(mb), S, N_GLOBAL), np.float32)
+                oldlp = np.zeros((len(mb), S, R), np.float32)
+                for q, i in enumerate(mb):
+                    n = len(eps[i])
+                    adv[q, :n], ret[q, :n] = advs[i], rets[i]
+                    G[q, :n] = np.stack(eps[i].g)
+                    oldlp[q, :n] = np.stack(eps[i].logp)
+                adv_t = torch.from_numpy(adv)
+                sm = SM.float()
+                mu_a = adv_t[SM].mean()
+                sd_a = adv_t[SM].std() + 1e-8 if SM.sum() > 1 else torch.tensor(1.0)
+                adv_t = (adv_t - mu_a) / sd_a
+                mu = _actor_means(actor, X, TM)                       # (B, S, T)
+                std = torch.exp(actor.log_std)
+                m = M.float()
+                lp = (-0.5 * ((A - mu) / std) ** 2 - actor.log_std - 0.5 * math.log(2 * math.pi)) * m
+                lp = lp.sum(-1)                                        # (B, S)
+                lp = lp.reshape(len(mb), R, S).permute(0, 2, 1)        # (E, S, R)
+                ratio_log = lp - torch.from_numpy(oldlp)
+                ratio = torch.exp(ratio_log.clamp(-20, 20))
+                a = adv_t[..., None]
+                pg = -torch.min(ratio * a, ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef) * a)
+                w = sm[..., None].expand_as(pg)
+                pg_loss = (pg * w).sum() / w.sum()
+                v = critic(torch.from_numpy(G))
+                v_loss = (((v - torch.from_numpy(ret)) ** 2) * sm).sum() / sm.sum()
+                ent = (actor.log_std + 0.5 * math.log(2 * math.pi * math.e)) * m.mean()
+                loss = pg_loss + args.vf_coef * v_loss - args.ent_coef * ent
+                opt.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(list(actor.parameters()) + list(critic.parameters()),
+                                               args.max_grad_norm)
+                opt.step()
+                with torch.no_grad():
+                    clipfrac = float((((ratio - 1).abs() > args.clip_coef).float() * w).sum() / w.sum())
+                stats.append((float(pg_loss), float(v_loss), clipfrac))
+        history["update"] += 1
+        conv = [e for e in eps if e.converged]
+        history["train"].append({
+            "update": history["update"], "return": float(np.mean([sum(e.rew) for e in eps])),
+            "pct": float(np.mean([e.pct for e in conv])) if conv else float("nan"),
+            "timeouts": len(eps) - len(conv), "iterations": float(np.mean([e.iterations for e in eps])),
+            "sigma": sigma, "pg_loss": float(np.mean([s[0] for s in stats])),
+            "v_loss": float(np.mean([s[1] for s in stats])), "clipfrac": float(np.mean([s[2] for s in stats]))})
+        bar.update(1)
+        bar.set_postfix(ret=f"{history['train'][-1]['return']:.3f}", pct=f"{history['train'][-1]['pct']:.1f}")
+        if history["update"] % args.eval_every == 0 or history["update"] == args.updates:
+            do_eval(history["update"])
+            save()
+    bar.close()
+    if not history["eval"] or history["eval"][-1]["update"] != history["update"]:
+        do_eval(history["update"])
+    save()
+    history["wall_s_this_call"] = time.perf_counter() - started
+    (out / "history.json").write_text(json.dumps(history, indent=1))
+    return history
+
+
+def evaluate_policy(policy, worlds, optima, args: Args) -> dict:
+    pct, its, to = [], [], 0
+    for k, w in enumerate(worlds):
+        ep = run_episode(w, optima.get(k), policy, args, 0.0, None, args.eval_max_iterations, record=False)
+        if ep.converged:
+            pct.append(ep.pct)
+            its.append(ep.iterations)
+        else:
+            to += 1
+    return {"pct": float(np.mean(pct)) if pct else float("nan"), "iterations": float(np.mean(its)) if its else float("nan"),
+            "timeouts": to, "worlds": len(worlds)}
+
+
+def evaluate_cbba(worlds, optima) -> dict:
+    from ..engine import run_sync
+    pct, its = [], []
+    for k, w in enumerate(worlds):
+        r = run_sync(w, "cbba")
+        if k in optima:
+            pct.append(100.0 * optima[k]["cost"] / r.cost)
+        its.append(r.iterations)
+    return {"pct": float(np.mean(pct)) if pct else float("nan"), "iterations": float(np.mean(its))}
+
+
+def args_from_namespace(ns) -> Args:
+    return Args(**{f.name: getattr(ns, f.name) for f in fields(Args) if hasattr(ns, f.name)})

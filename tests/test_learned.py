@@ -1,0 +1,192 @@
+"""Learned bidding inside CBBA (thesis chapter V): observation, bundle construction, models,
+training, checkpoints, conformance and feasibility."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from swarm import conformance
+from swarm.algorithms import get
+from swarm.algorithms.cbba import CBBA, insertion_costs
+from swarm.algorithms.learned import CHECKPOINT_DIR, LearnedLSTM, build_bundles, observe
+from swarm.algorithms.protocol import RobotMachine, TeamView
+from swarm.engine import run_sync
+from swarm.learn import nets
+from swarm.learn.features import FEATURE_NAMES, N_FEATURES, reference_bids
+from swarm.views import params_for, robot_view, team_view
+from swarm.world import World, generate_mt
+
+SHIPPED = [a for a, f in (("learned-lstm", "lstm.npz"), ("learned-nam", "nam.npz"))
+           if (CHECKPOINT_DIR / f).exists()]
+
+
+@pytest.fixture(scope="module")
+def random_ckpt(tmp_path_factory):
+    """An untrained LSTM bidder (the structure tests do not depend on trained weights)."""
+    path = tmp_path_factory.mktemp("ckpt") / "lstm.npz"
+    params = nets.init_params("lstm", N_FEATURES, 8, np.random.default_rng(0))
+    nets.save_npz(path, "lstm", params, {"hidden": 8, "n_features": N_FEATURES, "format": 1})
+    return path
+
+
+def _state(world, ckpt):
+    alg = LearnedLSTM(checkpoint=ckpt)
+    return alg, alg.init(team_view(world, params_for(world)))
+
+
+def test_observation_shapes_and_masking(random_ckpt):
+    w = generate_mt(4, seed=7)
+    alg, st = _state(w, random_ckpt)
+    x, inb = observe(st)
+    assert x.shape == (4, w.n_tasks, N_FEATURES) and len(FEATURE_NAMES) == N_FEATURES
+    assert not inb.any() and np.isfinite(x).all()
+    # robot 0 bids high on tasks 0 and 1 only: both enter its bundle, nobody else's
+    bids = np.full((4, w.n_tasks), -1.0)
+    bids[0, [0, 1]] = [2.0, 1.5]
+    st2 = build_bundles(st, bids)
+    assert list(st2.bundle[0, :2]) == [0, 1] and st2.length.tolist() == [2, 0, 0, 0]
+    assert st2.y[0, 0] == 2.0 and st2.z[0, 1] == 0
+    x2, inb2 = observe(st2)
+    assert inb2[0, [0, 1]].all() and inb2.sum() == 2
+    assert (x2[0, [0, 1], FEATURE_NAMES.index("in_bundle")] == 1).all()
+    assert (x2[0, [0, 1], FEATURE_NAMES.index("z_me")] == 1).all()
+    assert x2[0, 0, FEATURE_NAMES.index("insert")] == 0.0          # masked insertion cost
+    # tasks already in the bundle are masked (-inf): a huge bid on them changes nothing
+    bids2 = np.full((4, w.n_tasks), -1.0)
+    bids2[0, 0] = 100.0
+    st3 = build_bundles(st2, bids2)
+    assert st3.length[0] == 2 and st3.y[0, 0] == 2.0
+    # h_ij = 1(c_ij > y_ij) is strict: a tie with the winning bid robot 1 knows (0) is no bid
+    bids3 = np.full((4, w.n_tasks), -1.0)
+    bids3[1, 0] = 0.0
+    bids3[1, 1] = 1e-9
+    got = build_bundles(st2, bids3)
+    assert got.length[1] == 1 and got.bundle[1, 0] == 1
+    # never more than L_t tasks
+    st4 = build_bundles(st, np.ones((4, w.n_tasks)))
+    assert (st4.length == w.max_tasks).all()
+
+
+def test_hand_built_policy_reproduces_greedy_choices(random_ckpt):
+    """bids = K - insertion cost, computed once (Algorithm 1): before any consensus a robot
+    takes its L_t cheapest tasks in order, each inserted where it adds the least distance."""
+    rng = np.random.default_rng(3)
+    w = World(rng.uniform(0, 30, (2, 2)), rng.uniform(0, 30, (6, 2)), "mt", max_tasks=3)
+    alg, st = _state(w, random_ckpt)
+    delta, _ = insertion_costs(st.d_robot, st.d_task, st.path, st.length)
+    st2 = build_bundles(st, st.K - delta)
+    assert list(st2.bundle[0]) == list(np.argsort(w.robot_task[0])[:3])
+    # the path is the greedy least-insertion path of those tasks
+    path = []
+    for j in st2.bundle[0]:
+        costs = [w.path_cost(0, path[:n] + [int(j)] + path[n:]) for n in range(len(path) + 1)]
+        path.insert(int(np.argmin(costs)), int(j))
+    assert list(st2.path[0]) == path
+    # the reference bidder's first choice of every robot is CBBA's first bundle task
+    w = generate_mt(5, seed=11)
+    alg, st = _state(w, random_ckpt)
+    x, _ = observe(st)
+    ref = build_bundles(st, reference_bids(x))
+    cb = CBBA().select(CBBA().init(team_view(w, params_for(w))))
+    assert (ref.length == 1).all()
+    assert ref.bundle[:, 0].tolist() == cb.bundle[:, 0].tolist()
+
+
+@pytest.mark.parametrize("arch", nets.ARCHS)
+def test_torch_and_numpy_give_the_same_bids(arch, tmp_path):
+    torch = pytest.importorskip("torch")
+    from swarm.learn.models import Actor, TORCH
+    actor = Actor(arch, hidden=16, seed=5)
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(3, 7, N_FEATURES))
+    mask = np.ones((3, 7))
+    mask[2, 5:] = 0.0
+    p = actor.numpy_params()
+    mem_np = (rng.normal(size=(3, 7, 16)), rng.normal(size=(3, 7, 16))) if actor.recurrent else ()
+    b_np, m_np = nets.forward(arch, p, x, mask, mem_np)
+    with torch.no_grad():
+        tp = {k: torch.tensor(v) for k, v in p.items()}
+        mem_t = tuple(torch.tensor(m) for m in mem_np)
+        b_t, m_t = nets.forward(arch, tp, torch.tensor(x), torch.tensor(mask), mem_t, TORCH)   # float64
+        b_32, _ = actor(torch.tensor(x, dtype=torch.float32), torch.tensor(mask, dtype=torch.float32),
+                        tuple(m.float() for m in mem_t))
+    assert np.allclose(b_np, b_t.numpy(), atol=1e-9)
+    assert np.allclose(b_np, b_32.numpy(), atol=1e-5)
+    for a, b in zip(m_np, m_t):
+        assert np.allclose(a, b.numpy(), atol=1e-9)
+    # a saved and reloaded checkpoint gives the same bids (float32 storage: to ~1e-6)
+    actor.save_npz(tmp_path / "a.npz")
+    arch2, p2, cfg = nets.load_npz(tmp_path / "a.npz")
+    assert arch2 == arch and cfg["hidden"] == 16
+    b2, _ = nets.forward(arch, p2, x, mask, mem_np)
+    assert np.allclose(b_np, b2, atol=1e-6)
+    b3, _ = nets.forward(arch, nets.load_npz(tmp_path / "a.npz")[1], x, mask, mem_np)
+    assert np.array_equal(b2, b3)
+
+
+def test_tiny_training_run_writes_a_loadable_checkpoint(tmp_path):
+    pytest.importorskip("torch")
+    from swarm.learn.ppo import Args, train
+    args = Args(name="tiny", arch="lstm", hidden=8, runs=str(tmp_path / "runs"), cache=str(tmp_path / "cache"),
+                train_worlds=3, dev_worlds=2, max_iterations=12, eval_max_iterations=12, bc_rounds=1,
+                bc_episodes=2, bc_epochs=1, updates=2, episodes_per_update=2, minibatches=1,
+                update_epochs=1, eval_every=1, progress=False)
+    history = train(args)
+    out = tmp_path / "runs" / "tiny"
+    for name in ("checkpoint.pt", "best.npz", "last.npz", "history.json", "curve.png"):
+        assert (out / name).exists(), name
+    assert history["update"] == 2 and len(history["eval"]) == 3
+    assert json.loads((out / "history.json").read_text())["phase"] == "ppo"
+    # the checkpoint drives the execution path, and a second load gives identical bids
+    w = generate_mt(3, seed=1)
+    a = run_sync(w, "learned-lstm", params={"checkpoint": str(out / "last.npz")}, max_iterations=30,
+                 record_history=True)
+    b = run_sync(w, "learned-lstm", params={"checkpoint": str(out / "last.npz")}, max_iterations=30,
+                 record_history=True)
+    assert a.history == b.history
+    # resuming with more updates continues from the saved update count
+    args.updates = 3
+    assert train(args)["update"] == 3
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_bidders_pass_conformance(name):
+    assert conformance.run_all(name) > 0
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_bidders_give_conflict_free_feasible_assignments(name):
+    for n, seed in ((5, 1), (5, 2), (10, 3)):
+        w = generate_mt(n, seed=seed)
+        r = run_sync(w, name, max_iterations=200)
+        if r.converged:
+            assert not w.check_paths(r.paths)
+        else:   # a timeout is reported, and even then no task is held twice
+            assert r.iterations == 200
+        assert not w.check_paths(r.paths, complete=False)
+
+
+def test_robot_machine_carries_memory_per_robot():
+    if "learned-lstm" not in SHIPPED:
+        pytest.skip("no shipped LSTM checkpoint")
+    w = generate_mt(3, seed=4)
+    m = RobotMachine(get("learned-lstm"), robot_view(w, 1))
+    assert m.state.memory_h.shape[:2] == (1, w.n_tasks)
+    m.select()
+    h1 = m.state.memory_h.copy()
+    m.select()
+    assert not np.array_equal(h1, m.state.memory_h) or not h1.any()
+    msg = json.loads(json.dumps(m.outgoing()))
+    assert set(msg["fields"]) == {"y", "z", "s"}
+
+
+def test_execution_path_does_not_import_torch():
+    code = ("import sys, swarm; from swarm.world import generate_mt;"
+            "r = swarm.solve(generate_mt(5, seed=0), algorithm='learned-lstm', max_iterations=100)"
+            f" if {bool('learned-lstm' in SHIPPED)} else None;"
+            "import swarm.algorithms.learned; print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
