@@ -208,6 +208,8 @@ class Emulation:
     def _on_view(self, query) -> None:
         try:
             i = int(str(query.key_expr).rsplit("/", 1)[-1])
+            if not 0 <= i < self.n:
+                raise IndexError(i)
             payload = self._views[i]
         except (ValueError, IndexError):
             query.reply_err(b"no such robot")
