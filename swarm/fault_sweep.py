@@ -27,10 +27,12 @@ FIELDS = ("algorithm", "drop", "delay_ms", "crash", "run", "seed", "converged", 
           "percent_optimality", "wall_s")
 
 
-def _world(variant: str, robots: int, seed):
+def _world(variant: str, robots: int, seed, crash: bool = False):
     from .world import generate, generate_mt
     if variant == "mt":
-        return generate_mt(robots, seed=seed)
+        # With a crash the survivors must still cover every task: 2-3 tasks per robot
+        # (at most 3 N_r <= L_t (N_r - 1) for N_r >= 4 and L_t = 4).
+        return generate_mt(robots, seed=seed, tasks_per_robot=(2, 3) if crash else (2, 4))
     # ST with a crash needs spare capacity: one more robot than tasks.
     return generate(robots, robots, seed=seed)
 
@@ -40,7 +42,7 @@ def one_run(job: dict) -> dict:
     from . import optimal, percent_optimality
     from .async_engine import AsyncConfig, run_async
     from .world import World
-    world = _world(job["variant"], job["robots"], [job["seed"], job["run"]])
+    world = _world(job["variant"], job["robots"], [job["seed"], job["run"]], job["crash"])
     faults = []
     if job["crash"]:
         if world.variant == "st":

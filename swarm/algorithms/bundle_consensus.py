@@ -154,13 +154,18 @@ def apply_message(ids: np.ndarray, y: np.ndarray, z: np.ndarray, s: np.ndarray, 
 
 
 def bundle_consensus(ids: np.ndarray, y: np.ndarray, z: np.ndarray, s: np.ndarray, inbox: Inbox,
-                     yname: str = "y", zname: str = "z", sname: str = "s"
+                     yname: str = "y", zname: str = "z", sname: str = "s",
+                     dead: np.ndarray | None = None
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every receiver processes every message it heard, one sender at a time in ascending id.
 
     ``inbox.heard is None`` is the engine's complete graph: message t comes from batch
-    row t and every other row heard it. Returns new (y, z, s).
+    row t and every other row heard it. ``dead`` (R, N_r) marks robots each receiver
+    knows to have crashed: a message's bids naming them read as "nobody" (0), so a dead
+    robot's tasks are released. Returns new (y, z, s).
     """
+    if dead is not None and dead.any():
+        return _bundle_consensus_scrubbed(ids, y, z, s, inbox, yname, zname, sname, dead)
     bids = inbox.bids
     Y, Z, S = bids.fields[yname], bids.fields[zname], bids.fields[sname]
     senders = np.asarray(bids.sender, dtype=np.int64)
@@ -177,6 +182,29 @@ def bundle_consensus(ids: np.ndarray, y: np.ndarray, z: np.ndarray, s: np.ndarra
             if rows.all():
                 rows = None
         y, z, s = apply_message(ids, y, z, s, rows, int(senders[t]), Y[t], Z[t], S[t])
+    return y, z, s
+
+
+def _bundle_consensus_scrubbed(ids, y, z, s, inbox, yname, zname, sname, dead):
+    """bundle_consensus where receivers know of crashed robots: each message is read with
+    the dead robots' bids removed, once per group of receivers that share that knowledge."""
+    bids = inbox.bids
+    Y, Z, S = bids.fields[yname], bids.fields[zname], bids.fields[sname]
+    senders = np.asarray(bids.sender, dtype=np.int64)
+    R = len(ids)
+    heard = ~np.eye(R, len(senders), dtype=bool) if inbox.heard is None else np.asarray(inbox.heard, bool)
+    for t in np.argsort(senders, kind="stable"):
+        rows = np.flatnonzero(heard[:, t])
+        if len(rows) == 0:
+            continue
+        masks, group = np.unique(dead[rows], axis=0, return_inverse=True)
+        for g, mask in enumerate(masks):
+            named = Z[t] != NO_ROBOT
+            gone = named & mask[np.where(named, Z[t], 0)]
+            yk, zk = np.where(gone, 0.0, Y[t]), np.where(gone, NO_ROBOT, Z[t])
+            sel = np.zeros(R, dtype=bool)
+            sel[rows[np.ravel(group) == g]] = True
+            y, z, s = apply_message(ids, y, z, s, sel, int(senders[t]), yk, zk, S[t])
     return y, z, s
 
 

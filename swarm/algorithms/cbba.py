@@ -66,6 +66,7 @@ class CBBAState:
     z: np.ndarray          # (R, N_t) winners (NO_ROBOT: nobody)
     s: np.ndarray          # (R, N_r) timestamps of the latest information from each robot
     round: np.ndarray      # (R,) completed consensus rounds
+    dead: np.ndarray       # (R, N_r) robots each row knows to have crashed
 
 
 def insertion_costs(d_robot: np.ndarray, d_task: np.ndarray, path: np.ndarray,
@@ -114,7 +115,8 @@ class CBBA(Algorithm):
                          length=np.zeros(R, dtype=np.int64), bids=np.zeros((R, L)),
                          y=np.zeros((R, T)), z=np.full((R, T), NO_ROBOT, dtype=np.int64),
                          s=np.zeros((R, team.n_robots), dtype=np.int64),
-                         round=np.zeros(R, dtype=np.int64))
+                         round=np.zeros(R, dtype=np.int64),
+                         dead=np.zeros((R, team.n_robots), dtype=bool))
 
     def select(self, state: CBBAState) -> CBBAState:
         s = copy_state(state)
@@ -170,7 +172,7 @@ class CBBA(Algorithm):
 
     def consensus(self, state: CBBAState, inbox: Inbox) -> CBBAState:
         st = copy_state(state)
-        y, z, s = bundle_consensus(st.ids, st.y, st.z, self._stamped(st), inbox)
+        y, z, s = bundle_consensus(st.ids, st.y, st.z, self._stamped(st), inbox, dead=st.dead)
         bundle, length, path, y, z, nbar = release(st.ids, st.bundle, st.length, st.path, y, z)
         pos = np.arange(st.max_tasks)[None, :]
         st.bids = np.where(pos < nbar[:, None], st.bids, 0.0)
