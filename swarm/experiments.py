@@ -19,6 +19,7 @@ The sweep file format is documented in ``scenarios/experiments/README.md``.
 from __future__ import annotations
 
 import csv
+import fcntl
 import hashlib
 import io
 import json
@@ -436,8 +437,25 @@ def read_results(path: str | Path, *, repair: bool = False) -> tuple[list[dict],
 
 def run_sweep(sweep: Sweep, out: Path, *, workers: int | None = None, progress: bool = True,
               log=print) -> dict:
-    """Run (or resume) a sweep into ``out``; returns counters."""
+    """Run (or resume) a sweep into ``out``; returns counters. One sweep at a time may
+    write to a folder (an exclusive lock on ``out/.lock``)."""
     out.mkdir(parents=True, exist_ok=True)
+    with open(out / ".lock", "a+") as lock:
+        try:
+            fcntl.flock(lock.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            lock.seek(0)
+            holder = lock.read().strip() or "?"
+            raise _user_error(f"{out}: another sweep (pid {holder}) is writing to this folder; "
+                              f"wait for it or choose another --out") from None
+        lock.seek(0)
+        lock.truncate()
+        lock.write(f"{os.getpid()}\n")
+        lock.flush()
+        return _run_sweep_locked(sweep, out, workers=workers, progress=progress, log=log)
+
+
+def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log) -> dict:
     meta_path = out / "sweep.json"
     if meta_path.exists():
         try:

@@ -340,7 +340,7 @@ def write_report(table: Path, out: Path, *, sweep_dir: Path | None = None, refer
            ""]
     md += ["## Results per size and algorithm", ""]
     hdr = ["N_r", "algorithm", "worlds", "valid", "timeouts", "median %opt", "mean %opt", "IQR %opt",
-           "mean it.", "mean it./robot", "mean time (ms)"]
+           "mean it.", "mean it./robot", "mean wall time (ms)"]
     trs = []
     for s in an["sizes"]:
         for a in an["algorithms"]:

@@ -130,6 +130,20 @@ def test_more_worlds_extend_and_changed_generator_is_refused(tmp_path, capsys):
     assert "different sweep" in capsys.readouterr().err
 
 
+def test_one_sweep_per_folder(tmp_path, capsys):
+    import fcntl
+    out = tmp_path / "run"
+    out.mkdir()
+    with open(out / ".lock", "w") as held:
+        fcntl.flock(held.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        held.write("4242\n")
+        held.flush()
+        assert _sweep(_write(tmp_path, TINY), out) == 2
+    err = capsys.readouterr().err
+    assert "another sweep" in err and "4242" in err
+    assert _sweep(_write(tmp_path, TINY), out) == 0
+
+
 def test_worker_processes(tmp_path):
     out = tmp_path / "run"
     text = TINY.replace("worlds = 3", "worlds = 4")
