@@ -175,7 +175,7 @@ def parse_sweep(data: dict, source: str = "sweep") -> Sweep:
             raise err("[sweep] algorithms", f"unknown algorithm {a!r}; expected one of {', '.join(known)}")
         try:
             alg_variants = algorithms.get(a).variants
-        except ImportError as exc:   # registered but its module has not landed yet
+        except (ImportError, OSError, RuntimeError) as exc:   # registered, not usable here
             raise err("[sweep] algorithms", f"algorithm {a!r} is not available ({exc})") from None
         if variant not in alg_variants:
             raise err("[sweep] algorithms", f"algorithm {a!r} solves {'/'.join(alg_variants)} "
