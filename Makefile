@@ -15,7 +15,7 @@ $(BIN)/.installed: pyproject.toml
 venv: $(BIN)/.installed
 
 demo: venv
-	$(BIN)/swarm demo
+	$(BIN)/swarm run scenarios/demo.toml
 
 test: venv
 	$(BIN)/python -m pytest -q
