@@ -40,12 +40,6 @@ def _cmd_run(args) -> int:
     except ScenarioError as exc:
         raise _user_error(str(exc)) from None
     source = args.scenario
-    if sc.run.mode != "sync":
-        raise _user_error(f"{source}: [run] mode {sc.run.mode!r}: the emulator implements only "
-                          "'sync' so far (asynchronous mode is a later issue)")
-    if not sc.links.ideal or sc.faults:
-        raise _user_error(f"{source}: [links] faults / [[faults]] are not applied by the emulator "
-                          "yet; remove them to run with ideal links")
     from swarm import algorithms
     alg = algorithms.get(sc.algorithm.name)
     if world.variant not in alg.variants:
@@ -66,7 +60,9 @@ def _cmd_run(args) -> int:
                    ready_timeout_s=args.ready_timeout, window=args.window, spawn=spawn,
                    connect=args.connect, listen=args.listen, out_dir=folder, rrd=rrd,
                    serve=args.serve or sc.record.serve, record=not args.no_record,
-                   scenario_toml=dump_toml(resolved_dict(sc)), progress=not args.quiet)
+                   scenario_toml=dump_toml(resolved_dict(sc)), progress=not args.quiet,
+                   links=None if sc.links.ideal else sc.links.config(), faults=list(sc.faults),
+                   period_s=sc.run.period_ms / 1000.0)
     emu = Emulation(world, spec)
     emu.t0 = t0
 

@@ -92,6 +92,10 @@ class RunSpec:
     progress: bool = True
     grace_s: float = 3.0
     robot_nice: int = 0                        # niceness for spawned robots (0: as is)
+    links: dict | None = None                  # [links] config (LinkTable.from_config); None: ideal
+    faults: list = field(default_factory=list)  # [[faults]] (FaultSpec or dicts)
+    period_s: float = 0.05                     # async activation / retransmission period
+    settle_activations: int = 3                # async: quiet activations before "settled"
 
 
 def parse_spawn(text: str, n_robots: int) -> str | list[int]:
@@ -171,6 +175,7 @@ class Emulation:
         self.rounds: dict[int, dict[int, tuple]] = {}
         self.history: list[list[tuple]] = []
         self._prev_key = None
+        self._prev_paths = None
         self.log: list[dict] = []
         self.status = None
         self.reason = ""
@@ -183,6 +188,17 @@ class Emulation:
         self.t_ready = self.t_start = self.t_end = None
         self.horizon = 0
         self._keep = []
+        self.latest_t: dict[int, float] = {}       # when each robot's latest state arrived
+        self.killed: set[int] = set()              # robots the nemesis killed (expected deaths)
+        self.rejoining: set[int] = set()           # respawned, no state from them yet
+        self.joined_at: dict[int, int] = {}        # restarted robot -> first iteration it sent
+        self.old_procs: list[tuple[int, subprocess.Popen]] = []
+        self.last_change_t: float | None = None
+        self._last_record = 0.0
+        self._record_seq = 0
+        from .nemesis import Nemesis
+        self.nemesis = Nemesis(self, spec.faults)
+        self.faulty = bool(self.nemesis.actions) or spec.links is not None
 
     # -- output -----------------------------------------------------------------------
     def say(self, text: str) -> None:
@@ -210,11 +226,15 @@ class Emulation:
             i = int(str(query.key_expr).rsplit("/", 1)[-1])
             if not 0 <= i < self.n:
                 raise IndexError(i)
-            payload = self._views[i]
+            static = self._views[i]
         except (ValueError, IndexError):
             query.reply_err(b"no such robot")
             return
-        query.reply(query.key_expr, payload)
+        # What changes during a run (a restarted robot needs it): link state, dead robots.
+        dyn = {"started": self.t_start is not None, "horizon": self.horizon,
+               "dead": sorted(self.killed - self.alive - self.rejoining),
+               "link_state": self.nemesis.link_state()}
+        query.reply(query.key_expr, (static[:-1] + ", " + json.dumps(dyn)[1:]).encode())
 
     # -- set-up -----------------------------------------------------------------------
     def _prepare(self) -> None:
@@ -226,9 +246,12 @@ class Emulation:
             (self.folder / "scenario.toml").write_text(spec.scenario_toml)
         params = params_for(self.world, spec.params)
         self.params = params
+        links = spec.links if spec.links is not None else ({} if self.faulty else None)
         self._views = [json.dumps({"run": self.run_id, "algorithm": spec.algorithm, "mode": spec.mode,
+                                   "seed": spec.seed, "period_s": spec.period_s,
+                                   "settle_activations": spec.settle_activations, "links": links,
                                    "view": robot_view(self.world, i, params).to_dict()},
-                                  default=_json_default).encode() for i in range(self.n)]
+                                  default=_json_default) for i in range(self.n)]
 
     def _open_recorder(self) -> None:
         """Opened while the robots start (importing rerun costs ~0.6 s); events logged
@@ -262,7 +285,7 @@ class Emulation:
         self._keep.append(s.declare_queryable(f"{k.prefix}/ctl/view/*",
                                               Callback(self._on_view, indirect=False)))
         self.ctl = {w: s.declare_publisher(k.ctl(w), congestion_control=zenoh.CongestionControl.BLOCK)
-                    for w in ("start", "horizon", "stop")}
+                    for w in ("start", "horizon", "stop", "links")}
         self._keep += list(self.ctl.values())
         self._keep.append(s.liveliness().declare_token(k.orchestrator_alive))
 
@@ -275,26 +298,76 @@ class Emulation:
         for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
             env[var] = "1"      # 120 processes must not each start a BLAS thread pool
         conn = [a for ep in eps for a in ("--connect", ep)]
+        self._spawn_args = (base, conn, env)
         for i in ids:
-            cmd = base + conn + ["--run", self.run_id, "--robot", str(i), "--parent-pid", str(os.getpid())]
-            logf = open(self.folder / "logs" / f"robot-{i}.log", "wb")
-            try:
-                self.procs[i] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=logf,
-                                                 stderr=subprocess.STDOUT, start_new_session=True,
-                                                 env=env, close_fds=True)
-            finally:
-                logf.close()
-            if spec.robot_nice:
-                try:      # the router lives in this process: it must not starve behind robots
-                    os.setpriority(os.PRIO_PROCESS, self.procs[i].pid, spec.robot_nice)
-                except OSError:
-                    pass
+            self._spawn_one(i)
         by_hand = [i for i in range(self.n) if i not in self.procs]
         if by_hand:
             ep = " ".join(f"--connect {e}" for e in self.router.listen)
             self.say(f"[run] start these robots by hand ({len(by_hand)}):")
             for i in by_hand:
                 self.say(f"  robot-agent {ep} --run {self.run_id} --robot {i}")
+
+    def _spawn_one(self, i: int, mode: str = "wb") -> None:
+        base, conn, env = self._spawn_args
+        cmd = base + conn + ["--run", self.run_id, "--robot", str(i), "--parent-pid", str(os.getpid())]
+        logf = open(self.folder / "logs" / f"robot-{i}.log", mode)
+        try:
+            self.procs[i] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=logf,
+                                             stderr=subprocess.STDOUT, start_new_session=True,
+                                             env=env, close_fds=True)
+        finally:
+            logf.close()
+        if self.spec.robot_nice:
+            try:      # the router lives in this process: it must not starve behind robots
+                os.setpriority(os.PRIO_PROCESS, self.procs[i].pid, self.spec.robot_nice)
+            except OSError:
+                pass
+
+    # -- the nemesis' hands (orchestrator.nemesis) ----------------------------------------
+    def kill_robot(self, i: int) -> None:
+        """A scheduled crash: SIGKILL, and its death is expected."""
+        self.killed.add(i)
+        p = self.procs.get(i)
+        if p is None:
+            self.event(f"robot {i} was not started here: cannot crash it", level="warning")
+            return
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    def respawn_robot(self, i: int) -> None:
+        """A scheduled restart: the same robot id again, fresh state."""
+        old = self.procs.get(i)
+        if old is None:
+            self.event(f"robot {i} was not started here: cannot restart it", level="warning")
+            return
+        try:
+            rc = old.wait(timeout=2.0)
+        except subprocess.TimeoutExpired:
+            rc = None
+        self.old_procs.append((i, old))
+        self.exit_codes.pop(i, None)
+        self.latest.pop(i, None)
+        self.latest_t.pop(i, None)
+        self.final.pop(i, None)
+        self.rejoining.add(i)
+        self.joined_at.pop(i, None)
+        with open(self.folder / "logs" / f"robot-{i}.log", "ab") as fh:
+            fh.write(f"\n--- restarted by the nemesis (previous exit {rc}) ---\n".encode())
+        self._spawn_one(i, mode="ab")
+
+    def signal_robot(self, i: int, sig) -> None:
+        p = self.procs.get(i)
+        if p is not None and p.poll() is None:
+            try:
+                os.killpg(p.pid, sig)
+            except (ProcessLookupError, PermissionError):
+                pass
+
+    def publish_links(self, state: dict) -> None:
+        self._publish("links", state)
 
     # -- events -------------------------------------------------------------------------
     def _drain(self, timeout: float) -> None:
@@ -329,7 +402,15 @@ class Emulation:
             except wire.WireError:
                 self.invalid_states += 1
                 return
+            prev = self.latest.get(i)
+            if prev is not None and not frame.final and prev.path() != frame.path():
+                self.last_change_t = time.monotonic()
+            if i in self.rejoining and not frame.final:
+                self.rejoining.discard(i)
+                self.joined_at[i] = frame.iteration
+                self.last_change_t = time.monotonic()
             self.latest[i] = frame
+            self.latest_t[i] = time.monotonic()
             if frame.final:
                 self.final[i] = frame
             elif frame.iteration >= 1:
@@ -345,11 +426,18 @@ class Emulation:
             if payload:
                 if i not in self.ever_alive and self.t_ready is None:
                     self.event(f"robot {i} ready")
+                elif i in self.killed and i not in self.alive:
+                    self.event(f"robot {i} back (liveliness token)")
+                    self.killed.discard(i)
                 self.alive.add(i)
                 self.ever_alive.add(i)
             else:
+                was = i in self.alive
                 self.alive.discard(i)
-                if self.status is None and self.t_ready is not None:
+                if i in self.killed:
+                    if was:
+                        self.event(f"robot {i} crashed (scheduled): liveliness token gone")
+                elif self.status is None and self.t_ready is not None:
                     self._fail(f"robot {i} lost: its liveliness token vanished")
 
     def _fail(self, reason: str) -> None:
@@ -364,7 +452,7 @@ class Emulation:
             rc = p.poll()
             if rc is not None:
                 self.exit_codes[i] = rc
-                if self.status is None:
+                if self.status is None and i not in self.killed:
                     how = f"killed by signal {-rc}" if rc < 0 else f"exited with status {rc}"
                     self._fail(f"robot {i} (pid {p.pid}) {how}")
 
@@ -402,22 +490,44 @@ class Emulation:
     def _publish(self, what: str, body: dict) -> None:
         self.ctl[what].put(json.dumps(body).encode())
 
+    def _required(self, t: int) -> list[int]:
+        """The robots whose state iteration t needs: all, less crashed ones and restarted
+        ones that joined later (or not yet)."""
+        if not self.killed and not self.joined_at and not self.rejoining:
+            return list(range(self.n))
+        return [i for i in range(self.n) if i in self.alive and i not in self.rejoining
+                and self.joined_at.get(i, 0) <= t]
+
     def _evaluate(self) -> None:
         """Check complete iterations in order (the engine's rule)."""
+        if self.spec.mode == "async":
+            self._evaluate_async()
+            return
         cap = self.spec.max_iterations
         while self.status is None:
             t = len(self.history) + 1
             got = self.rounds.get(t)
-            if got is None or len(got) < self.n:
+            if got is None:
                 return
-            paths = [got[i][0] for i in range(self.n)]
+            req = self._required(t)
+            if len(req) == self.n:
+                if len(got) < self.n:
+                    return
+            elif not req or any(i not in got for i in req):
+                return
+            paths = [got[i][0] if i in req else () for i in range(self.n)]
             # What the engine compares: Algorithm.convergence_key (digests of it).
-            key = [got[i][2] if got[i][2] is not None else got[i][0] for i in range(self.n)]
+            key = [(got[i][2] if got[i][2] is not None else got[i][0]) if i in req else None
+                   for i in range(self.n)]
             del self.rounds[t]
             prev, self._prev_key = self._prev_key, key
             self.history.append(paths)
             self.paths = paths
-            if key == prev and not self.world.check_paths(paths):
+            if self._prev_paths != paths:
+                self.last_change_t = time.monotonic()
+            self._prev_paths = paths
+            quiet = self.nemesis.done and not self.rejoining
+            if key == prev and quiet and not self.world.check_paths(paths):
                 self.status, self.iterations = STATUS_CONVERGED, t - 1
                 self.t_end = time.monotonic()
                 self._record_iteration(t, paths, got)
@@ -436,6 +546,36 @@ class Emulation:
                 self._publish("horizon", {"horizon": h})
             self._record_iteration(t, paths, got)
 
+    def _evaluate_async(self) -> None:
+        """Asynchronous mode: converged when the schedule is over and every live robot's
+        newest state (sent after the last fault action) says it settled, and the union of
+        their paths is conflict-free and complete. Robots keep bidding meanwhile."""
+        now = time.monotonic()
+        live = sorted(self.alive)
+        paths = [self.latest[i].path() if (i in live and i in self.latest) else () for i in range(self.n)]
+        self.paths = paths
+        if now - self._last_record >= 0.25:
+            self._last_record = now
+            self._record_seq += 1
+            got = {i: (paths[i], self.latest[i].arrays.get("y") if i in self.latest else None, None)
+                   for i in range(self.n)}
+            self.history.append(paths)
+            self._record_iteration(self._record_seq, paths, got)
+        if self.status is not None or not self.nemesis.done or self.rejoining or not live:
+            return
+        t_last = self.t_start + self.nemesis.last_at
+        for i in live:
+            f = self.latest.get(i)
+            if f is None or not f.settled or f.final or self.latest_t[i] <= t_last:
+                return
+        if self.world.check_paths(paths):
+            return
+        self.status = STATUS_CONVERGED
+        self.iterations = max(self.latest[i].iteration for i in live)
+        self.t_end = now
+        self.event(f"converged: every live robot ({len(live)}) settled, the assignment is "
+                   f"conflict-free and complete ({now - self.t_start:.2f} s after start)")
+
     def _record_iteration(self, t: int, paths, got) -> None:
         if self.recorder is None:
             return
@@ -445,7 +585,7 @@ class Emulation:
             if y is not None and len(y) == self.world.n_tasks:
                 for j in p:
                     wb[j] = y[j]
-        names = ("messages_sent", "messages_received", "messages_dropped")
+        names = ("messages_sent", "messages_received", "messages_dropped", "messages_lost")
         counters = {}
         for i, f in self.latest.items():
             c = f.counters()
@@ -465,8 +605,11 @@ class Emulation:
         self._publish("start", {"horizon": self.horizon})
         deadline = self.t_start + spec.timeout_s
         last = 0.0
+        nem = self.nemesis
         while self.status is None:
-            self._drain(0.05)
+            self._drain(0.02 if nem.actions and not nem.done else 0.05)
+            if not nem.done:
+                nem.step(time.monotonic() - self.t_start)
             self._evaluate()
             if self.status is not None:
                 break
@@ -480,6 +623,16 @@ class Emulation:
                 self.reason = (f"timeout_s ({spec.timeout_s:g} s) reached; iteration {t} never "
                                f"completed: no state from robots {', '.join(map(str, behind[:20]))}"
                                + (" ..." if len(behind) > 20 else ""))
+                if spec.mode == "async":
+                    live = sorted(self.alive)
+                    behind = [i for i in live if not (i in self.latest and self.latest[i].settled)]
+                    self.iterations = max((self.latest[i].iteration for i in live if i in self.latest), default=0)
+                    problems = self.world.check_paths(self.paths) if self.paths else ["no states"]
+                    self.reason = (f"timeout_s ({spec.timeout_s:g} s) reached; "
+                                   + (f"not settled: robots {', '.join(map(str, behind[:20]))}" if behind
+                                      else "every live robot settled")
+                                   + (f"; assignment: {problems[0]}" if problems else "")
+                                   + ("" if self.nemesis.done else "; fault schedule not over"))
                 stopped = [i for i in behind if i in self.procs and _proc_state(self.procs[i].pid) == "T"]
                 if stopped:
                     self.reason += f" (stopped processes: robots {', '.join(map(str, stopped))})"
@@ -490,6 +643,10 @@ class Emulation:
                 self._progress(f"iteration {len(self.history)}  robots {len(self.alive)}/{self.n}")
 
     def _stop_and_reap(self) -> None:
+        try:
+            self.nemesis.heal()       # no robot stays stopped (SIGTERM needs it running)
+        except Exception:
+            pass
         if self.router is not None:
             try:
                 self._publish("stop", {"reason": self.status or "interrupted"})
@@ -502,7 +659,7 @@ class Emulation:
             running = [i for i, p in self.procs.items() if p.poll() is None]
             if not running:
                 # final states may still be on their way through the router
-                if self.ever_alive <= set(self.final) or self.router is None:
+                if (self.ever_alive - self.killed) <= set(self.final) or self.router is None:
                     break
                 exited_at = exited_at or time.monotonic()
                 if time.monotonic() - exited_at > 1.0 and not (self.ever_alive - set(self.procs)):
@@ -525,9 +682,16 @@ class Emulation:
             except subprocess.TimeoutExpired:
                 rc = None
             self.exit_codes.setdefault(i, rc)
+        for _, p in self.old_procs:
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                pass
 
     def _kill_all(self, sig) -> None:
-        for p in self.procs.values():
+        for p in list(self.procs.values()) + [p for _, p in self.old_procs]:
+            if p.returncode is not None:
+                continue
             try:      # the whole group: the robot and anything it may have started
                 os.killpg(p.pid, sig)
             except (ProcessLookupError, PermissionError):
@@ -583,6 +747,10 @@ class Emulation:
                 "messages_dropped": c.get("messages_dropped", 0),
                 "messages_invalid": c.get("messages_invalid", 0),
                 "messages_stale": c.get("messages_stale", 0),
+                "messages_lost": c.get("messages_lost", 0),
+                "messages_link_in": c.get("messages_link_in", 0),
+                "messages_resent": c.get("messages_resent", 0),
+                "activations": c.get("activations", 0),
                 "peak_rss_kb": c.get("vmhwm_kb") or None,
                 "cpu_ready_s": c.get("cpu_ready_ms", 0) / 1000.0, "cpu_s": c.get("cpu_ms", 0) / 1000.0,
                 "final_state": i in self.final,
@@ -590,6 +758,33 @@ class Emulation:
                 "spawned": p is not None, "exit_code": self.exit_codes.get(i),
             })
         res["robots"] = robots
+        for k in ("messages_sent", "messages_received", "messages_dropped", "messages_lost",
+                  "messages_link_in", "messages_resent"):
+            res[f"total_{k}"] = sum(r.get(k) or 0 for r in robots)
+        live = [i for i in range(self.n) if i not in self.killed]
+        res["live_robots"] = live
+        res["crashed_robots"] = sorted(set(range(self.n)) - set(live))
+        if len(paths) == self.n:
+            owned = [j for i in live for j in paths[i]]
+            res["conflict_free"] = (len(owned) == len(set(owned))
+                                    and not [p for p in w.check_paths(paths, complete=False)])
+            res["all_tasks_owned_by_live"] = set(owned) == set(range(w.n_tasks)) and all(
+                not paths[i] for i in range(self.n) if i not in live)
+        else:
+            res["conflict_free"] = res["all_tasks_owned_by_live"] = False
+        nem = self.nemesis
+        res["faults"] = nem.log
+        res["scheduled_faults"] = [{"at": f.at, "what": f.what, "targets": f.targets,
+                                    "duration": f.duration, "link": dict(f.link) or None}
+                                   for f in nem.faults]
+        res["links"] = spec.links
+        res["period_s"] = spec.period_s
+        t_fault = (self.t_start + nem.last_at) if (self.t_start and nem.actions) else self.t_start
+        res["last_fault_s"] = nem.last_at if nem.actions else None
+        res["time_to_converge_after_last_fault_s"] = (
+            max(0.0, self.t_end - t_fault) if (self.status == STATUS_CONVERGED and t_fault) else None)
+        res["last_change_after_last_fault_s"] = (
+            max(0.0, self.last_change_t - t_fault) if (self.last_change_t and t_fault) else None)
         res["robot_cpu_ready_s_mean"] = sum(r["cpu_ready_s"] for r in robots) / max(1, len(robots))
         rss = [r["peak_rss_kb"] for r in robots if r["peak_rss_kb"]]
         res["robot_peak_rss_kb"] = {"max": max(rss), "mean": sum(rss) / len(rss)} if rss else None
@@ -611,8 +806,22 @@ class Emulation:
                 res["optimal_status"] = opt.status
                 if feasible:
                     res["percent_optimality"] = percent_optimality(cost, opt.cost)
+                live = res["live_robots"]
+                if len(live) == self.n or not live:
+                    res["optimal_cost_live"] = opt.cost
+                else:      # the optimum over the survivors
+                    sub = World(robots=w.robots[live], tasks=w.tasks, variant=w.variant,
+                                max_tasks=w.max_tasks, comm=None)
+                    res["optimal_cost_live"] = optimal(sub).cost
+                res["percent_optimality_live"] = (
+                    percent_optimality(cost, res["optimal_cost_live"])
+                    if res["all_tasks_owned_by_live"] and res["conflict_free"] else None)
             except Exception as exc:
                 res["optimal_error"] = str(exc)
+            if spec.mode == "async" or nem.node_faults:
+                compare = False      # the synchronous engine is no reference for these
+                res["matches_engine"] = None
+        if compare:
             try:
                 from swarm.engine import run_sync
                 eng = run_sync(w, spec.algorithm, max_iterations=spec.max_iterations, params=spec.params)
@@ -630,9 +839,8 @@ class Emulation:
     # -- the run ------------------------------------------------------------------------
     def execute(self) -> dict:
         spec = self.spec
-        if spec.mode != "sync":
-            raise ValueError(f"mode {spec.mode!r}: only the synchronous mode is implemented "
-                             "in the emulator so far")
+        if spec.mode not in ("sync", "async"):
+            raise ValueError(f"mode {spec.mode!r}: expected 'sync' or 'async'")
         self._prepare()
         interrupted = False
         error: BaseException | None = None

@@ -49,6 +49,7 @@ class RunSpec:
     mode: str = "sync"
     max_iterations: int = 10000
     timeout_s: float = 120.0
+    period_ms: float = 50.0       # async activation period (and sync retransmission period)
 
 
 @dataclass(frozen=True)
@@ -362,7 +363,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
                             f"(expected sections: {', '.join(f'[{s}]' for s in SECTIONS)})")
 
     # [run]
-    t = c.table(data, "run", ("name", "seed", "mode", "max_iterations", "timeout_s"))
+    t = c.table(data, "run", ("name", "seed", "mode", "max_iterations", "timeout_s", "period_ms"))
     default_name = path.stem if path is not None else "scenario"
     name = c.string("[run] name", t.get("name", default_name))
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name):
@@ -374,6 +375,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
         mode=c.choice("[run] mode", t.get("mode", "sync"), MODES),
         max_iterations=c.integer("[run] max_iterations", t.get("max_iterations", 10000), lo=1),
         timeout_s=c.number("[run] timeout_s", t.get("timeout_s", 120.0), lo=0.0),
+        period_ms=c.number("[run] period_ms", t.get("period_ms", 50.0), lo=1.0, hi=60_000.0),
     )
     if run.timeout_s <= 0:
         c.fail("[run] timeout_s", f"expected a value > 0, got {run.timeout_s}")
@@ -871,7 +873,8 @@ def resolved_dict(sc: Scenario) -> dict:
 
     out = {
         "run": {"name": sc.run.name, "seed": sc.run.seed, "mode": sc.run.mode,
-                "max_iterations": sc.run.max_iterations, "timeout_s": sc.run.timeout_s},
+                "max_iterations": sc.run.max_iterations, "timeout_s": sc.run.timeout_s,
+                "period_ms": sc.run.period_ms},
         "world": world,
         "algorithm": {"name": sc.algorithm.name, **sc.algorithm.params},
         "network": network,

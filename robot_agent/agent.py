@@ -26,7 +26,32 @@ iterations a robot may complete). The orchestrator advances it as complete itera
 are observed, so robots stay at most a window ahead of the convergence check and never
 run away past it, nor past ``max_iterations``.
 
-Asynchronous mode is a later issue: ``run_async`` is the place for it and refuses.
+Link faults. Every copy a robot receives from neighbour k goes through the directed
+link ``swarm.links.LinkTable.link(k, i)`` (the same models as the in-process engine,
+seeded per link from the scenario seed), evaluated at the receiver's wall-clock time
+since its start signal: lost copies are discarded (``messages_lost``), delayed and
+duplicated ones wait on a timer heap of the main loop until their delivery time.
+``ctl/links`` (from the orchestrator's nemesis) carries the complete set of directed
+links that are down (partitions) and the timed link changes in force; a robot applies
+them to its own receive links (``set_down``). Over a non-ideal link the synchroniser
+retransmits: while it waits, every ``period`` it republishes its current and previous
+iteration's frame for as long as some live neighbour has not yet been heard at a later
+iteration (so a loss is only a delay and sync results stay the engine's, bit for bit).
+
+Asynchronous mode (``swarm.async_engine``'s semantics on a wall clock): every
+``period`` a robot runs ``consensus`` on the newest frame from each neighbour that has
+arrived since it last acted, then ``select``, then broadcasts; algorithms with
+``synchronous_rounds`` (GCAA) step only once they hold the current round's frame of every
+live neighbour and resend the current and previous round's frame meanwhile. A robot is
+*settled* after ``settle_activations`` quiet activations (convergence key and winning
+bids unchanged), each having brought a frame from every live neighbour; the flag rides
+on its state frames, and it keeps bidding until ``ctl/stop``.
+
+Crashes: each robot watches every robot's liveliness token (``alive/*``). A token that
+vanishes is a crash: ``RobotMachine.forget([k])`` (its bids are dropped, its tasks
+auctioned again) and, in sync mode, k leaves the set the synchroniser waits for; a token
+that comes back (a restart) is ``revive([k])``. A restarted robot starts fresh; in sync
+mode it joins at the lowest iteration its live neighbours are retransmitting.
 
 Callbacks run on Zenoh's own threads (``indirect=False``: no Python thread per
 subscriber) and only enqueue raw bytes; decoding, validation and the algorithm run on
@@ -35,7 +60,11 @@ the main thread.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
+import heapq
 import json
+import math
 import os
 import collections
 import threading
@@ -49,6 +78,7 @@ from zenoh.handlers import Callback
 
 from swarm import algorithms
 from swarm.algorithms.protocol import RobotMachine, View
+from swarm.links import LinkTable, parse_link_key
 
 from . import wire
 from .net import Keys, read_proc_status
@@ -58,7 +88,7 @@ EXIT_ERROR = 1
 EXIT_NO_VIEW = 3
 EXIT_ORCHESTRATOR_LOST = 4
 
-_BID, _CTL, _ORCH, _SIGNAL = 0, 1, 2, 3
+_BID, _CTL, _ORCH, _SIGNAL, _LIVE = 0, 1, 2, 3, 4
 #: Frames further ahead than this are not buffered (no honest neighbour can be there).
 MAX_AHEAD = 100_000
 #: Seconds without any router before a client robot gives up.
@@ -95,6 +125,7 @@ class RobotAgent:
         self.counters = {k: 0 for k in wire.STATE_COUNTERS}
         self.counters["pid"] = os.getpid()
         self.started = False
+        self.restarted = False
         self.horizon = 0
         self.stop_reason: str | None = None
         self.exit_code = EXIT_OK
@@ -104,6 +135,24 @@ class RobotAgent:
         self._last_check = time.monotonic()
         self._router_seen = False
         self._router_lost_at = None
+        # faults (see the module doc)
+        self.mode = "sync"
+        self.links: LinkTable | None = None       # None: ideal links, no link model at all
+        self.t_origin = time.monotonic()
+        self.timers: list = []                    # (delivery time, seq, sender, payload)
+        self._tseq = 0
+        self.dead: set[int] = set()
+        self.seen_iter: dict[int, int] = {}       # newest iteration heard from each neighbour
+        self.sent_frames: dict[int, bytes] = {}   # iteration (sync) / round (async) -> frame
+        self.next_resend = math.inf
+        self.period_s = 0.05
+        self.settle_activations = 3
+        self.settled = False
+        self.quiet = 0
+        self.arrived: dict[int, dict[int, dict]] = {}
+        self.used_round: dict[int, int] = {}
+        self.heard_since: set[int] = set()
+        self.lockstep = False
 
     # -- set-up ---------------------------------------------------------------------
     def _on_ctl(self, sample) -> None:
@@ -113,11 +162,17 @@ class RobotAgent:
         if sample.kind == zenoh.SampleKind.DELETE:
             self.notify((_ORCH, None, None))
 
+    def _on_alive(self, sample) -> None:
+        tail = str(sample.key_expr).rsplit("/", 1)[-1]
+        if tail.isdigit():
+            self.notify((_LIVE, int(tail), sample.kind == zenoh.SampleKind.PUT))
+
     def _bid_callback(self, k: int):
         pending, wake = self.pending, self._wake
+        mono = time.monotonic
 
         def cb(sample, _k=k, _append=pending.append):
-            _append((_BID, _k, sample.payload.to_bytes()))
+            _append((_BID, _k, (sample.payload.to_bytes(), mono())))
             if len(pending) >= self._wake_at:
                 wake.set()
         return cb
@@ -159,10 +214,25 @@ class RobotAgent:
         self.mode = info.get("mode", "sync")
         self.alg_name = info["algorithm"]
         self.machine = RobotMachine(algorithms.get(self.alg_name), self.view)
+        self.lockstep = bool(getattr(self.machine.algorithm, "synchronous_rounds", False))
         self.schema = self.machine.algorithm.message_schema(len(self.view.tasks), self.view.n_robots)
         self.max_frame = int(info.get("max_frame_bytes", wire.MAX_FRAME_BYTES))
+        self.period_s = float(info.get("period_s", self.period_s))
+        self.settle_activations = int(info.get("settle_activations", self.settle_activations))
         self.neighbours = tuple(self.view.neighbours)
         self._neigh_set = frozenset(self.neighbours)
+        if info.get("links") is not None:
+            self.links = LinkTable.from_config(info["links"], seed=int(info.get("seed", 0)))
+            self._base_specs = {k: self.links.link(k, self.robot).spec for k in self.neighbours}
+            self._apply_links(info.get("link_state"))
+        dead = sorted(int(k) for k in info.get("dead", ()) if int(k) != self.robot)
+        if dead:
+            self.dead.update(dead)
+            self.machine.forget(dead)
+        if info.get("started"):        # a restart: the start signal went out long ago
+            self.restarted = True
+            self.started = True
+            self.horizon = int(info.get("horizon", 0))
         self._decoders = {k: wire.BidDecoder(run=self.run, alg=self.alg_name, sender=k, schema=self.schema,
                                              max_bytes=self.max_frame) for k in self.neighbours}
         for k in self.neighbours:
@@ -172,22 +242,100 @@ class RobotAgent:
         self.state_pub = s.declare_publisher(self.keys.state(self.robot),
                                              congestion_control=zenoh.CongestionControl.BLOCK)
         self._keep += [self.bid_pub, self.state_pub]
+        # Every robot's token, not only the neighbours': a crash anywhere frees tasks.
+        self._keep.append(s.liveliness().declare_subscriber(
+            f"{self.keys.prefix}/alive/*", Callback(self._on_alive, indirect=False), history=True))
         # Last: the token says "all my subscriptions are in place".
         self.token = s.liveliness().declare_token(self.keys.alive(self.robot))
         self.counters["cpu_ready_ms"] = int(_cpu_ms())
+        self.t_origin = time.monotonic()
+
+    # -- link faults ----------------------------------------------------------------
+    def _apply_links(self, body) -> None:
+        """The nemesis' link state: every directed link down, and timed link changes."""
+        if self.links is None or not isinstance(body, dict):
+            return
+        try:
+            down = {(int(a), int(b)) for a, b in body.get("down", ())}
+            retune = [(str(key), dict(values)) for key, values in body.get("retune", ())]
+        except (TypeError, ValueError):
+            return
+        i = self.robot
+        for k in self.neighbours:
+            link = self.links.link(k, i)
+            link.down = (k, i) in down
+            spec = self._base_specs[k]
+            for key, values in retune:
+                try:
+                    a, b = parse_link_key(key)
+                    if (a is None or a == k) and (b is None or b == i):
+                        spec = replace(spec, **values)
+                except (TypeError, ValueError):
+                    continue
+            link.spec = spec
+
+    def _on_copy(self, k: int, payload: bytes, t_arrived: float) -> None:
+        """One copy from neighbour k reached this robot: through the link model."""
+        if self.links is None:
+            self._on_bid(k, payload)
+            return
+        c = self.counters
+        c["messages_link_in"] += 1
+        times = self.links.link(k, self.robot).transmit(t_arrived - self.t_origin)
+        if not times:
+            c["messages_lost"] += 1
+            c["messages_dropped"] += 1
+            return
+        now = time.monotonic() - self.t_origin
+        for d in times:
+            if d <= now:
+                self._on_bid(k, payload)
+            else:
+                self._tseq += 1
+                heapq.heappush(self.timers, (d, self._tseq, k, payload))
+
+    def _fire_timers(self) -> None:
+        timers = self.timers
+        if not timers:
+            return
+        now = time.monotonic() - self.t_origin
+        while timers and timers[0][0] <= now:
+            _, _, k, payload = heapq.heappop(timers)
+            self._on_bid(k, payload)
 
     # -- events ---------------------------------------------------------------------
     def _handle(self, ev) -> None:
         kind, key, payload = ev
         if kind == _BID:
-            self._on_bid(key, payload)
+            self._on_copy(key, payload[0], payload[1])
         elif kind == _CTL:
             self._on_control(key, payload)
+        elif kind == _LIVE:
+            self._on_liveliness(key, payload)
         elif kind == _ORCH:
             self.stop_reason = "orchestrator gone"
             self.exit_code = EXIT_ORCHESTRATOR_LOST
         elif kind == _SIGNAL:
             self.stop_reason = f"signal {key}"
+
+    def _on_liveliness(self, k: int, up: bool) -> None:
+        if k == self.robot or not 0 <= k < self.view.n_robots:
+            return
+        if not up and k not in self.dead:
+            self.dead.add(k)
+            self.machine.forget([k])
+            self.arrived.pop(k, None)
+            self.quiet, self.settled = 0, False
+            log(self.robot, f"robot {k} lost (liveliness): forgotten")
+        elif up and k in self.dead:
+            self.dead.discard(k)
+            self.machine.revive([k])
+            self.arrived.pop(k, None)
+            self.used_round.pop(k, None)
+            self.seen_iter.pop(k, None)
+            self.heard_since.discard(k)
+            self.quiet, self.settled = 0, False
+            log(self.robot, f"robot {k} back (liveliness): revived")
 
     def _on_bid(self, k: int, payload: bytes) -> None:
         try:
@@ -196,11 +344,20 @@ class RobotAgent:
             self.counters["messages_invalid"] += 1
             self.counters["messages_dropped"] += 1
             return
+        if k in self.dead:          # late copies from a robot known to have crashed
+            self.counters["messages_stale"] += 1
+            self.counters["messages_dropped"] += 1
+            return
+        if self.mode == "async":
+            self._on_bid_async(k, frame)
+            return
         it = frame.iteration
         if it > self.iteration + MAX_AHEAD:
             self.counters["messages_invalid"] += 1
             self.counters["messages_dropped"] += 1
             return
+        if it > self.seen_iter.get(k, -1):
+            self.seen_iter[k] = it
         slot = self.buffer.setdefault(it, {}) if it >= self.iteration else None
         if slot is None or k in slot:       # a past iteration, or a duplicate
             self.counters["messages_stale"] += 1
@@ -209,6 +366,17 @@ class RobotAgent:
         slot[k] = frame.message()
         self.counters["messages_received"] += 1
 
+    def _on_bid_async(self, k: int, frame) -> None:
+        r = frame.round
+        if r > self.used_round.get(k, -1) or self.lockstep:
+            box = self.arrived.setdefault(k, {})
+            if r not in box:
+                box[r] = frame.message()
+                self.counters["messages_received"] += 1
+                return
+        self.counters["messages_stale"] += 1
+        self.counters["messages_dropped"] += 1
+
     def _on_control(self, key: str, payload: bytes) -> None:
         what = key.rsplit("/", 1)[-1]
         try:
@@ -216,6 +384,9 @@ class RobotAgent:
             if not isinstance(body, dict):
                 raise ValueError
         except ValueError:
+            return
+        if what == "links":
+            self._apply_links(body)
             return
         try:
             horizon = int(body.get("horizon", 0))
@@ -263,21 +434,64 @@ class RobotAgent:
         pending, handle = self.pending, self._handle
         while pending:
             handle(pending.popleft())
+        if self.timers:
+            self._fire_timers()
 
-    def _wait(self, done, missing=None, timeout: float = 0.5) -> None:
+    def _wait(self, done, missing=None, timeout: float = 0.5, deadline: float | None = None) -> None:
         """Handle events until ``done()``; raises Stop. ``missing()``: how many more
-        items are needed at least (wake-up threshold), default 1."""
+        items are needed at least (wake-up threshold), default 1. Meanwhile delayed
+        copies are delivered on time and, over lossy links, frames retransmitted."""
+        lossy = self.links is not None
         while True:
             self._handle_pending()
             if self.stop_reason:
                 raise Stop
             if done():
                 return
-            self._wake_at = max(1, missing()) if missing is not None else 1
+            if lossy:
+                self._maybe_resend()
+            self._wake_at = max(1, missing()) if (missing is not None and not lossy) else 1
             self._wake.clear()
             if not self.pending:
-                self._wake.wait(timeout)
+                wait = timeout
+                now = time.monotonic()
+                if deadline is not None:
+                    wait = min(wait, deadline - now)
+                if lossy:
+                    wait = min(wait, self.next_resend - now)
+                if self.timers:
+                    wait = min(wait, self.timers[0][0] - (now - self.t_origin))
+                if wait > 0:
+                    self._wake.wait(wait)
             self._check_alive()
+
+    # -- sending ----------------------------------------------------------------------
+    def _send(self, key: int, frame: bytes) -> None:
+        """Publish a new frame and keep it (and the previous one) for retransmission."""
+        self.bid_pub.put(frame)
+        self.counters["messages_sent"] += 1
+        if self.links is not None or self.lockstep:
+            self.sent_frames[key] = frame
+            for old in [r for r in self.sent_frames if r < key - 1]:
+                del self.sent_frames[old]
+            self.next_resend = time.monotonic() + self.period_s
+
+    def _maybe_resend(self) -> None:
+        """Sync mode: republish the current and previous iteration's frames, each only
+        while some live neighbour has not been heard at a later iteration (it may still
+        be waiting for it)."""
+        if self.mode != "sync" or not self.sent_frames:
+            return
+        now = time.monotonic()
+        if now < self.next_resend:
+            return
+        self.next_resend = now + self.period_s
+        live = [k for k in self.neighbours if k not in self.dead]
+        for r, frame in sorted(self.sent_frames.items()):
+            if any(self.seen_iter.get(k, -1) <= r for k in live):
+                self.bid_pub.put(frame)
+                self.counters["messages_sent"] += 1
+                self.counters["messages_resent"] += 1
 
     # -- the run ----------------------------------------------------------------------
     def publish_state(self, final: bool = False) -> None:
@@ -295,27 +509,118 @@ class RobotAgent:
         key = m.convergence_key() if hasattr(m, "convergence_key") else path
         self.state_pub.put(wire.encode_state(
             run=self.run, alg=self.alg_name, sender=self.robot, iteration=self.iteration,
-            round=m.round, path=path, counters=c, y=y, ckey=repr(key).encode(), final=final))
+            round=m.round, path=path, counters=c, y=y, ckey=repr(key).encode(), final=final,
+            settled=self.settled))
+
+    def _live_neighbours(self) -> list[int]:
+        return [k for k in self.neighbours if k not in self.dead]
+
+    def _join(self) -> None:
+        """A restarted robot (sync mode): join at the lowest iteration that its live
+        neighbours are (re)transmitting; they resend while it has not caught up."""
+        self._wait(lambda: all(self.seen_iter.get(k, -1) >= 0 for k in self._live_neighbours()))
+        live = self._live_neighbours()
+        self.iteration = min((self.seen_iter[k] for k in live), default=0)
+        for it in [x for x in self.buffer if x < self.iteration]:
+            del self.buffer[it]
+        log(self.robot, f"restarted: joining at iteration {self.iteration}")
 
     def run_sync(self) -> None:
         m = self.machine
         need = len(self.neighbours)
+        if self.restarted:
+            self._join()
         while True:
             self._wait(lambda: self.iteration < self.horizon)
             t = self.iteration
             m.select()
-            self.bid_pub.put(wire.encode_bids(m.outgoing(self.run), t))
-            self.counters["messages_sent"] += 1
-            self.buffer.setdefault(t, {})
-            slot = self.buffer[t]
-            self._wait(lambda: len(slot) >= need, lambda: need - len(slot))
-            inbox = self.buffer.pop(t)
+            self._send(t, wire.encode_bids(m.outgoing(self.run), t))
+            slot = self.buffer.setdefault(t, {})
+            if self.dead or self.links is not None:
+                live = self._live_neighbours
+                self._wait(lambda: all(k in slot for k in live()))
+                inbox = {k: v for k, v in self.buffer.pop(t).items() if k not in self.dead}
+            else:
+                self._wait(lambda: len(slot) >= need, lambda: need - len(slot))
+                inbox = self.buffer.pop(t)
             m.consensus(inbox)
             self.iteration = t + 1
             self.publish_state()
 
+    def _settle_key(self):
+        m = self.machine
+        y = getattr(m.state, "y", None)
+        return (repr(m.convergence_key()), None if y is None else np.asarray(y[0]).tobytes())
+
+    def _broadcast_async(self) -> None:
+        m = self.machine
+        r = m.round
+        frame = wire.encode_bids(m.outgoing(self.run), self.iteration)
+        if not self.lockstep:
+            self._send(r, frame)
+            return
+        # A synchronised algorithm also resends last round's frame to laggards.
+        self.sent_frames[r] = frame
+        for old in [x for x in self.sent_frames if x < r - 1]:
+            del self.sent_frames[old]
+        for _, f in sorted(self.sent_frames.items()):
+            self.bid_pub.put(f)
+            self.counters["messages_sent"] += 1
+            if f is not frame:
+                self.counters["messages_resent"] += 1
+
     def run_async(self) -> None:
-        raise NotImplementedError("asynchronous mode is not implemented yet")
+        """``swarm.async_engine`` on a wall clock: act every period on what has arrived."""
+        m = self.machine
+        m.select()
+        self._broadcast_async()
+        self.publish_state()
+        key_prev = self._settle_key()
+        next_act = time.monotonic() + self.period_s
+        while True:
+            self._wait(lambda: time.monotonic() >= next_act, deadline=next_act)
+            now = time.monotonic()
+            next_act = max(next_act + self.period_s, now + 0.2 * self.period_s)
+            self.counters["activations"] += 1
+            live = self._live_neighbours()
+            take: dict[int, tuple[int, dict]] = {}
+            stepping = True
+            if self.lockstep:
+                r = m.round
+                got = {k: self.arrived.get(k, {}).get(r) for k in live}
+                if any(v is None for v in got.values()):
+                    stepping = False
+                else:
+                    take = {k: (r, msg) for k, msg in got.items()}
+            else:
+                for k in live:
+                    box = self.arrived.get(k)
+                    if box:
+                        r = max(box)
+                        if r > self.used_round.get(k, -1):
+                            take[k] = (r, box[r])
+            for k, (r, _) in take.items():
+                self.used_round[k] = r
+                self.heard_since.add(k)
+                box = self.arrived[k]
+                for old in [x for x in box if x <= r]:
+                    del box[old]
+            if stepping:
+                m.consensus({k: msg for k, (_, msg) in take.items()})
+                m.select()
+            self.iteration += 1
+            self._broadcast_async()
+            if stepping:
+                key = self._settle_key()
+                if key != key_prev:
+                    self.quiet, self.settled = 0, False
+                elif all(k in self.heard_since for k in live):
+                    self.quiet += 1
+                    self.heard_since.clear()
+                    if self.quiet >= self.settle_activations:
+                        self.settled = True
+                key_prev = key
+            self.publish_state()
 
     def main(self) -> int:
         try:
@@ -333,9 +638,6 @@ class RobotAgent:
                 self.run_async()
         except Stop:
             pass
-        except NotImplementedError as exc:
-            log(self.robot, str(exc))
-            self.exit_code = EXIT_ERROR
         try:
             self.publish_state(final=True)
         except Exception as exc:     # the session may already be gone
@@ -343,7 +645,8 @@ class RobotAgent:
         c = self.counters
         log(self.robot, f"done after {self.iteration} iterations ({self.stop_reason or 'end'}); "
                         f"sent {c['messages_sent']}, received {c['messages_received']}, dropped "
-                        f"{c['messages_dropped']}; cpu s per thread: {_thread_cpu()}")
+                        f"{c['messages_dropped']} (lost on links {c['messages_lost']}); "
+                        f"cpu s per thread: {_thread_cpu()}")
         return self.exit_code
 
     def close(self) -> None:

@@ -14,7 +14,8 @@ Layout (all integers little-endian)::
       4     1  wire version     WIRE_VERSION (layout of this frame)
       5     1  message version  swarm.algorithms.protocol.MESSAGE_VERSION ("v")
       6     1  kind             1 = bids, 2 = state
-      7     1  flags            bit 0: final state (robot is exiting)
+      7     1  flags            bit 0: final state (robot is exiting); bit 1: settled
+                               (asynchronous mode: the robot detected convergence)
       8     4  sender           u32 robot id ("sender")
      12     8  round            i64, the algorithm's own round ("round")
      20     4  iteration        u32, the synchroniser's iteration index (0-based)
@@ -55,6 +56,7 @@ WIRE_VERSION = 1
 KIND_BIDS = 1
 KIND_STATE = 2
 FLAG_FINAL = 1
+FLAG_SETTLED = 2
 #: Default upper bound on a frame (a 1000-task bid frame is ~16 KB).
 MAX_FRAME_BYTES = 4 * 1024 * 1024
 MAX_NDIM = 4
@@ -64,7 +66,12 @@ _DTYPES = {ord("d"): np.dtype("<f8"), ord("q"): np.dtype("<i8")}
 
 #: Order of the ``counters`` array of a state frame.
 STATE_COUNTERS = ("messages_sent", "messages_received", "messages_dropped", "messages_invalid",
-                  "messages_stale", "pid", "vmhwm_kb", "vmrss_kb", "cpu_ready_ms", "cpu_ms")
+                  "messages_stale", "pid", "vmhwm_kb", "vmrss_kb", "cpu_ready_ms", "cpu_ms",
+                  "messages_lost", "messages_link_in", "messages_resent", "activations")
+#: ``messages_dropped`` = invalid + stale + lost: every copy not used. ``messages_lost``:
+#: copies the emulated link (``swarm.links``) discarded, out of ``messages_link_in`` copies
+#: that reached the receiver's link model. ``messages_resent``: retransmissions (included
+#: in ``messages_sent``).
 
 
 class WireError(ValueError):
@@ -91,6 +98,10 @@ class Frame:
     @property
     def final(self) -> bool:
         return bool(self.flags & FLAG_FINAL)
+
+    @property
+    def settled(self) -> bool:
+        return bool(self.flags & FLAG_SETTLED)
 
     def counters(self) -> dict[str, int]:
         c = self.arrays.get("counters")
@@ -248,7 +259,7 @@ def decode_bids(buf: bytes, *, run: str, alg: str, sender: int,
 
 def encode_state(*, run: str, alg: str, sender: int, iteration: int, round: int,
                  path, counters: Mapping[str, int], y=None, ckey: bytes | None = None,
-                 final: bool = False) -> bytes:
+                 final: bool = False, settled: bool = False) -> bytes:
     arrays = {"path": np.asarray(list(path), dtype=np.int64),
               "counters": np.array([int(counters.get(k, 0)) for k in STATE_COUNTERS], dtype=np.int64)}
     if ckey is not None:
@@ -256,7 +267,7 @@ def encode_state(*, run: str, alg: str, sender: int, iteration: int, round: int,
     if y is not None:
         arrays["y"] = np.asarray(y, dtype=np.float64)
     return encode(KIND_STATE, run=run, alg=alg, sender=sender, round=round, iteration=iteration,
-                  arrays=arrays, flags=FLAG_FINAL if final else 0)
+                  arrays=arrays, flags=(FLAG_FINAL if final else 0) | (FLAG_SETTLED if settled else 0))
 
 
 def decode_state(buf: bytes, *, run: str, sender: int | None = None,

@@ -234,6 +234,14 @@ class RobotMachine:
     def assignment(self) -> tuple[int, ...]:
         return self.algorithm.assignment(self.state)[0]
 
+    def forget(self, ids) -> None:
+        """Robots ``ids`` crashed (``Algorithm.forget``)."""
+        self.state = self.algorithm.forget(self.state, list(ids))
+
+    def revive(self, ids) -> None:
+        """Robots ``ids`` are back after a restart (``Algorithm.revive``)."""
+        self.state = self.algorithm.revive(self.state, list(ids))
+
     def convergence_key(self):
         return self.algorithm.convergence_key(self.state)[0]
 
