@@ -21,7 +21,8 @@ down, every link change in force), so a message is idempotent and a robot that s
 late needs only the newest one. Robots apply it to their own receive links.
 
 Scenario entries that ``swarm.faults`` does not know are translated first
-(``to_faults``): ``what = "heal"`` ends every partition in force at that time, and a
+(``to_faults``): a crash with a duration is a restart after that long (the scenario
+format's meaning; ``swarm.faults`` would ignore the duration), ``what = "heal"`` ends every partition in force at that time, and a
 pause/partition/link without a duration lasts until the next heal, else until the
 last scheduled action.
 """
@@ -57,6 +58,8 @@ def to_faults(specs) -> list[Fault]:
         what, at, dur = _get(f, "what"), float(_get(f, "at", 0.0)), _get(f, "duration")
         if what == "heal":
             continue
+        if what == "crash" and dur is not None:     # scenario: "crash -> restart after that long"
+            what = "restart"
         if what in ("pause", "partition", "link"):
             later = [h for h in heals if h >= at]
             if what == "partition" and later and (dur is None or at + float(dur) > later[0]):

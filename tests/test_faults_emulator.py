@@ -1,0 +1,217 @@
+"""The emulator under faults: lossy links, asynchronous mode, partitions, crashes, pauses.
+
+Real robot processes over Zenoh on loopback, as in test_emulator.py; small worlds
+(6-8 robots) and short fault schedules keep the file to about a minute on 2 cores.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from orchestrator.runner import Emulation, RunSpec
+from swarm import algorithms, generate, generate_mt
+from swarm.engine import run_sync
+
+pytestmark = pytest.mark.multiprocess
+
+SWARM = [sys.executable, "-m", "swarm.cli"]
+
+
+def _gone(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return True
+
+
+def emulate(world, algorithm, tmp_path, tag="", **kw):
+    spec = RunSpec(name="f", algorithm=algorithm, out_dir=tmp_path / f"run-{algorithm}{tag}",
+                   record=kw.pop("record", False), progress=False,
+                   max_iterations=kw.pop("max_iterations", 2000),
+                   timeout_s=kw.pop("timeout_s", 40.0), **kw)
+    emu = Emulation(world, spec)
+    res = emu.execute()
+    for r in res["robots"]:
+        assert r["pid"] is None or _gone(r["pid"]), f"robot {r['id']} left running"
+    return emu, res
+
+
+def _world(alg: str, n: int, seed: int):
+    if "mt" in algorithms.get(alg).variants:
+        return generate_mt(n, seed=seed, tasks_per_robot=2, max_tasks=4)
+    return generate(n, n, seed=seed)
+
+
+LOSSY = {"drop": 0.3, "delay_ms": 5.0, "jitter_ms": 10.0, "duplicate": 0.1, "reorder_window": 1}
+
+
+@pytest.mark.parametrize("alg,graph", [("cbaa", "complete"), ("gcaa", "ring"), ("acalm", "complete")])
+def test_sync_over_lossy_links_equals_the_engine(alg, graph, tmp_path):
+    """Retransmission turns loss into delay: the synchroniser's result is the engine's."""
+    world = generate(6, 6, seed=4, graph=graph)
+    eng = run_sync(world, alg, max_iterations=500)
+    _, res = emulate(world, alg, tmp_path, links=LOSSY, period_s=0.02)
+    assert res["status"] == "converged", res["reason"]
+    assert res["paths"] == [list(p) for p in eng.paths]
+    assert res["iterations"] == eng.iterations
+    assert res["matches_engine"] is True
+    assert res["total_messages_lost"] > 0 and res["total_messages_resent"] > 0
+
+
+@pytest.mark.parametrize("alg", ["cbaa", "gcaa", "acalm", "cbba"])
+def test_async_with_30_percent_drop_converges(alg, tmp_path):
+    world = _world(alg, 6, seed=2)
+    _, res = emulate(world, alg, tmp_path, mode="async", links={"drop": 0.3})
+    assert res["status"] == "converged", res["reason"]
+    assert res["conflict_free"] and res["all_tasks_owned_by_live"]
+    assert not world.check_paths(res["paths"])
+    assert res["live_robots"] == list(range(6))
+    assert 0 < res["percent_optimality_live"] <= 100 + 1e-9
+    assert all(r["activations"] > 0 for r in res["robots"])
+    # loss counters: binomial around the drop rate (loose: 5 sigma + 0.03)
+    n, lost = res["total_messages_link_in"], res["total_messages_lost"]
+    assert n > 100
+    assert abs(lost / n - 0.3) < 5 * math.sqrt(0.3 * 0.7 / n) + 0.03
+    assert res["total_messages_dropped"] >= lost
+
+
+def test_partition_into_halves_then_healed(tmp_path):
+    world = generate(8, 8, seed=3)
+    faults = [{"at": 0.2, "what": "partition", "targets": "halves", "duration": 2.0}]
+    emu, res = emulate(world, "acalm", tmp_path, mode="async", links={"drop": 0.1}, faults=faults,
+                       record=True)
+    assert res["status"] == "converged", res["reason"]
+    assert res["conflict_free"] and res["all_tasks_owned_by_live"]
+    kinds = [f["action"] for f in res["faults"]]
+    assert kinds == ["partition", "partition-end", "heal-all"]
+    # converged only after the heal, and the checker timed it from there
+    assert res["converge_s"] >= 2.2
+    assert res["time_to_converge_after_last_fault_s"] is not None
+    assert res["last_fault_s"] == pytest.approx(2.2)
+    from orchestrator.recording import read_recording
+    rec = read_recording(emu.rrd_path)
+    assert any("partition 'halves'" in e and "down" in e for e in rec["events"])
+    assert any("healed" in e for e in rec["events"])
+    assert any(name == "messages_lost" for _, name in rec["counters"])
+
+
+def test_scheduled_crash_leaves_every_task_with_a_live_robot(tmp_path):
+    world = generate_mt(8, seed=5, tasks_per_robot=2, max_tasks=4)
+    faults = [{"at": 0.3, "what": "crash", "targets": [3]}]
+    _, res = emulate(world, "cbba", tmp_path, mode="async", links={"drop": 0.1}, faults=faults)
+    assert res["status"] == "converged", res["reason"]        # a scheduled crash is no failure
+    assert res["live_robots"] == [0, 1, 2, 4, 5, 6, 7] and res["crashed_robots"] == [3]
+    assert res["paths"][3] == []
+    assert res["all_tasks_owned_by_live"] and res["conflict_free"]
+    assert res["robots"][3]["exit_code"] == -signal.SIGKILL
+    assert res["optimal_cost_live"] >= res["optimal_cost"] - 1e-9
+    assert 0 < res["percent_optimality_live"] <= 100 + 1e-9
+    assert [f["action"] for f in res["faults"]] == ["crash", "heal-all"]
+
+
+def test_sync_crash_and_restart(tmp_path):
+    """Synchronous mode: a dead neighbour leaves the synchroniser's wait set; a restarted
+    robot joins at its neighbours' iteration."""
+    world = generate_mt(6, seed=1, tasks_per_robot=2, max_tasks=4)
+    faults = [{"at": 0.1, "what": "crash", "targets": [1]},
+              {"at": 0.2, "what": "restart", "targets": [4], "duration": 0.4}]
+    _, res = emulate(world, "cbba", tmp_path, faults=faults)
+    assert res["status"] == "converged", res["reason"]
+    assert res["live_robots"] == [0, 2, 3, 4, 5]
+    assert res["all_tasks_owned_by_live"] and res["conflict_free"]
+    assert res["matches_engine"] is None          # node faults: no engine reference
+
+
+def test_pause_and_resume(tmp_path):
+    world = generate(6, 6, seed=1)
+    faults = [{"at": 0.2, "what": "pause", "targets": [2], "duration": 1.0}]
+    _, res = emulate(world, "cbaa", tmp_path, mode="async", faults=faults)
+    assert res["status"] == "converged", res["reason"]
+    assert res["live_robots"] == list(range(6))
+    assert res["all_tasks_owned_by_live"]
+    assert [f["action"] for f in res["faults"]] == ["pause", "pause-end", "heal-all"]
+    assert res["converge_s"] >= 1.2
+    assert all(r["final_state"] for r in res["robots"])
+
+
+def test_unscheduled_death_still_fails(tmp_path):
+    class Killing(Emulation):
+        def _evaluate(self):
+            super()._evaluate()
+            if self.status is None and 3 in self.procs and self.latest:
+                import os
+                os.kill(self.procs[3].pid, signal.SIGKILL)
+
+    world = generate(6, 6, seed=1)
+    spec = RunSpec(name="f", algorithm="acalm", out_dir=tmp_path / "kill", record=False,
+                   progress=False, mode="async", links={"drop": 0.2}, timeout_s=30.0,
+                   faults=[{"at": 5.0, "what": "crash", "targets": [1]}])
+    res = Killing(world, spec).execute()
+    assert res["status"] == "failed" and "robot 3" in res["reason"]
+
+
+SCENARIO = """\
+[run]
+name = "faulty"
+seed = 7
+mode = "async"
+timeout_s = 40.0
+period_ms = 40
+
+[world]
+variant = "st"
+robots = 6
+tasks = 6
+side = 15.0
+
+[algorithm]
+name = "cbaa"
+
+[network]
+graph = "complete"
+
+[links]
+drop = 0.2
+delay_ms = 5.0
+jitter_ms = 5.0
+
+[links.overrides]
+"0->1" = { drop = 0.6 }
+
+[[faults]]
+at = 0.2
+what = "link"
+targets = ["2->3", "3->2"]
+link = { drop = 1.0 }
+duration = 0.5
+
+[[faults]]
+at = 0.3
+what = "crash"
+targets = [5]
+duration = 0.5
+"""
+
+
+def test_cli_runs_async_faulty_scenarios(tmp_path):
+    p = tmp_path / "faulty.toml"
+    p.write_text(SCENARIO)
+    out = tmp_path / "o"
+    proc = subprocess.run(SWARM + ["run", str(p), "--out", str(out), "-q"],
+                          capture_output=True, text=True, timeout=120)
+    res = json.loads((out / "results.json").read_text())
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert res["status"] == "converged" and res["mode"] == "async"
+    assert res["period_s"] == pytest.approx(0.04)
+    # crash with a duration = a restart: robot 5 is back and owns a task again
+    assert [f["action"] for f in res["faults"]] == ["link", "restart", "link-end", "restart-end", "heal-all"]
+    assert res["live_robots"] == list(range(6)) and res["all_tasks_owned_by_live"]
+    for r in res["robots"]:
+        assert {"messages_sent", "messages_received", "messages_dropped", "messages_lost"} <= set(r)
