@@ -194,6 +194,8 @@ class Emulation:
         self.joined_at: dict[int, int] = {}        # restarted robot -> first iteration it sent
         self.old_procs: list[tuple[int, subprocess.Popen]] = []
         self.last_change_t: float | None = None
+        self.t_liveliness = 0.0                    # last robot token change seen after start
+        self.settle_margin = max(0.2, 3.0 * spec.period_s)
         self._last_record = 0.0
         self._record_seq = 0
         from .nemesis import Nemesis
@@ -420,6 +422,8 @@ class Emulation:
             tail = key.rsplit("/", 1)[-1]
             if tail == "orchestrator":
                 return
+            if self.t_start is not None:
+                self.t_liveliness = time.monotonic()
             i = self._robot_of(key, -1)
             if i is None:
                 return
@@ -563,7 +567,9 @@ class Emulation:
             self._record_iteration(self._record_seq, paths, got)
         if self.status is not None or not self.nemesis.done or self.rejoining or not live:
             return
-        t_last = self.t_start + self.nemesis.last_at
+        # States must postdate the last fault action and the last liveliness change by a
+        # margin: robots learn of both (ctl/links, tokens) a little after the orchestrator.
+        t_last = max(self.t_start + self.nemesis.last_at, self.t_liveliness) + self.settle_margin
         for i in live:
             f = self.latest.get(i)
             if f is None or not f.settled or f.final or self.latest_t[i] <= t_last:
