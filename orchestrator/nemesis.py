@@ -89,6 +89,7 @@ class Nemesis:
         self.paused: set[int] = set()
         self.log: list[dict] = []
         self.last_at = self.actions[-1].at if self.actions else 0.0
+        self.state = self.link_state()        # a snapshot other threads may read
 
     @property
     def done(self) -> bool:
@@ -101,8 +102,9 @@ class Nemesis:
         return any(f.what in ("crash", "restart") for f in self.faults)
 
     def link_state(self) -> dict:
-        return {"down": sorted([a, b] for (a, b), c in self.down.items() if c > 0),
-                "retune": [list(r) for r in self.retune]}
+        self.state = {"down": sorted([a, b] for (a, b), c in self.down.items() if c > 0),
+                      "retune": [list(r) for r in self.retune]}
+        return self.state
 
     def step(self, t: float) -> None:
         """Run every action due by ``t`` (seconds after the start signal)."""

@@ -29,6 +29,21 @@
    ``scenario.toml`` (resolved, when there is a scenario), ``world.json``, ``logs/``, and
    the recording through ``orchestrator.recording.Recorder``.
 
+Faults (``RunSpec.links``, ``RunSpec.faults``): robots apply the ``[links]`` models to
+what they receive; ``orchestrator.nemesis`` plays the ``[[faults]]`` schedule from the
+watch loop (signals to robot process groups, ``ctl/links``), and a robot the nemesis
+killed is no failure (any other death still is). In sync mode an iteration needs the
+states of the live robots only (a restarted robot from the iteration it joined at) and
+convergence waits for the end of the schedule. In async mode (``swarm.async_engine``'s
+semantics in every robot) there are no common iterations: converged when the schedule
+is over and every live robot's newest state, sent at least ``settle_margin`` after the
+last fault action and token change, says *settled*, and the live robots' paths are
+conflict-free and complete. results.json adds the checker fields ``live_robots``,
+``conflict_free``, ``all_tasks_owned_by_live``, ``percent_optimality_live`` (against the
+optimum over the live robots), ``time_to_converge_after_last_fault_s``, ``faults`` (what
+the nemesis did, when) and per-robot ``messages_lost`` (link drops; ``messages_dropped``
+= lost + invalid + stale).
+
 Recording: iteration t of the recording is complete iteration t as observed (t = 1 ...),
 so a converged run has ``iterations + 1`` recorded iterations (the last is the confirming
 one) and a capped run has ``max_iterations``.
@@ -235,7 +250,7 @@ class Emulation:
         # What changes during a run (a restarted robot needs it): link state, dead robots.
         dyn = {"started": self.t_start is not None, "horizon": self.horizon,
                "dead": sorted(self.killed - self.alive - self.rejoining),
-               "link_state": self.nemesis.link_state()}
+               "link_state": self.nemesis.state}
         query.reply(query.key_expr, (static[:-1] + ", " + json.dumps(dyn)[1:]).encode())
 
     # -- set-up -----------------------------------------------------------------------
@@ -370,6 +385,17 @@ class Emulation:
 
     def publish_links(self, state: dict) -> None:
         self._publish("links", state)
+        if self.recorder is not None:
+            try:      # the usable links on the 2D view; None once every link is up
+                if state["down"]:
+                    adj = np.array(self.world.adjacency, dtype=np.int8)
+                    for a, b in state["down"]:
+                        adj[a, b] = 0
+                    self.recorder.log_comm(adj & adj.T, wall_time_s=time.monotonic() - self.t0)
+                else:
+                    self.recorder.log_comm(None, wall_time_s=time.monotonic() - self.t0)
+            except Exception as exc:
+                self.say(f"[run] recording: {exc}")
 
     # -- events -------------------------------------------------------------------------
     def _drain(self, timeout: float) -> None:

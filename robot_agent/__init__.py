@@ -13,6 +13,8 @@ Keys (``robot_agent.net.Keys``), all under ``swarm/<run>/`` with a unique run id
     ctl/view/<i>       queryable (orchestrator): robot i's View, algorithm, mode (JSON)
     ctl/start          {"horizon": H}     ctl/horizon {"horizon": H}
     ctl/stop           {"reason": ...}
+    ctl/links          {"down": [[a, b], ...], "retune": [["A->B", {...}], ...]}: the
+                       nemesis' complete link state (partitions, timed link changes)
 
 Wire format: ``robot_agent.wire`` (binary: 28-byte header + raw little-endian arrays;
 float64 bit-exact; validated on receipt, bad frames dropped and counted).
@@ -28,6 +30,10 @@ Convergence is decided by the orchestrator from the states alone, with the engin
 rule: iteration t is complete when all N states of iteration t are in; converged at t
 when every robot's convergence key equals iteration t-1's and the allocation is
 feasible; ``iterations = t - 1``. So an ideal run equals ``swarm.engine.run_sync``.
+
+Faults (``orchestrator.nemesis``, ``robot_agent.agent``): link faults are applied by
+each receiver with ``swarm.links``; crashes are seen through ``alive/*``; asynchronous
+mode runs ``swarm.async_engine``'s semantics on a wall clock with local settling.
 
 A robot exits cleanly (final state, session closed) on ``ctl/stop``, SIGTERM/SIGINT, when
 the orchestrator's token vanishes, or when its parent (the orchestrator that spawned it,
