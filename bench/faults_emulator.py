@@ -14,7 +14,8 @@ Three parts (each can be skipped):
    survivors have room), CBBA, one robot SIGKILLed at 0.5 s.
 
 A run counts as converged when the orchestrator saw every live robot settled and the
-union of their paths conflict-free and complete (every task held by a live robot). The
+union of their paths conflict-free and complete (every task held by a live robot), and
+the paths the robots held when they exited are the declared ones. The
 table gives: runs, converged, median time to converge (start signal -> declared),
 median time after the last fault, messages sent per robot (median), the measured loss
 fraction, and percent optimality (against the optimum over the live robots) with
@@ -68,7 +69,8 @@ def one_run(world, alg, folder: Path, *, drop: float, faults=(), period_ms: floa
 
 
 def ok(res: dict) -> bool:
-    return bool(res["converged"] and res["conflict_free"] and res["all_tasks_owned_by_live"])
+    return bool(res["converged"] and res["conflict_free"] and res["all_tasks_owned_by_live"]
+                and res.get("stable_after_convergence") is not False)
 
 
 def row(label: str, alg: str, drop, runs: list[dict]) -> dict:

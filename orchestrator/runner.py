@@ -804,6 +804,11 @@ class Emulation:
                 not paths[i] for i in range(self.n) if i not in live)
         else:
             res["conflict_free"] = res["all_tasks_owned_by_live"] = False
+        # An outside check of the robots' own convergence detection: the paths they held
+        # when they exited (final states) equal the declared ones.
+        res["stable_after_convergence"] = (
+            all(list(self.final[i].path()) == paths[i] for i in live if i in self.final)
+            if self.status == STATUS_CONVERGED and len(paths) == self.n else None)
         nem = self.nemesis
         res["faults"] = nem.log
         res["scheduled_faults"] = [{"at": f.at, "what": f.what, "targets": f.targets,

@@ -72,6 +72,7 @@ def test_async_with_30_percent_drop_converges(alg, tmp_path):
     assert res["status"] == "converged", res["reason"]
     assert res["conflict_free"] and res["all_tasks_owned_by_live"]
     assert not world.check_paths(res["paths"])
+    assert res["stable_after_convergence"] is True
     assert res["live_robots"] == list(range(6))
     assert 0 < res["percent_optimality_live"] <= 100 + 1e-9
     assert all(r["activations"] > 0 for r in res["robots"])
@@ -91,6 +92,7 @@ def test_partition_into_halves_then_healed(tmp_path):
     assert res["conflict_free"] and res["all_tasks_owned_by_live"]
     kinds = [f["action"] for f in res["faults"]]
     assert kinds == ["partition", "partition-end", "heal-all"]
+    assert res["stable_after_convergence"] is True
     # converged only after the heal, and the checker timed it from there
     assert res["converge_s"] >= 2.2
     assert res["time_to_converge_after_last_fault_s"] is not None
