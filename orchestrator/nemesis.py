@@ -20,11 +20,10 @@ Link state travels on ``ctl/links`` as the *complete* state (every directed link
 down, every link change in force), so a message is idempotent and a robot that starts
 late needs only the newest one. Robots apply it to their own receive links.
 
-Scenario entries that ``swarm.faults`` does not know are translated first
-(``to_faults``): a crash with a duration is a restart after that long (the scenario
-format's meaning; ``swarm.faults`` would ignore the duration), ``what = "heal"`` ends every partition in force at that time, and a
-pause/partition/link without a duration lasts until the next heal, else until the
-last scheduled action.
+Scenario entries are translated by ``swarm.faults.from_specs`` (a crash with a
+duration is a restart after that long, ``what = "heal"`` ends the partitions in force,
+a fault without a duration lasts until the next heal), the same translation the
+in-process engine uses.
 """
 
 from __future__ import annotations
@@ -32,47 +31,13 @@ from __future__ import annotations
 import collections
 import signal
 
-from swarm.faults import Fault, schedule
+from swarm.faults import from_specs, schedule
 from swarm.links import cut_links
 
 
-def _get(f, key, default=None):
-    return f.get(key, default) if isinstance(f, dict) else getattr(f, key, default)
-
-
-def _partition_arg(targets):
-    if isinstance(targets, str):
-        return targets
-    if isinstance(targets, (list, tuple)) and len(targets) == 1 and isinstance(targets[0], str):
-        return targets[0]
-    return [list(g) if isinstance(g, (list, tuple)) else [g] for g in targets]
-
-
-def to_faults(specs) -> list[Fault]:
-    """Scenario faults (``FaultSpec`` or dicts) as ``swarm.faults.Fault`` values."""
-    specs = sorted(list(specs), key=lambda f: float(_get(f, "at", 0.0)))
-    heals = [float(_get(f, "at")) for f in specs if _get(f, "what") == "heal"]
-    last = max((float(_get(f, "at")) + float(_get(f, "duration") or 0.0) for f in specs), default=0.0)
-    out = []
-    for f in specs:
-        what, at, dur = _get(f, "what"), float(_get(f, "at", 0.0)), _get(f, "duration")
-        if what == "heal":
-            continue
-        if what == "crash" and dur is not None:     # scenario: "crash -> restart after that long"
-            what = "restart"
-        if what in ("pause", "partition", "link"):
-            later = [h for h in heals if h >= at]
-            if what == "partition" and later and (dur is None or at + float(dur) > later[0]):
-                dur = later[0] - at
-            elif dur is None:
-                dur = (later[0] if later else last) - at
-        targets = _get(f, "targets", ())
-        if isinstance(targets, list):
-            targets = tuple(tuple(t) if isinstance(t, list) else t for t in targets)
-        out.append(Fault(at=at, what=what, targets=targets,
-                         duration=None if dur is None else max(0.0, float(dur)),
-                         link=dict(_get(f, "link") or {})))
-    return out
+#: The scenario format's meaning of [[faults]] entries lives in the core, shared with
+#: the in-process engine.
+to_faults = from_specs
 
 
 class Nemesis:
@@ -145,7 +110,7 @@ class Nemesis:
             self.paused.difference_update(who)
             self._note(a, t, f"resume robots {who} (SIGCONT)")
         elif kind in ("partition", "partition-end"):
-            cut = cut_links(_partition_arg(f.targets), self.n)
+            cut = cut_links(f.partition(), self.n)
             for pair in cut:
                 self.down[pair] += 1 if kind == "partition" else -1
             emu.publish_links(self.link_state())

@@ -69,6 +69,7 @@ from zenoh.handlers import Callback
 
 from robot_agent import wire
 from robot_agent.net import Keys, read_proc_status
+from swarm.jsonable import json_default
 from swarm.views import params_for, robot_view
 from swarm.world import World
 
@@ -142,21 +143,9 @@ def robot_agent_command() -> list[str]:
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "robot_agent"]
 
 
-def _json_default(o):
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
 def write_json(path: Path, obj) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=_json_default, allow_nan=True) + "\n")
+    tmp.write_text(json.dumps(obj, indent=2, default=json_default, allow_nan=True) + "\n")
     os.replace(tmp, path)
 
 
@@ -268,7 +257,7 @@ class Emulation:
                                    "seed": spec.seed, "period_s": spec.period_s,
                                    "settle_activations": spec.settle_activations, "links": links,
                                    "view": robot_view(self.world, i, params).to_dict()},
-                                  default=_json_default) for i in range(self.n)]
+                                  default=json_default) for i in range(self.n)]
 
     def _open_recorder(self) -> None:
         """Opened while the robots start (importing rerun costs ~0.6 s); events logged

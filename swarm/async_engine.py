@@ -36,7 +36,7 @@ import numpy as np
 
 from . import algorithms
 from .algorithms.protocol import Bids, Inbox
-from .faults import Fault, schedule
+from .faults import schedule
 from .links import LinkTable, cut_links
 from .views import params_for, team_view
 from .world import World
@@ -125,7 +125,7 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
 
     alive = np.ones(n, dtype=bool)
     paused = np.zeros(n, dtype=bool)
-    actions = schedule(Fault.from_obj(f) for f in faults)
+    actions = schedule(faults)
     last_fault = actions[-1].at if actions else 0.0
     pending_forget: list[tuple[float, list[int]]] = []
 
@@ -207,9 +207,9 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
             elif a.kind == "pause-end":
                 paused[f.robots()] = False
             elif a.kind == "partition":
-                links.set_down(cut_links(_partition_arg(f.targets), n), True)
+                links.set_down(cut_links(f.partition(), n), True)
             elif a.kind == "partition-end":
-                links.set_down(cut_links(_partition_arg(f.targets), n), False)
+                links.set_down(cut_links(f.partition(), n), False)
             elif a.kind == "link":
                 for key in f.targets:
                     _retune(links, key, f.link, n, True)
@@ -322,14 +322,6 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
                        messages_delivered=delivered, messages_dropped=dropped, live=live,
                        problems=problems, algorithm=algorithm,
                        wall_s=time.perf_counter() - start)
-
-
-def _partition_arg(targets):
-    if isinstance(targets, str):
-        return targets
-    if isinstance(targets, (list, tuple)) and len(targets) == 1 and isinstance(targets[0], str):
-        return targets[0]
-    return [list(g) if isinstance(g, (list, tuple)) else [g] for g in targets]
 
 
 def _retune(links: LinkTable, key: str, values: dict, n: int, on: bool) -> None:

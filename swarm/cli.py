@@ -19,6 +19,7 @@ from importlib.metadata import entry_points
 import numpy as np
 
 from . import algorithms
+from .jsonable import json_default
 from .world import World, generate, generate_mt
 
 #: Core modules that add subcommands (each has ``register(subparsers)``).
@@ -37,17 +38,7 @@ def _load_world(path: str) -> World:
 
 
 def _print_json(obj) -> None:
-    print(json.dumps(obj, default=_json_default))
-
-
-def _json_default(o):
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+    print(json.dumps(obj, default=json_default))
 
 
 def cmd_solve(args) -> int:

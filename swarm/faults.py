@@ -42,21 +42,61 @@ class Fault:
         if self.what in ("pause", "partition", "link") and self.duration is None:
             raise ValueError(f"fault {self.what!r} needs a duration (every fault is healed)")
 
-    @classmethod
-    def from_obj(cls, f) -> "Fault":
-        """From a dict or any object with at/what/targets/duration (e.g. a scenario's FaultSpec)."""
-        get = f.get if isinstance(f, Mapping) else (lambda k, d=None: getattr(f, k, d))
-        targets = get("targets", ())
-        if isinstance(targets, list):
-            targets = tuple(tuple(t) if isinstance(t, list) else t for t in targets)
-        return cls(at=float(get("at", 0.0)), what=str(get("what")), targets=targets,
-                   duration=None if get("duration") is None else float(get("duration")),
-                   link=dict(get("link") or {}))
-
     def robots(self) -> list[int]:
         """Target robot ids of a node fault."""
         t = self.targets
         return [int(t)] if isinstance(t, int) else [int(x) for x in t]
+
+    def partition(self):
+        """The partition's targets as ``swarm.links.cut_links`` takes them: a name or groups."""
+        t = self.targets
+        if isinstance(t, str):
+            return t
+        if isinstance(t, (list, tuple)) and len(t) == 1 and isinstance(t[0], str):
+            return t[0]
+        return [list(g) if isinstance(g, (list, tuple)) else [g] for g in t]
+
+
+def _get(f, key, default=None):
+    return f.get(key, default) if isinstance(f, Mapping) else getattr(f, key, default)
+
+
+def from_specs(specs) -> list[Fault]:
+    """Scenario faults (a scenario's ``FaultSpec`` values or dicts) as ``Fault`` values.
+
+    The scenario format says more than ``Fault`` does, and this is its meaning, shared
+    by the in-process engine and the emulator's nemesis: a crash with a duration is a
+    restart after that long; ``what = "heal"`` ends every partition in force at that
+    time; a pause, partition or link fault without a duration lasts until the next
+    heal, else until the last scheduled action.
+    """
+    specs = sorted(list(specs), key=lambda f: float(_get(f, "at", 0.0)))
+    heals = [float(_get(f, "at")) for f in specs if _get(f, "what") == "heal"]
+    last = max((float(_get(f, "at")) + float(_get(f, "duration") or 0.0) for f in specs),
+               default=0.0)
+    out = []
+    for f in specs:
+        if isinstance(f, Fault):
+            out.append(f)
+            continue
+        what, at, dur = _get(f, "what"), float(_get(f, "at", 0.0)), _get(f, "duration")
+        if what == "heal":
+            continue
+        if what == "crash" and dur is not None:
+            what = "restart"
+        if what in ("pause", "partition", "link"):
+            later = [h for h in heals if h >= at]
+            if what == "partition" and later and (dur is None or at + float(dur) > later[0]):
+                dur = later[0] - at
+            elif dur is None:
+                dur = (later[0] if later else last) - at
+        targets = _get(f, "targets", ())
+        if isinstance(targets, list):
+            targets = tuple(tuple(t) if isinstance(t, list) else t for t in targets)
+        out.append(Fault(at=at, what=what, targets=targets,
+                         duration=None if dur is None else max(0.0, float(dur)),
+                         link=dict(_get(f, "link") or {})))
+    return out
 
 
 @dataclass(frozen=True)
@@ -70,7 +110,7 @@ class Action:
 
 def schedule(faults: Iterable) -> list[Action]:
     """Timed actions for a fault list, each fault followed by its end, then heal-all."""
-    faults = [f if isinstance(f, Fault) else Fault.from_obj(f) for f in faults]
+    faults = from_specs(faults)
     actions = []
     for f in faults:
         actions.append(Action(f.at, f.what, f))
