@@ -16,6 +16,11 @@ from ``swarm.algorithms.cbba.CBBA`` (``bundle_consensus``). There is NO diminish
 gain cap on the learned bids (thesis 5.2.3), so CBBA's convergence guarantee does not hold:
 a run can reach the engine's iteration cap, which the engine reports as a timeout.
 
+The bid function itself (``swarm.learn.nets.forward``) is a residual bidder: a hand-built
+greedy-insertion reference bid plus a learned correction for the first 10 iterations, and the
+reference's bid capped at the bundle's last bid from then on. That cap lives in the policy's
+output layer, not in Phase 2.
+
 Execution is deterministic (the policy's mean bid, no sampling) and runs in NumPy: the
 shipped checkpoints are ``.npz`` weights and ``swarm.learn.nets`` holds the one definition of
 each architecture's math, shared with the PyTorch training code. This module never imports

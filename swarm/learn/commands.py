@@ -67,7 +67,9 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser("evaluate", help="paired evaluation of CBBA and the learned bidders")
     p.add_argument("--sizes", type=int, nargs="+", default=[5, 10, 15, 20], help="robot counts")
-    p.add_argument("--worlds", type=int, default=500, help="validation worlds per size")
+    p.add_argument("--worlds", type=int, nargs="+", default=[500],
+                   help="validation worlds per size (one number for all sizes, or one per size)")
+    p.add_argument("--workers", "-j", type=int, default=2, help="processes")
     p.add_argument("--algorithms", nargs="+", default=None,
                    help="default: cbba, learned-nam, learned-lstm (+ st/hybrid if shipped)")
     p.add_argument("--checkpoint", action="append", default=[], metavar="ALG=PATH",

@@ -173,14 +173,17 @@ def run_evaluation(args) -> list[dict]:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = []
-    for n in args.sizes:
-        ws = data.valid_set(n, args.worlds)
+    counts = list(args.worlds) if len(args.worlds) > 1 else list(args.worlds) * len(args.sizes)
+    if len(counts) != len(args.sizes):
+        raise ValueError(f"--worlds: expected 1 or {len(args.sizes)} numbers, got {len(counts)}")
+    for n, count in zip(args.sizes, counts):
+        ws = data.valid_set(n, count)
         if args.solve_missing:
             optima = data.precompute(ws, cache, time_limit=args.time_limit, progress=not args.quiet)
         else:
             optima = data.load_optima(ws, cache)
-        for ks in np.array_split(np.arange(args.worlds), max(1, args.worlds // 25)):
-            jobs.append((n, [int(k) for k in ks], args.worlds, algs, ckpts, args.max_iterations,
+        for ks in np.array_split(np.arange(count), max(1, count // 25)):
+            jobs.append((n, [int(k) for k in ks], count, algs, ckpts, args.max_iterations,
                          {int(k): optima[int(k)] for k in ks if int(k) in optima}))
     rows = []
     from tqdm import tqdm

@@ -47,6 +47,9 @@ class TorchOps:
     def mean(x, axis, keepdims=False):
         return torch.mean(x, dim=axis, keepdim=keepdims)
 
+    where = staticmethod(torch.where)
+    minimum = staticmethod(torch.minimum)
+
     @staticmethod
     def expand_as(x, like):
         return x.expand_as(like)

@@ -14,7 +14,16 @@ Every architecture is a pure function ``forward(p, x, mask, memory, ops) -> (bid
 The same function runs in a robot process (NumPy, float64) and in PPO (torch, float32);
 ``tests/test_learned.py`` checks that the two give the same bids to 1e-6.
 
-Architectures (hidden width H, default 32):
+Every actor is a *residual bidder* (``forward``): bid = reference(o) + 0.5 g_theta(o), where
+reference(o) is the hand-built sequential greedy-insertion bid of
+``swarm.learn.features.reference_bids`` (a fixed function of the observation) and g_theta the
+architecture below, whose last layer starts at zero; from auction iteration 10 on the bid is
+the reference's own bid capped at the last bid of the robot's bundle (the settling rule,
+which restores CBBA's diminishing marginal gain for the bids published from then on).
+Without these pieces PPO broke convergence within 10 updates on this budget (11-13 %
+timeouts on the dev worlds, see swarm/learn/checkpoints/README.md).
+
+Architectures g_theta (hidden width H, default 32):
 
 ``nam``    Neural Additive Model: bid = b + sum_f g_f(x_f), one small MLP
            (1 -> H/2 -> H/2 -> 1, ReLU) per feature (thesis 5.5.1). Memoryless.
@@ -65,6 +74,9 @@ class NumpyOps:
     @staticmethod
     def sum(x, axis, keepdims=False):
         return np.sum(x, axis=axis, keepdims=keepdims)
+
+    where = staticmethod(np.where)
+    minimum = staticmethod(np.minimum)
 
     @staticmethod
     def mean(x, axis, keepdims=False):
@@ -122,6 +134,8 @@ def init_params(arch: str, n_features: int, hidden: int, rng: np.random.Generato
     for name, shape in param_shapes(arch, n_features, hidden).items():
         if name.endswith(("ln1g", "ln2g")):
             out[name] = np.ones(shape)
+        elif name in ("head_w2", "nam_w3"):
+            out[name] = np.zeros(shape)           # residual bidders start at the reference
         elif len(shape) == 1 or name in ("nam_b1", "nam_b2") or name.endswith("b"):
             out[name] = np.zeros(shape)
             if name == "lstm_b":
@@ -192,8 +206,40 @@ def _head(p, h, e, ops):
     return (z @ p["head_w2"] + p["head_b2"])[..., 0]
 
 
+#: scale of the learned correction added to the reference bid
+RESIDUAL_SCALE = 0.5
+
+
+def reference(x, ops=NP):
+    """``swarm.learn.features.reference_bids`` in shared math (no gradient flows through it)."""
+    late = x[..., 16] >= 0.5                      # iteration >= REF_ANNEAL (= 10 of 20)
+    ref = 3.0 - x[..., 1]                         # K_REF - Delta D / S
+    capped = ops.minimum(ref, x[..., 17])
+    return ops.where(late, ops.where(x[..., 20] > 0, capped, ref * 0.0 - 1.0),
+                     ops.where(x[..., 19] > 0, ref, ref * 0.0 - 1.0))
+
+
 def forward(arch: str, p, x, mask, memory, ops=NP):
-    """Bids (..., N_t) and the next memory, for one auction iteration."""
+    """Bids (..., N_t) and the next memory, for one auction iteration.
+
+    Every architecture is a residual bidder: bid = reference(o) + RESIDUAL_SCALE * g_theta(o),
+    where reference(o) is the hand-built sequential greedy-insertion bid (a fixed function of
+    the observation) and g_theta the network; from iteration 10 on the bid is the reference's
+    DMG-capped bid (see below). The network's last layer starts at zero, so training starts
+    from the reference bidder and PPO learns the corrections.
+    """
+    out, memory = _network(arch, p, x, mask, memory, ops)
+    ref = reference(x, ops)
+    # the output layer's settling rule: from iteration REF_ANNEAL (10) on, the bid is the
+    # reference's DMG-capped bid (col 20, capped at the bundle's last bid, col 17): a
+    # stationary bid function whose bids are non-increasing along a bundle, so the auction
+    # settles; the learned correction shapes the first iterations, where most of the
+    # allocation is decided (a time-varying recurrent correction kept bidding wars going)
+    late = x[..., 16] >= 0.5
+    return ops.where(late, ref, ref + RESIDUAL_SCALE * out), memory
+
+
+def _network(arch: str, p, x, mask, memory, ops=NP):
     if arch == "nam":
         # g_f(x_f) for every feature f at once: (..., T, F, h)
         h1 = ops.relu(x[..., None] * p["nam_w1"] + p["nam_b1"])

@@ -80,8 +80,9 @@ class Args:
     """auction iteration cap of a training episode (reaching it is a timeout)"""
     eval_max_iterations: int = 200
     """iteration cap of the periodic deterministic evaluation"""
-    bc_rounds: int = 3
-    """DAgger rounds of behaviour cloning before PPO (0: PPO from scratch)"""
+    bc_rounds: int = 0
+    """DAgger rounds of behaviour cloning towards the reference bidder before PPO (0: none; the
+    residual actors already start at the reference)"""
     bc_episodes: int = 200
     """episodes collected per behaviour-cloning round"""
     bc_epochs: int = 6
@@ -110,7 +111,7 @@ class Args:
     """value loss weight"""
     max_grad_norm: float = 0.5
     """gradient clipping"""
-    init_log_std: float = math.log(0.2)
+    init_log_std: float = math.log(0.1)
     """initial log standard deviation of the Gaussian over bids"""
     w_distance: float = 1.0
     """w_D of eq. 5.2"""
