@@ -84,6 +84,8 @@ class AsyncResult:
 
 def _merge_rows(old, new, rows: np.ndarray):
     """``new`` for the batch rows in ``rows`` (bool mask), ``old`` elsewhere."""
+    if rows.all():
+        return new
     R = len(rows)
     out = {}
     for f in fields(old):
@@ -121,6 +123,7 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
     state = alg.init(team)
     schema = alg.message_schema(world.n_tasks, n)
     nbrs = [world.neighbours(i) for i in range(n)]
+    out_links = [[(k, links.link(i, k)) for k in nbrs[i]] for i in range(n)]
     lockstep = bool(getattr(alg, "synchronous_rounds", False))
 
     alive = np.ones(n, dtype=bool)
@@ -155,15 +158,16 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
                 del mine[i][old]
             # A synchronised robot also resends last round's message to laggards.
             resend = sorted(mine[i].values()) if lockstep else [snap]
-            for k in nbrs[i]:
+            soonest = t + 1e-9
+            for k, link in out_links[i]:
                 for sp in resend:
                     sent += 1
-                    times = links.link(int(i), k).transmit(t)
+                    times = link.transmit(t)
                     if not times:
                         dropped += 1
                     for d in times:
                         seq += 1
-                        heapq.heappush(inflight, (max(d, t + 1e-9), seq, k, int(i), sp))
+                        heapq.heappush(inflight, (d if d > soonest else soonest, seq, k, int(i), sp))
 
     state = alg.select(state)                       # round 0's Phase 1, then its messages
     broadcast(range(n), 0.0)
