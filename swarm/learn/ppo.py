@@ -354,10 +354,10 @@ def plot_curve(history: dict, path: Path, title: str) -> None:
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot([e["update"] for e in ev], [e["pct"] for e in ev], marker="o", label="dev mean % optimality")
     if history.get("reference"):
-        ax.axhline(history["reference"]["pct"], ls="--", c="gray", label="reference bidder (BC teacher)")
+        ax.axhline(history["reference"]["pct"], ls="--", c="gray", label="reference bidder (the actors' start)")
     if history.get("cbba"):
         ax.axhline(history["cbba"]["pct"], ls=":", c="k", label="CBBA")
-    ax.set_xlabel("PPO updates (0 = after behaviour cloning)")
+    ax.set_xlabel("PPO updates (0 = start of PPO)")
     ax.set_ylabel("percent optimality (converged)")
     ax.set_title(title)
     ax.grid(alpha=0.3)
@@ -536,7 +536,7 @@ def train(args: Args) -> dict:
                 opt.step()
                 with torch.no_grad():
                     clipfrac = float((((ratio - 1).abs() > args.clip_coef).float() * w).sum() / w.sum())
-                stats.append((float(pg_loss), float(v_loss), clipfrac))
+                stats.append((pg_loss.item(), v_loss.item(), clipfrac))
         history["update"] += 1
         conv = [e for e in eps if e.converged]
         history["train"].append({
