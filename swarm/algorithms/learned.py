@@ -52,9 +52,13 @@ CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "learn" / "checkpoints
 _MODELS: dict[str, tuple[str, dict, dict]] = {}
 
 
+def model_key(path) -> str:
+    return str(Path(path).resolve())
+
+
 def load_model(path) -> tuple[str, dict, dict]:
     """(arch, params, config) of a checkpoint, cached per resolved path."""
-    key = str(Path(path).resolve())
+    key = model_key(path)
     if key not in _MODELS:
         if not Path(key).exists():
             raise ValueError(f"learned bidder checkpoint not found: {path}")
@@ -69,6 +73,7 @@ class LearnedState(CBBAState):
     n_robots: int = 0
     memory_h: np.ndarray = None    # (R, N_t, H) recurrent state (H = 0 when memoryless)
     memory_c: np.ndarray = None
+    model: str = ""                # resolved checkpoint path (the bid function of this state)
 
 
 def observe(state: LearnedState) -> tuple[np.ndarray, np.ndarray]:
@@ -125,32 +130,32 @@ class LearnedBidder(CBBA):
     def __init__(self, checkpoint: str | Path | None = None):
         self._checkpoint = checkpoint
 
-    def _model(self, params) -> tuple[str, dict, dict]:
-        path = params.get("checkpoint") or self._checkpoint or CHECKPOINT_DIR / self.default_checkpoint
-        return load_model(path)
+    def _path(self, params):
+        return params.get("checkpoint") or self._checkpoint or CHECKPOINT_DIR / self.default_checkpoint
 
     def init(self, team: TeamView) -> LearnedState:
         base = super().init(team)
-        arch, p, config = self._model(team.params)
-        self._arch, self._p = arch, p
+        path = self._path(team.params)
+        arch, p, config = load_model(path)
         H = int(config["hidden"]) if nets.RECURRENT[arch] else 0
         R, T = team.size, team.n_tasks
         return LearnedState(**vars(base), tasks=np.asarray(team.tasks, dtype=float).copy(),
                             positions=np.asarray(team.positions, dtype=float).copy(),
                             n_robots=int(team.n_robots), memory_h=np.zeros((R, T, H)),
-                            memory_c=np.zeros((R, T, H)))
+                            memory_c=np.zeros((R, T, H)), model=model_key(path))
 
     def bids(self, state: LearnedState) -> tuple[np.ndarray, tuple]:
         """The deterministic bid vectors c_i(t) (R, N_t) and the next memory, robot by robot."""
+        arch, p, _ = load_model(state.model)
         x, _ = observe(state)
         R, T = state.y.shape
         mask = np.ones((1, T))
         out = np.empty((R, T))
         hs, cs = state.memory_h.copy(), state.memory_c.copy()
-        recurrent = nets.RECURRENT[self._arch]
+        recurrent = nets.RECURRENT[arch]
         for r in range(R):
             mem = (state.memory_h[r:r + 1], state.memory_c[r:r + 1]) if recurrent else ()
-            b, mem = nets.forward(self._arch, self._p, x[r:r + 1], mask, mem)
+            b, mem = nets.forward(arch, p, x[r:r + 1], mask, mem)
             out[r] = b[0]
             if recurrent:
                 hs[r], cs[r] = mem[0][0], mem[1][0]
