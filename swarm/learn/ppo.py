@@ -30,9 +30,13 @@ robots, C(t), A(t), D(t), the conflict rate and the iteration, which no robot kn
 All robots of a world share the team reward and the advantage (one value per world-step);
 each robot-step is one PPO sample whose action is its whole bid vector.
 
-Warm start (documented part of the recipe): ``bc_rounds`` rounds of DAgger-style behaviour
-cloning towards ``swarm.learn.features.reference_bids`` (a sequential greedy insertion bidder
-that lifts CBBA's DMG cap for the first iterations), then PPO with eq. 5.2 fine-tunes it.
+Starting point. The actors are residual bidders (``swarm.learn.nets.forward``): the reference
+bid ``swarm.learn.features.reference_bids`` (sequential greedy insertion, no DMG cap for the
+first 10 iterations, capped afterwards) plus a learned correction whose last layer starts at
+zero, so PPO starts from the reference bidder. ``bc_rounds`` > 0 adds DAgger-style behaviour
+cloning towards the reference before PPO (off by default: it is redundant for residual
+actors; it was the warm start of the first, non-residual version, which timed out, see
+swarm/learn/checkpoints/README.md).
 
 Outputs under ``runs/<name>/``: ``checkpoint.pt`` (everything needed to resume), ``best.npz``
 (the NumPy actor with the best dev-set score), ``last.npz``, ``history.json`` and
