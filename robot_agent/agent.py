@@ -50,8 +50,10 @@ on its state frames, and it keeps bidding until ``ctl/stop``.
 Crashes: each robot watches every robot's liveliness token (``alive/*``). A token that
 vanishes is a crash: ``RobotMachine.forget([k])`` (its bids are dropped, its tasks
 auctioned again) and, in sync mode, k leaves the set the synchroniser waits for; a token
-that comes back (a restart) is ``revive([k])``. A restarted robot starts fresh; in sync
-mode it joins at the lowest iteration its live neighbours are retransmitting.
+that comes back (a restart) is ``revive([k])`` (buffered frames of its old incarnation are
+dropped). A restarted robot starts fresh; in sync mode it joins at the lowest iteration
+its live neighbours are retransmitting, once it holds every live neighbour's frame of
+that iteration (the first frames heard may be a neighbour's previous iteration).
 
 Callbacks run on Zenoh's own threads (``indirect=False``: no Python thread per
 subscriber) and only enqueue raw bytes; decoding, validation and the algorithm run on
@@ -331,6 +333,8 @@ class RobotAgent:
             self.dead.discard(k)
             self.machine.revive([k])
             self.arrived.pop(k, None)
+            for slot in self.buffer.values():     # frames of its previous incarnation
+                slot.pop(k, None)
             self.used_round.pop(k, None)
             self.seen_iter.pop(k, None)
             self.heard_since.discard(k)
@@ -515,12 +519,29 @@ class RobotAgent:
     def _live_neighbours(self) -> list[int]:
         return [k for k in self.neighbours if k not in self.dead]
 
+    def _join_point(self) -> int | None:
+        """The iteration a restarted robot can join at, or None while it cannot yet tell:
+        the lowest of its live neighbours' newest iterations, and only once it holds
+        *every* live neighbour's frame of that iteration."""
+        live = self._live_neighbours()
+        if any(self.seen_iter.get(k, -1) < 0 for k in live):
+            return None
+        t = min((self.seen_iter[k] for k in live), default=0)
+        slot = self.buffer.get(t, {})
+        return t if all(k in slot for k in live) else None
+
     def _join(self) -> None:
         """A restarted robot (sync mode): join at the lowest iteration that its live
-        neighbours are (re)transmitting; they resend while it has not caught up."""
-        self._wait(lambda: all(self.seen_iter.get(k, -1) >= 0 for k in self._live_neighbours()))
-        live = self._live_neighbours()
-        self.iteration = min((self.seen_iter[k] for k in live), default=0)
+        neighbours are (re)transmitting; they resend while it has not caught up.
+
+        The first frames to arrive can understate a neighbour's iteration: one at s
+        resends s-1 before s, so "heard at s-1" may be all that is known of it while a
+        neighbour already at s+1 resends only s and s+1. Joining at s-1 then waits for a
+        frame nobody sends any more while the others wait for this robot (a deadlock),
+        so the join waits until every live neighbour's frame of the join iteration is
+        held (the neighbours keep resending it: this robot is in their wait set)."""
+        self._wait(lambda: self._join_point() is not None)
+        self.iteration = self._join_point()
         for it in [x for x in self.buffer if x < self.iteration]:
             del self.buffer[it]
         log(self.robot, f"restarted: joining at iteration {self.iteration}")
