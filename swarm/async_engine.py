@@ -331,7 +331,7 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
 def _retune(links: LinkTable, key: str, values: dict, n: int, on: bool) -> None:
     """Apply (or undo) a timed link fault on the links matching ``key``."""
     from dataclasses import replace
-    from .links import Link, parse_link_key
+    from .links import parse_link_key
     a, b = parse_link_key(key)
     for i in range(n):
         for k in range(n):

@@ -16,7 +16,6 @@ import json
 import sys
 from importlib.metadata import entry_points
 
-import numpy as np
 
 from . import algorithms
 from .jsonable import json_default

@@ -26,7 +26,6 @@ import json
 import math
 import os
 import random
-import sys
 import time
 import tomllib
 from concurrent.futures import ProcessPoolExecutor, as_completed

@@ -20,7 +20,6 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
 
 FIELDS = ("algorithm", "drop", "delay_ms", "crash", "run", "seed", "converged", "time_s",
           "iterations", "messages_per_robot", "false_settles", "cost", "optimal_cost",

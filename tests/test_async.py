@@ -1,7 +1,6 @@
 """The asynchronous engine: ideal links equal the synchronous engine; loss, delay,
 partitions, pauses, crashes and restarts still end conflict-free, and runs replay."""
 
-import numpy as np
 import pytest
 
 from swarm import generate, generate_mt, solve

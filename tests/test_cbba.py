@@ -12,7 +12,7 @@ import swarm
 from swarm import World, algorithms
 from swarm.algorithms import bundle_consensus as bc
 from swarm.algorithms.bundle_consensus import LEAVE, RESET, UPDATE, table_actions
-from swarm.algorithms.protocol import NO_ROBOT, Bids, Inbox, RobotMachine, TeamView
+from swarm.algorithms.protocol import NO_ROBOT, Bids, Inbox, RobotMachine
 from swarm.views import params_for, robot_view, team_view
 from swarm.world import generate, generate_mt
 

@@ -22,20 +22,12 @@ import zenoh
 from orchestrator.runner import Emulation, RunSpec
 from robot_agent import wire
 from robot_agent.net import make_config
-from swarm import algorithms, generate, generate_mt
+from swarm import generate, generate_mt
 from swarm.engine import run_sync
 
 pytestmark = pytest.mark.multiprocess
 
 SWARM = [sys.executable, "-m", "swarm.cli"]
-
-
-def _has_cbba() -> bool:
-    try:
-        algorithms.get("cbba")
-        return True
-    except Exception:
-        return False
 
 
 def _procs_with(text: str) -> list[int]:
@@ -93,12 +85,14 @@ def test_matches_in_process_engine(alg, seed, graph, tmp_path):
     assert res["recorded_iterations"] == res["iterations"] + 1
 
 
-@pytest.mark.skipif(not _has_cbba(), reason="cbba not available yet")
-@pytest.mark.parametrize("seed,graph", [(0, "complete"), (1, "ring")])
-def test_cbba_matches_in_process_engine(seed, graph, tmp_path):
+@pytest.mark.parametrize("algorithm,seed,graph", [("cbba", 0, "complete"), ("cbba", 1, "ring"),
+                                                   ("learned-lstm", 2, "complete"),
+                                                   ("learned-nam", 3, "ring")])
+def test_mt_algorithms_match_in_process_engine(algorithm, seed, graph, tmp_path):
+    """CBBA and the shipped learned bidders (NumPy inference in each robot process)."""
     world = generate_mt(5, seed=seed, graph=graph)
-    eng = run_sync(world, "cbba", max_iterations=500)
-    _, res = emulate(world, "cbba", tmp_path)
+    eng = run_sync(world, algorithm, max_iterations=500)
+    _, res = emulate(world, algorithm, tmp_path)
     assert res["status"] == ("converged" if eng.converged else "timeout")
     assert res["paths"] == [list(p) for p in eng.paths]
     assert res["iterations"] == eng.iterations

@@ -12,7 +12,7 @@ from swarm import conformance
 from swarm.algorithms import get
 from swarm.algorithms.cbba import CBBA, insertion_costs
 from swarm.algorithms.learned import CHECKPOINT_DIR, LearnedLSTM, build_bundles, observe
-from swarm.algorithms.protocol import RobotMachine, TeamView
+from swarm.algorithms.protocol import RobotMachine
 from swarm.engine import run_sync
 from swarm.learn import nets
 from swarm.learn.features import FEATURE_NAMES, N_FEATURES, reference_bids

@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from ..learn import nets
-from ..learn.features import in_bundle_mask, phi, scale_of
+from ..learn.features import in_bundle_mask, phi
 from .cbba import CBBA, CBBAState, insertion_costs
 from .protocol import TeamView, copy_state
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 import ast
 import dataclasses
 import inspect
-import math
 
 
 def _field_docs(cls) -> dict[str, str]:
