@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm import graphs
+from swarm import graphs, links
 from swarm.world import MT_DEFAULT_MAX_TASKS, MT_SIDES, MT_TASKS_PER_ROBOT, ST_SIDE, World
 
 MODES = ("sync", "async")
@@ -97,20 +97,9 @@ class NetworkSpec:
     p: float = 0.2                    # "random": extra-edge probability
 
 
-@dataclass(frozen=True)
-class LinkParams:
-    drop: float = 0.0
-    delay_ms: float = 0.0
-    jitter_ms: float = 0.0
-    duplicate: float = 0.0
-    reorder_window: int = 0
-    delay_kind: str = "constant"
-    rate_per_s: float = 0.0       # 0: unlimited
-
-    @property
-    def ideal(self) -> bool:
-        return (self.drop == 0 and self.delay_ms == 0 and self.jitter_ms == 0 and self.duplicate == 0
-                and self.reorder_window == 0 and self.rate_per_s == 0)
+#: One link's parameters: the core's link model itself (``swarm.links.LinkSpec``), so the
+#: scenario and the robots' link emulation cannot drift apart.
+LinkParams = links.LinkSpec
 
 
 @dataclass(frozen=True)
