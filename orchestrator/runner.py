@@ -68,7 +68,7 @@ import zenoh
 from zenoh.handlers import Callback
 
 from robot_agent import wire
-from robot_agent.net import Keys, read_proc_status
+from robot_agent.net import Keys, read_proc_status, undeclare_all
 from swarm.jsonable import json_default
 from swarm.views import params_for, robot_view
 from swarm.world import World
@@ -719,12 +719,7 @@ class Emulation:
                 pass
 
     def _close(self) -> None:
-        for ent in reversed(self._keep):
-            try:
-                ent.undeclare()
-            except Exception:
-                pass
-        self._keep.clear()
+        undeclare_all(self._keep)
         if self.router is not None:
             self.router.close()
             self.router = None

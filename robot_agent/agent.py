@@ -83,7 +83,7 @@ from swarm.algorithms.protocol import RobotMachine, View
 from swarm.links import LinkTable, parse_link_key
 
 from . import wire
-from .net import Keys, read_proc_status
+from .net import Keys, read_proc_status, undeclare_all
 
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -677,12 +677,7 @@ class RobotAgent:
                 tok.undeclare()
             except Exception:
                 pass
-        for ent in reversed(self._keep):
-            try:
-                ent.undeclare()
-            except Exception:
-                pass
-        self._keep.clear()
+        undeclare_all(self._keep)
 
 
 def _thread_cpu() -> str:

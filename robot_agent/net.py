@@ -90,3 +90,14 @@ def read_proc_status(pid: int | str = "self") -> dict[str, int]:
     except (OSError, ValueError, IndexError):
         pass
     return out
+
+
+def undeclare_all(entities: list) -> None:
+    """Undeclare Zenoh entities (subscribers, publishers, queryables, tokens) newest
+    first, ignoring ones the session already dropped, and empty the list."""
+    for ent in reversed(entities):
+        try:
+            ent.undeclare()
+        except Exception:
+            pass
+    entities.clear()
