@@ -4,6 +4,7 @@ training, checkpoints, conformance and feasibility."""
 import json
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -106,11 +107,12 @@ def test_torch_and_numpy_give_the_same_bids(arch, tmp_path):
     mask[2, 5:] = 0.0
     p = actor.numpy_params()
     mem_np = (rng.normal(size=(3, 7, 16)), rng.normal(size=(3, 7, 16))) if actor.recurrent else ()
-    b_np, m_np = nets.forward(arch, p, x, mask, mem_np)
+    b_np, m_np = nets.forward(arch, p, x, mask, mem_np, anneal=actor.anneal)
     with torch.no_grad():
         tp = {k: torch.tensor(v) for k, v in p.items()}
         mem_t = tuple(torch.tensor(m) for m in mem_np)
-        b_t, m_t = nets.forward(arch, tp, torch.tensor(x), torch.tensor(mask), mem_t, TORCH)   # float64
+        b_t, m_t = nets.forward(arch, tp, torch.tensor(x), torch.tensor(mask), mem_t, TORCH,
+                                actor.anneal)   # float64
         b_32, _ = actor(torch.tensor(x, dtype=torch.float32), torch.tensor(mask, dtype=torch.float32),
                         tuple(m.float() for m in mem_t))
     assert np.allclose(b_np, b_t.numpy(), atol=1e-9)
@@ -120,11 +122,44 @@ def test_torch_and_numpy_give_the_same_bids(arch, tmp_path):
     # a saved and reloaded checkpoint gives the same bids (float32 storage: to ~1e-6)
     actor.save_npz(tmp_path / "a.npz")
     arch2, p2, cfg = nets.load_npz(tmp_path / "a.npz")
-    assert arch2 == arch and cfg["hidden"] == 16
-    b2, _ = nets.forward(arch, p2, x, mask, mem_np)
+    assert arch2 == arch and cfg["hidden"] == 16 and cfg["anneal"] == actor.anneal
+    b2, _ = nets.forward(arch, p2, x, mask, mem_np, anneal=cfg["anneal"])
     assert np.allclose(b_np, b2, atol=1e-6)
-    b3, _ = nets.forward(arch, nets.load_npz(tmp_path / "a.npz")[1], x, mask, mem_np)
+    b3, _ = nets.forward(arch, nets.load_npz(tmp_path / "a.npz")[1], x, mask, mem_np, anneal=cfg["anneal"])
     assert np.array_equal(b2, b3)
+
+
+def test_the_settling_iteration_is_part_of_the_checkpoint(tmp_path):
+    """A checkpoint stores the iteration from which its bids are DMG-capped, and the robots'
+    bidder applies it: zero-head actors (the reference bidder) saved with anneal 3 and 8 bid
+    exactly reference_bids(o, 3) and reference_bids(o, 8), on a state where those differ."""
+    pytest.importorskip("torch")
+    from swarm.learn.models import Actor
+    from swarm.algorithms.learned import LearnedNAM, model_key
+    from swarm.algorithms.protocol import Inbox
+    paths = {}
+    for anneal in (3, 8):
+        paths[anneal] = tmp_path / f"nam{anneal}.npz"
+        Actor("nam", hidden=4, seed=0, anneal=anneal).save_npz(paths[anneal])
+        assert nets.load_npz(paths[anneal])[2]["anneal"] == anneal
+    found = False
+    for seed in range(20):
+        w = generate_mt(5, seed=seed)
+        alg = CBBA()
+        st = LearnedNAM(checkpoint=paths[3]).init(team_view(w, params_for(w)))
+        for _ in range(6):                 # a few reference rounds, then look at round 5
+            st = build_bundles(st, reference_bids(observe(st)[0], 3))
+            st = alg.consensus(st, Inbox(alg.outgoing(st), None))
+        st.round[:] = 5
+        x, _ = observe(st)
+        r3, r8 = reference_bids(x, 3), reference_bids(x, 8)
+        for anneal, want in ((3, r3), (8, r8)):
+            got, _ = LearnedNAM().bids(replace(st, model=model_key(paths[anneal])))
+            assert np.array_equal(got, want)
+        if not np.array_equal(r3, r8):
+            found = True
+            break
+    assert found, "no state where the settling iteration changes the reference bids"
 
 
 def test_tiny_training_run_writes_a_loadable_checkpoint(tmp_path):

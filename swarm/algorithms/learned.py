@@ -17,7 +17,7 @@ gain cap on the learned bids (thesis 5.2.3), so CBBA's convergence guarantee doe
 a run can reach the engine's iteration cap, which the engine reports as a timeout.
 
 The bid function itself (``swarm.learn.nets.forward``) is a residual bidder: a hand-built
-greedy-insertion reference bid plus a learned correction for the first 10 iterations, and the
+greedy-insertion reference bid plus a learned correction for the first ``anneal`` iterations (a checkpoint setting), and the
 reference's bid capped at the bundle's last bid from then on. That cap lives in the policy's
 output layer, not in Phase 2.
 
@@ -146,7 +146,8 @@ class LearnedBidder(CBBA):
 
     def bids(self, state: LearnedState) -> tuple[np.ndarray, tuple]:
         """The deterministic bid vectors c_i(t) (R, N_t) and the next memory, robot by robot."""
-        arch, p, _ = load_model(state.model)
+        arch, p, config = load_model(state.model)
+        anneal = int(config.get("anneal", nets.LEGACY_ANNEAL))
         x, _ = observe(state)
         R, T = state.y.shape
         mask = np.ones((1, T))
@@ -155,7 +156,7 @@ class LearnedBidder(CBBA):
         recurrent = nets.RECURRENT[arch]
         for r in range(R):
             mem = (state.memory_h[r:r + 1], state.memory_c[r:r + 1]) if recurrent else ()
-            b, mem = nets.forward(arch, p, x[r:r + 1], mask, mem)
+            b, mem = nets.forward(arch, p, x[r:r + 1], mask, mem, anneal=anneal)
             out[r] = b[0]
             if recurrent:
                 hs[r], cs[r] = mem[0][0], mem[1][0]

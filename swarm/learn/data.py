@@ -6,7 +6,9 @@ tasks per robot, sides 25-55, L_t = 4, complete graph). Training and validation 
 different seeds, so they never share a world.
 
 The optimum (``swarm.optimal``, the MT MILP) of world k is stored as one JSON line in
-``<cache>/<set>.jsonl``: ``{"k", "sha256", "cost", "status", "paths", "solve_s"}``. A line
+``<cache>/<set>.jsonl``: ``{"k", "sha256", "cost", "status", "paths", "solve_s", "lower_bound", "gap"}`` (the
+solver's proven lower bound: equal to ``cost`` when the status is "optimal", below it when
+a time limit stopped the search; older records may lack it). A line
 is used only when its hash matches the world (``sha256`` of the world JSON), so a
 changed generator never reuses a stale optimum. The file is appended to as worlds are
 solved, so an interrupted precompute resumes where it stopped.
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import sys
 import time
@@ -80,6 +83,14 @@ def load_optima(ws: WorldSet, cache: str | Path = DEFAULT_CACHE) -> dict[int, di
     return out
 
 
+def _lower_bound(res) -> float:
+    """The proven lower bound on the optimal cost (the cost itself once proven optimal)."""
+    if res.status == "optimal":
+        return float(res.cost)
+    lb = res.extra.get("lower_bound")
+    return float(lb) if lb is not None and math.isfinite(float(lb)) else float("nan")
+
+
 def precompute(ws: WorldSet, cache: str | Path = DEFAULT_CACHE, count: int | None = None,
                time_limit: float | None = None, progress: bool = True) -> dict[int, dict]:
     """Solve and cache the optimum of worlds 0..count-1 of ``ws`` (those not cached yet)."""
@@ -100,7 +111,8 @@ def precompute(ws: WorldSet, cache: str | Path = DEFAULT_CACHE, count: int | Non
             res = optimal(w, **({} if time_limit is None else {"time_limit": time_limit}))
             rec = {"k": k, "sha256": world_sha(w), "cost": float(res.cost), "status": res.status,
                    "paths": [list(map(int, p)) for p in res.paths],
-                   "solve_s": round(time.perf_counter() - t, 3), "time_limit": time_limit}
+                   "solve_s": round(time.perf_counter() - t, 3), "time_limit": time_limit,
+                   "lower_bound": _lower_bound(res), "gap": float(res.gap)}
             fh.write(json.dumps(rec) + "\n")
             fh.flush()
             os.fsync(fh.fileno())

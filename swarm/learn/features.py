@@ -45,11 +45,12 @@ import numpy as np
 
 from ..algorithms.cbba import insertion_costs
 from ..algorithms.protocol import NO_ROBOT
+from .nets import K_REF
 
 N_FEATURES = 22
-K_REF = 3.0
-#: The reference bidder stops raising bids above its DMG cap after this many iterations.
-REF_ANNEAL = 10
+#: The reference bidder stops raising bids above its DMG cap after this many iterations
+#: (the default of ``swarm.learn.ppo.Args.anneal``; a checkpoint stores its own).
+REF_ANNEAL = 6
 FEATURE_NAMES = ("dist", "insert", "insert_rel", "y", "z_me", "z_other", "z_none", "in_bundle",
                  "rel_x", "rel_y", "q_x", "q_y", "fill", "unassigned", "load", "nearest", "round", "last_bid", "win_ref", "best_ref",
                  "best_cap", "win_cap")
@@ -134,9 +135,7 @@ def reference_bids(x: np.ndarray, anneal: int = REF_ANNEAL) -> np.ndarray:
     bid is the true marginal (no DMG cap, better allocations), afterwards it is capped at
     the bundle's last bid (CBBA's DMG cap), which lets the auction settle. On the training
     worlds it gives about 88 % optimality without timeouts (CBBA: about 85.6 %).
+    The math is ``swarm.learn.nets.reference`` (one definition for NumPy and PyTorch).
     """
-    late = x[..., 16] >= min(anneal, 20) / 20.0
-    ref = K_REF - x[..., 1]
-    capped = np.minimum(ref, x[..., 17])
-    return np.where(late, np.where(x[..., 20] > 0, capped, -1.0),
-                    np.where(x[..., 19] > 0, ref, -1.0))
+    from . import nets
+    return nets.reference(np.asarray(x, dtype=float), nets.NP, anneal)

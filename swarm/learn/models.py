@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from . import nets
-from .features import N_FEATURES
+from .features import N_FEATURES, REF_ANNEAL
 
 
 class TorchOps:
@@ -74,11 +74,12 @@ class Actor(nn.Module):
     """A neural bidder: o_i(t) (..., N_t, F) -> bids (..., N_t) (+ recurrent memory)."""
 
     def __init__(self, arch: str, hidden: int = 32, n_features: int = N_FEATURES, seed: int = 0,
-                 init_log_std: float = math.log(0.2)):
+                 init_log_std: float = math.log(0.2), anneal: int = REF_ANNEAL):
         super().__init__()
         if arch not in nets.ARCHS:
             raise ValueError(f"unknown architecture {arch!r}; expected one of {nets.ARCHS}")
         self.arch, self.hidden, self.n_features = arch, hidden, n_features
+        self.anneal = int(anneal)
         init = nets.init_params(arch, n_features, hidden, np.random.default_rng(seed))
         self.p = nn.ParameterDict({k: nn.Parameter(torch.tensor(v, dtype=torch.float32))
                                    for k, v in init.items()})
@@ -95,14 +96,14 @@ class Actor(nn.Module):
         return (z, z.clone())
 
     def forward(self, x, mask, memory=()):
-        return nets.forward(self.arch, self.p, x, mask, memory, TORCH)
+        return nets.forward(self.arch, self.p, x, mask, memory, TORCH, self.anneal)
 
     def numpy_params(self) -> dict[str, np.ndarray]:
         return {k: v.detach().cpu().double().numpy().copy() for k, v in self.p.items()}
 
     def config(self) -> dict:
         return {"arch": self.arch, "hidden": self.hidden, "n_features": self.n_features,
-                "format": 1}
+                "anneal": self.anneal, "format": 1}
 
     def save_npz(self, path) -> None:
         nets.save_npz(path, self.arch, self.numpy_params(), self.config())

@@ -17,7 +17,7 @@ The same function runs in a robot process (NumPy, float64) and in PPO (torch, fl
 Every actor is a *residual bidder* (``forward``): bid = reference(o) + 0.5 g_theta(o), where
 reference(o) is the hand-built sequential greedy-insertion bid of
 ``swarm.learn.features.reference_bids`` (a fixed function of the observation) and g_theta the
-architecture below, whose last layer starts at zero; from auction iteration 10 on the bid is
+architecture below, whose last layer starts at zero; from auction iteration ``anneal`` on (a checkpoint setting, 10 for the first checkpoints) the bid is
 the reference's own bid capped at the last bid of the robot's bundle (the settling rule,
 which restores CBBA's diminishing marginal gain for the bids published from then on).
 Without these pieces PPO broke convergence within 10 updates on this budget (11-13 %
@@ -210,32 +210,44 @@ def _head(p, h, e, ops):
 RESIDUAL_SCALE = 0.5
 
 
-def reference(x, ops=NP):
+#: settling iteration of a checkpoint that does not store one (the first ones used 10)
+LEGACY_ANNEAL = 10
+#: the reference bid scale: the reference bids K_REF - Delta D / S (features 17-21 use it too)
+K_REF = 3.0
+
+
+def is_late(x, anneal: int):
+    """1(auction iteration >= anneal), read from feature 16 (= min(t, 20) / 20)."""
+    return x[..., 16] >= min(int(anneal), 20) / 20.0 - 1e-9
+
+
+def reference(x, ops=NP, anneal: int = LEGACY_ANNEAL):
     """``swarm.learn.features.reference_bids`` in shared math (no gradient flows through it)."""
-    late = x[..., 16] >= 0.5                      # iteration >= REF_ANNEAL (= 10 of 20)
-    ref = 3.0 - x[..., 1]                         # K_REF - Delta D / S
+    late = is_late(x, anneal)
+    ref = K_REF - x[..., 1]                       # bid K_REF - Delta D / S
     capped = ops.minimum(ref, x[..., 17])
     return ops.where(late, ops.where(x[..., 20] > 0, capped, ref * 0.0 - 1.0),
                      ops.where(x[..., 19] > 0, ref, ref * 0.0 - 1.0))
 
 
-def forward(arch: str, p, x, mask, memory, ops=NP):
+def forward(arch: str, p, x, mask, memory, ops=NP, anneal: int = LEGACY_ANNEAL):
     """Bids (..., N_t) and the next memory, for one auction iteration.
 
     Every architecture is a residual bidder: bid = reference(o) + RESIDUAL_SCALE * g_theta(o),
     where reference(o) is the hand-built sequential greedy-insertion bid (a fixed function of
-    the observation) and g_theta the network; from iteration 10 on the bid is the reference's
-    DMG-capped bid (see below). The network's last layer starts at zero, so training starts
-    from the reference bidder and PPO learns the corrections.
+    the observation) and g_theta the network; from iteration ``anneal`` on the bid is the
+    reference's DMG-capped bid (see below). The network's last layer starts at zero, so
+    training starts from the reference bidder and PPO learns the corrections. ``anneal`` is
+    part of a checkpoint (its config), because the network was trained under it.
     """
     out, memory = _network(arch, p, x, mask, memory, ops)
-    ref = reference(x, ops)
-    # the output layer's settling rule: from iteration REF_ANNEAL (10) on, the bid is the
+    ref = reference(x, ops, anneal)
+    # the output layer's settling rule: from iteration ``anneal`` on, the bid is the
     # reference's DMG-capped bid (col 20, capped at the bundle's last bid, col 17): a
     # stationary bid function whose bids are non-increasing along a bundle, so the auction
     # settles; the learned correction shapes the first iterations, where most of the
     # allocation is decided (a time-varying recurrent correction kept bidding wars going)
-    late = x[..., 16] >= 0.5
+    late = is_late(x, anneal)
     return ops.where(late, ref, ref + RESIDUAL_SCALE * out), memory
 
 

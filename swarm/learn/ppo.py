@@ -32,7 +32,7 @@ each robot-step is one PPO sample whose action is its whole bid vector.
 
 Starting point. The actors are residual bidders (``swarm.learn.nets.forward``): the reference
 bid ``swarm.learn.features.reference_bids`` (sequential greedy insertion, no DMG cap for the
-first 10 iterations, capped afterwards) plus a learned correction whose last layer starts at
+first ``anneal`` iterations, capped afterwards) plus a learned correction whose last layer starts at
 zero, so PPO starts from the reference bidder. ``bc_rounds`` > 0 adds DAgger-style behaviour
 cloning towards the reference before PPO (off by default: it is redundant for residual
 actors; it was the warm start of the first, non-residual version, which timed out, see
@@ -59,7 +59,7 @@ from ..algorithms.cbba import CBBA
 from ..algorithms.learned import LearnedState, build_bundles, observe
 from ..views import params_for, team_view
 from . import data, nets
-from .features import N_FEATURES, reference_bids
+from .features import N_FEATURES, REF_ANNEAL, reference_bids
 
 
 @dataclass
@@ -78,7 +78,7 @@ class Args:
     """folder of the cached MILP optima (swarm.learn.data)"""
     train_worlds: int = 1000
     """number of training worlds (5 robots, 10-20 tasks, sides 25-55)"""
-    dev_worlds: int = 100
+    dev_worlds: int = 300
     """worlds of the separate dev set used for periodic evaluation and checkpoint choice"""
     max_iterations: int = 60
     """auction iteration cap of a training episode (reaching it is a timeout)"""
@@ -117,6 +117,9 @@ class Args:
     """gradient clipping"""
     init_log_std: float = math.log(0.1)
     """initial log standard deviation of the Gaussian over bids"""
+    anneal: int = REF_ANNEAL
+    """settling iteration: from this auction iteration on, the bid is the reference's
+    DMG-capped bid and the learned correction is off (stored in the checkpoint)"""
     w_distance: float = 1.0
     """w_D of eq. 5.2"""
     w_coverage: float = 0.5
@@ -258,7 +261,7 @@ def _inbox(alg, state):
     return Inbox(alg.outgoing(state), None)   # training worlds use the complete graph
 
 
-def numpy_policy(arch: str, params: dict):
+def numpy_policy(arch: str, params: dict, anneal: int = REF_ANNEAL):
     """The execution-path actor (NumPy) as a ``policy(x, memory)`` for ``run_episode``."""
     recurrent = nets.RECURRENT[arch]
 
@@ -267,13 +270,15 @@ def numpy_policy(arch: str, params: dict):
         if recurrent and memory is None:
             H = params["lstm_wh"].shape[0]
             memory = (np.zeros((R, T, H)), np.zeros((R, T, H)))
-        bids, mem = nets.forward(arch, params, x, np.ones((R, T)), memory if recurrent else ())
+        bids, mem = nets.forward(arch, params, x, np.ones((R, T)), memory if recurrent else (),
+                                 anneal=anneal)
         return bids, (mem if recurrent else None)
     return policy
 
 
-def teacher_policy(x, memory):
-    return reference_bids(x), None
+def teacher_policy(anneal: int = REF_ANNEAL):
+    """The reference bidder (the actors' starting point) as a ``policy(x, memory)``."""
+    return lambda x, memory: (reference_bids(x, anneal), None)
 
 
 # ------------------------------------------------------------------------------------
@@ -326,7 +331,7 @@ def _actor_means(actor, X, TM):
 
 def evaluate(arch: str, params: dict, worlds, optima, args: Args) -> dict:
     """Deterministic bidder on the dev worlds: percent optimality, iterations, timeouts."""
-    pol = numpy_policy(arch, params)
+    pol = numpy_policy(arch, params, args.anneal)
     pct, its, timeouts = [], [], 0
     for k, w in enumerate(worlds):
         ep = run_episode(w, optima.get(k), pol, args, 0.0, None, args.eval_max_iterations, record=False)
@@ -390,7 +395,8 @@ def train(args: Args) -> dict:
     dev_worlds = dev_ws.worlds()
 
     from .models import Actor, Critic
-    actor = Actor(args.arch, args.hidden, seed=args.seed, init_log_std=args.init_log_std)
+    actor = Actor(args.arch, args.hidden, seed=args.seed, init_log_std=args.init_log_std,
+                  anneal=args.anneal)
     critic = Critic(N_GLOBAL)
     opt = torch.optim.Adam(list(actor.parameters()) + list(critic.parameters()), lr=args.lr, eps=1e-5)
     history = {"args": asdict(args), "eval": [], "train": [], "bc": [], "phase": "bc", "update": 0,
@@ -432,7 +438,7 @@ def train(args: Args) -> dict:
               f"iterations {ev['iterations']:.1f}, timeouts {ev['timeouts']}/{ev['worlds']}", file=sys.stderr)
 
     if "reference" not in history:
-        history["reference"] = evaluate_policy(teacher_policy, dev_worlds, dev_opt, args)
+        history["reference"] = evaluate_policy(teacher_policy(args.anneal), dev_worlds, dev_opt, args)
         history["cbba"] = evaluate_cbba(dev_worlds, dev_opt)
 
     # -- phase 1: behaviour cloning warm start (DAgger towards reference_bids) -------------
@@ -441,12 +447,13 @@ def train(args: Args) -> dict:
         buffer: list[Episode] = []
         targets: list = []
         for rnd in range(len(history["bc"]), args.bc_rounds):
-            pol = teacher_policy if rnd == 0 else numpy_policy(args.arch, actor.numpy_params())
+            pol = (teacher_policy(args.anneal) if rnd == 0
+                   else numpy_policy(args.arch, actor.numpy_params(), args.anneal))
             ks = rng.choice(len(train_worlds), size=args.bc_episodes, replace=False)
             for k in tqdm(ks, desc=f"BC round {rnd + 1} rollouts", disable=not args.progress, file=sys.stderr):
                 ep = run_episode(train_worlds[k], train_opt.get(int(k)), pol, args, 0.0, None, args.max_iterations)
                 buffer.append(ep)
-                targets.append([reference_bids(x.astype(np.float64)) for x in ep.x])
+                targets.append([reference_bids(x.astype(np.float64), args.anneal) for x in ep.x])
             losses = []
             for _ in range(args.bc_epochs):
                 order = rng.permutation(len(buffer))
@@ -477,7 +484,7 @@ def train(args: Args) -> dict:
             print(f"[{args.name}] time budget reached at update {history['update']}", file=sys.stderr)
             break
         sigma = float(torch.exp(actor.log_std).detach())
-        pol = numpy_policy(args.arch, actor.numpy_params())
+        pol = numpy_policy(args.arch, actor.numpy_params(), args.anneal)
         ks = rng.choice(len(train_worlds), size=args.episodes_per_update, replace=False)
         eps = [run_episode(train_worlds[k], train_opt.get(int(k)), pol, args, sigma, rng, args.max_iterations)
                for k in ks]
