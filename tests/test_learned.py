@@ -225,3 +225,46 @@ def test_execution_path_does_not_import_torch():
             "import swarm.algorithms.learned; print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_evaluate_pairs_algorithms_and_keeps_unproved_optima_out(tmp_path):
+    """``swarm evaluate`` end to end on 4 worlds: every algorithm on the same worlds, percent
+    optimality only where the optimum is proven, percent of the bound wherever a bound is
+    known (a certified lower bound of it), paired tests against every baseline."""
+    import csv
+    from swarm.cli import main
+    from swarm.learn import data
+    cache, out = tmp_path / "cache", tmp_path / "out"
+    ws = data.valid_set(5, 4)
+    data.precompute(ws, cache, progress=False)
+    # pretend the MILP of world 3 stopped at a time limit with a bound 10 % below its cost
+    path = cache / f"{ws.name}.jsonl"
+    recs = [json.loads(line) for line in path.read_text().splitlines()]
+    assert all(r["status"] == "optimal" and r["lower_bound"] == r["cost"] for r in recs)
+    recs[3].update(status="time_limit", lower_bound=0.9 * recs[3]["cost"])
+    path.write_text("".join(json.dumps(r) + "\n" for r in recs))
+    rc = main(["evaluate", "--sizes", "5", "--worlds", "4", "-j", "1", "--cache", str(cache), "-q",
+               "--algorithms", "cbba", "learned-reference", "--baselines", "cbba", "learned-reference",
+               "--out", str(out)])
+    assert rc == 0
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert len(rows) == 8 and {r["algorithm"] for r in rows} == {"cbba", "learned-reference"}
+    for r in rows:
+        pct, lb = float(r["percent_optimality"]), float(r["percent_of_bound"])
+        if r["world"] == "3":
+            assert np.isnan(pct) and 0 < lb < 100
+        else:
+            assert pct == pytest.approx(lb) and 0 < pct <= 100 + 1e-9
+    summary = json.loads((out / "summary.json").read_text())
+    by = {s["algorithm"]: s for s in summary}
+    assert by["cbba"]["worlds_with_optimum"] == 3 and by["cbba"]["worlds_with_bound"] == 4
+    ref = by["learned-reference"]
+    assert set(ref["vs"]) == {"cbba"} and ref["paired_pct"] == 3 and ref["paired_pct_lb"] == 4
+    assert ref["wilcoxon_p_cost"] == ref["vs"]["cbba"]["wilcoxon_p_cost"]
+    assert set(by["cbba"]["vs"]) == {"learned-reference"}
+    for name in ("summary.md", "percent_optimality.png", "iterations.png"):
+        assert (out / name).stat().st_size > 0
+    # a baseline that is not evaluated is a clear error before any world is run
+    assert main(["evaluate", "--sizes", "5", "--worlds", "4", "--cache", str(cache), "-q",
+                 "--algorithms", "cbba", "--baselines", "learned-nam", "--out", str(tmp_path / "o2")]) == 2
+    assert not (tmp_path / "o2").exists()

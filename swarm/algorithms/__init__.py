@@ -16,6 +16,7 @@ _REGISTRY = {
     "learned-lstm": "swarm.algorithms.learned:LearnedLSTM",
     "learned-st": "swarm.algorithms.learned:LearnedSetTransformer",
     "learned-hybrid": "swarm.algorithms.learned:LearnedHybrid",
+    "learned-reference": "swarm.algorithms.learned:LearnedReference",
 }
 
 

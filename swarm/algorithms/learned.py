@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from ..learn import nets
-from ..learn.features import in_bundle_mask, phi
+from ..learn.features import REF_ANNEAL, in_bundle_mask, phi, reference_bids
 from .cbba import CBBA, CBBAState, insertion_costs
 from .protocol import TeamView, copy_state
 
@@ -185,3 +185,26 @@ class LearnedSetTransformer(LearnedBidder):
 class LearnedHybrid(LearnedBidder):
     name = "learned-hybrid"
     default_checkpoint = "hybrid.npz"
+
+
+class LearnedReference(LearnedBidder):
+    """The learned bidders' starting point with no network (g_theta = 0): the hand-built
+    reference bid of ``swarm.learn.features.reference_bids``. A baseline, so that what the
+    training adds can be measured on the same worlds (``swarm evaluate``);
+    ``params["anneal"]`` sets its settling iteration (default ``REF_ANNEAL``)."""
+
+    name = "learned-reference"
+
+    def init(self, team: TeamView) -> LearnedState:
+        base = CBBA.init(self, team)
+        R, T = team.size, team.n_tasks
+        return LearnedState(**vars(base), tasks=np.asarray(team.tasks, dtype=float).copy(),
+                            positions=np.asarray(team.positions, dtype=float).copy(),
+                            n_robots=int(team.n_robots), memory_h=np.zeros((R, T, 0)),
+                            memory_c=np.zeros((R, T, 0)),
+                            model=f"reference:{int(team.params.get('anneal', REF_ANNEAL))}")
+
+    def bids(self, state: LearnedState) -> tuple[np.ndarray, tuple]:
+        x, _ = observe(state)
+        return reference_bids(x, int(state.model.split(":")[1])), ()
+

@@ -45,8 +45,12 @@ def cmd_train(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
+    from ..cli import UserError
     from .evaluate import run_evaluation
-    run_evaluation(args)
+    try:
+        run_evaluation(args)
+    except ValueError as exc:
+        raise UserError(f"evaluate: {exc}") from None
     return 0
 
 
@@ -73,6 +77,8 @@ def register(subparsers) -> None:
                    help="default: cbba, learned-nam, learned-lstm (+ st/hybrid if shipped)")
     p.add_argument("--checkpoint", action="append", default=[], metavar="ALG=PATH",
                    help="use this checkpoint for a learned algorithm")
+    p.add_argument("--baselines", nargs="+", default=["cbba"],
+                   help="algorithms every other one is paired against (the first: top-level keys)")
     p.add_argument("--cache", default=None, help="optimum cache folder (default runs/learn_cache)")
     p.add_argument("--max-iterations", type=int, default=100, help="auction iteration cap (timeout)")
     p.add_argument("--solve-missing", action="store_true",

@@ -9,11 +9,17 @@ every algorithm on the SAME worlds (paired). Reported per N and algorithm:
   (thesis 5.6.2), over the worlds whose optimum is cached and proven optimal;
 - percent optimality **with timeouts**: a timed-out run counts with the allocation it
   stopped at when that is complete and conflict-free, else 0 %;
+- percent **of the bound** (100 x the MILP's proven lower bound / team cost) over every
+  world whose cache record has a bound: equal to percent optimality where the optimum is
+  proven, and a certified *lower* bound on it where a time limit stopped the MILP. It covers
+  the hard worlds that percent optimality has to leave out (no selection towards easy ones);
 - iterations to convergence (mean, median) of the converged runs;
-- Wilcoxon signed-rank test against CBBA (``scipy.stats.wilcoxon``, two-sided, paired
-  differences algorithm - CBBA of percent optimality on the worlds where both converged
-  and the optimum is known), and the same test on team cost over every world where both
-  converged (it needs no optimum, so it covers the whole set).
+- Wilcoxon signed-rank test against each baseline (``--baselines``, default CBBA;
+  ``scipy.stats.wilcoxon``, two-sided, paired differences algorithm - baseline of percent
+  optimality on the worlds where both converged and the optimum is known), the same test
+  on percent of the bound, and on team cost over every world where both converged (it
+  needs no optimum, so it covers the whole set). The first baseline's figures are the
+  top-level keys of ``summary.json``; every baseline's are under ``vs[<baseline>]``.
 
 Outputs in ``--out``: ``results.csv`` (one row per world and algorithm), ``summary.json``,
 ``summary.md`` and the two thesis plots ``percent_optimality.png`` and ``iterations.png``
@@ -52,6 +58,7 @@ def _run_chunk(job) -> list[dict]:
         w = ws.world(k)
         opt = optima.get(k)
         oc = float(opt["cost"]) if opt and opt["status"] == "optimal" else float("nan")
+        lb = oc if math.isfinite(oc) else float(opt.get("lower_bound", float("nan")) if opt else float("nan"))
         for a in algs:
             params = {"checkpoint": ckpts[a]} if a in ckpts else None
             r = run_sync(w, a, max_iterations=cap, params=params)
@@ -61,18 +68,38 @@ def _run_chunk(job) -> list[dict]:
                          "iterations": r.iterations, "converged": bool(r.converged),
                          "feasible": feasible, "optimal_cost": oc,
                          "percent_optimality": pct if math.isfinite(oc) else float("nan"),
+                         "lower_bound": lb,
+                         "percent_of_bound": (100.0 * lb / r.cost if feasible and r.cost > 0 else 0.0)
+                         if math.isfinite(lb) and lb > 0 else float("nan"),
                          "wall_s": r.wall_s})
     return rows
 
 
-def summarise(rows: list[dict], algs: list[str], reference: str = "cbba") -> list[dict]:
-    from scipy.stats import wilcoxon
+def paired(d: dict, ref: dict) -> dict:
+    """Paired comparison of an algorithm's rows ``d`` with a baseline's ``ref`` (world -> row)."""
+    from ..stats import wilcoxon_paired
+    s = {}
+    pairs = [(d[k], ref[k]) for k in d if k in ref and d[k]["converged"] and ref[k]["converged"]]
+    for key, tag in (("percent_optimality", "pct"), ("percent_of_bound", "pct_lb")):
+        xy = np.array([(x[key], y[key]) for x, y in pairs if math.isfinite(x[key])]).reshape(-1, 2)
+        s[f"paired_{tag}"] = len(xy)
+        s[f"{tag}_diff_mean"] = float((xy[:, 0] - xy[:, 1]).mean()) if len(xy) else float("nan")
+        s[f"wilcoxon_p_{tag}"] = wilcoxon_paired(xy[:, 0], xy[:, 1])[1]
+    cost = np.array([(y["cost"], x["cost"]) for x, y in pairs]).reshape(-1, 2)   # (baseline, algorithm)
+    cdiff = cost[:, 0] - cost[:, 1]                                              # > 0: cheaper
+    s["paired_cost"] = len(cdiff)
+    s["cost_better_rate"] = float((cdiff > 1e-9).mean()) if len(cdiff) else float("nan")
+    s["cost_worse_rate"] = float((cdiff < -1e-9).mean()) if len(cdiff) else float("nan")
+    s["wilcoxon_p_cost"] = wilcoxon_paired(cost[:, 0], cost[:, 1])[1]
+    return s
+
+
+def summarise(rows: list[dict], algs: list[str], baselines=("cbba",)) -> list[dict]:
     out = []
     by = {}
     for r in rows:
         by.setdefault((r["size"], r["algorithm"]), {})[r["world"]] = r
     for n in sorted({r["size"] for r in rows}):
-        ref = by.get((n, reference), {})
         for a in algs:
             d = by.get((n, a), {})
             if not d:
@@ -84,6 +111,7 @@ def summarise(rows: list[dict], algs: list[str], reference: str = "cbba") -> lis
             pct_all = np.array([r["percent_optimality"] if r["converged"] or r["feasible"] else 0.0
                                 for r in all_opt])
             its = np.array([r["iterations"] for r in conv])
+            lbp = np.array([r["percent_of_bound"] for r in conv if math.isfinite(r.get("percent_of_bound", math.nan))])
             s = {"size": n, "algorithm": a, "worlds": len(d), "timeouts": len(d) - len(conv),
                  "timeout_rate": (len(d) - len(conv)) / len(d), "worlds_with_optimum": len(all_opt),
                  "pct_mean": float(pct.mean()) if len(pct) else float("nan"),
@@ -92,28 +120,16 @@ def summarise(rows: list[dict], algs: list[str], reference: str = "cbba") -> lis
                  "pct_median_with_timeouts": float(np.median(pct_all)) if len(pct_all) else float("nan"),
                  "iterations_mean": float(its.mean()) if len(its) else float("nan"),
                  "iterations_median": float(np.median(its)) if len(its) else float("nan"),
-                 "iterations_max": int(its.max()) if len(its) else 0}
-            if a != reference and ref:
-                pairs = [(d[k], ref[k]) for k in d if k in ref and d[k]["converged"] and ref[k]["converged"]]
-                pp = [(x["percent_optimality"], y["percent_optimality"]) for x, y in pairs
-                      if math.isfinite(x["percent_optimality"])]
-                s["paired_pct"] = len(pp)
-                diff = np.array([x - y for x, y in pp])
-                s["pct_diff_mean"] = float(diff.mean()) if len(diff) else float("nan")
-                s["wilcoxon_p_pct"] = _wilcoxon(wilcoxon, diff)
-                cdiff = np.array([y["cost"] - x["cost"] for x, y in pairs])   # > 0: cheaper than CBBA
-                s["paired_cost"] = len(cdiff)
-                s["cost_better_rate"] = float((cdiff > 1e-9).mean()) if len(cdiff) else float("nan")
-                s["wilcoxon_p_cost"] = _wilcoxon(wilcoxon, cdiff)
+                 "iterations_max": int(its.max()) if len(its) else 0,
+                 "worlds_with_bound": len(lbp),
+                 "pct_of_bound_mean": float(lbp.mean()) if len(lbp) else float("nan")}
+            vs = {b: paired(d, by[(n, b)]) for b in baselines if b != a and by.get((n, b))}
+            if vs:
+                s["vs"] = vs
+                if baselines[0] in vs:
+                    s.update(vs[baselines[0]])
             out.append(s)
     return out
-
-
-def _wilcoxon(fn, diff) -> float:
-    diff = np.asarray(diff, dtype=float)
-    if len(diff) == 0 or np.all(np.abs(diff) < 1e-12):
-        return float("nan")
-    return float(fn(diff).pvalue)
 
 
 def plot(rows: list[dict], algs: list[str], out: Path) -> None:
@@ -158,16 +174,30 @@ def _fmt(v, p=2):
 
 def markdown(summary: list[dict]) -> str:
     cols = ["size", "algorithm", "worlds", "worlds_with_optimum", "timeouts", "timeout_rate", "pct_mean",
-            "pct_median", "pct_mean_with_timeouts", "iterations_mean", "iterations_median",
-            "pct_diff_mean", "wilcoxon_p_pct", "wilcoxon_p_cost", "cost_better_rate"]
+            "pct_median", "pct_mean_with_timeouts", "worlds_with_bound", "pct_of_bound_mean",
+            "iterations_mean", "iterations_median"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for s in summary:
         lines.append("| " + " | ".join(_fmt(s.get(c, "")) if s.get(c, "") != "" else "" for c in cols) + " |")
+    pcols = ["paired_pct", "pct_diff_mean", "wilcoxon_p_pct", "paired_pct_lb", "pct_lb_diff_mean",
+             "wilcoxon_p_pct_lb", "paired_cost", "cost_better_rate", "cost_worse_rate", "wilcoxon_p_cost"]
+    lines += ["", "Paired against the baselines (Wilcoxon signed-rank, two-sided):", "",
+              "| size | algorithm | baseline | " + " | ".join(pcols) + " |", "|" + "---|" * (len(pcols) + 3)]
+    for s in summary:
+        for b, v in s.get("vs", {}).items():
+            lines.append(f"| {s['size']} | {s['algorithm']} | {b} | " + " | ".join(_fmt(v.get(c, "")) for c in pcols) + " |")
     return "\n".join(lines) + "\n"
 
 
 def run_evaluation(args) -> list[dict]:
     algs = args.algorithms or default_algorithms()
+    baselines = list(getattr(args, "baselines", None) or ["cbba"])
+    unknown = [b for b in baselines if b not in algs]
+    if unknown:
+        raise ValueError(f"--baselines: {', '.join(unknown)} not among --algorithms ({', '.join(algs)})")
+    from .. import algorithms
+    for a in algs:
+        algorithms.get(a)          # an unknown name fails here, before any world is run
     ckpts = dict(c.split("=", 1) for c in args.checkpoint)
     cache = args.cache or str(data.DEFAULT_CACHE)
     out = Path(args.out)
@@ -197,7 +227,7 @@ def run_evaluation(args) -> list[dict]:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    summary = summarise(rows, algs)
+    summary = summarise(rows, algs, baselines)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     md = markdown(summary)
     (out / "summary.md").write_text(md)
