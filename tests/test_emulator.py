@@ -87,9 +87,11 @@ def test_matches_in_process_engine(alg, seed, graph, tmp_path):
 
 @pytest.mark.parametrize("algorithm,seed,graph", [("cbba", 0, "complete"), ("cbba", 1, "ring"),
                                                    ("learned-lstm", 2, "complete"),
-                                                   ("learned-nam", 3, "ring")])
+                                                   ("learned-nam", 3, "ring"),
+                                                   ("learned-reference", 4, "ring")])
 def test_mt_algorithms_match_in_process_engine(algorithm, seed, graph, tmp_path):
-    """CBBA and the shipped learned bidders (NumPy inference in each robot process)."""
+    """CBBA, the shipped learned bidders (NumPy inference in each robot process) and their
+    reference bidder."""
     world = generate_mt(5, seed=seed, graph=graph)
     eng = run_sync(world, algorithm, max_iterations=500)
     _, res = emulate(world, algorithm, tmp_path)

@@ -96,23 +96,28 @@ def test_hand_built_policy_reproduces_greedy_choices(random_ckpt):
     assert ref.bundle[:, 0].tolist() == cb.bundle[:, 0].tolist()
 
 
+@pytest.mark.parametrize("policy", nets.POLICIES)
 @pytest.mark.parametrize("arch", nets.ARCHS)
-def test_torch_and_numpy_give_the_same_bids(arch, tmp_path):
+def test_torch_and_numpy_give_the_same_bids(arch, policy, tmp_path):
     torch = pytest.importorskip("torch")
     from swarm.learn.models import Actor, TORCH
-    actor = Actor(arch, hidden=16, seed=5)
+    actor = Actor(arch, hidden=16, seed=5, policy=policy)
     rng = np.random.default_rng(0)
+    for name, v in actor.p.items():          # a non-zero head, so the network matters
+        if name in ("head_w2", "nam_w3"):
+            v.data.normal_(0.0, 0.5, generator=torch.Generator().manual_seed(1))
     x = rng.normal(size=(3, 7, N_FEATURES))
+    x[..., [7, 18]] = rng.random((3, 7, 2)) < 0.5        # binary features: in bundle, winnable
     mask = np.ones((3, 7))
     mask[2, 5:] = 0.0
     p = actor.numpy_params()
     mem_np = (rng.normal(size=(3, 7, 16)), rng.normal(size=(3, 7, 16))) if actor.recurrent else ()
-    b_np, m_np = nets.forward(arch, p, x, mask, mem_np, anneal=actor.anneal)
+    b_np, m_np = nets.forward(arch, p, x, mask, mem_np, **actor.head())
     with torch.no_grad():
         tp = {k: torch.tensor(v) for k, v in p.items()}
         mem_t = tuple(torch.tensor(m) for m in mem_np)
         b_t, m_t = nets.forward(arch, tp, torch.tensor(x), torch.tensor(mask), mem_t, TORCH,
-                                actor.anneal)   # float64
+                                **actor.head())   # float64
         b_32, _ = actor(torch.tensor(x, dtype=torch.float32), torch.tensor(mask, dtype=torch.float32),
                         tuple(m.float() for m in mem_t))
     assert np.allclose(b_np, b_t.numpy(), atol=1e-9)
@@ -122,10 +127,10 @@ def test_torch_and_numpy_give_the_same_bids(arch, tmp_path):
     # a saved and reloaded checkpoint gives the same bids (float32 storage: to ~1e-6)
     actor.save_npz(tmp_path / "a.npz")
     arch2, p2, cfg = nets.load_npz(tmp_path / "a.npz")
-    assert arch2 == arch and cfg["hidden"] == 16 and cfg["anneal"] == actor.anneal
-    b2, _ = nets.forward(arch, p2, x, mask, mem_np, anneal=cfg["anneal"])
+    assert arch2 == arch and cfg["hidden"] == 16 and nets.head_settings(cfg) == actor.head()
+    b2, _ = nets.forward(arch, p2, x, mask, mem_np, **nets.head_settings(cfg))
     assert np.allclose(b_np, b2, atol=1e-6)
-    b3, _ = nets.forward(arch, nets.load_npz(tmp_path / "a.npz")[1], x, mask, mem_np, anneal=cfg["anneal"])
+    b3, _ = nets.forward(arch, nets.load_npz(tmp_path / "a.npz")[1], x, mask, mem_np, **nets.head_settings(cfg))
     assert np.array_equal(b2, b3)
 
 
@@ -268,3 +273,35 @@ def test_evaluate_pairs_algorithms_and_keeps_unproved_optima_out(tmp_path):
     assert main(["evaluate", "--sizes", "5", "--worlds", "4", "--cache", str(cache), "-q",
                  "--algorithms", "cbba", "--baselines", "learned-nam", "--out", str(tmp_path / "o2")]) == 2
     assert not (tmp_path / "o2").exists()
+
+
+def test_choice_policy_starts_at_the_reference_and_trains(tmp_path):
+    """The choice policy with its zero-initialised head runs exactly the reference bidder,
+    both in PPO's evaluation and in the robots' bidder (whole runs, 8 worlds); a tiny PPO
+    run of the choice policy completes and its checkpoint loads with its head settings."""
+    pytest.importorskip("torch")
+    from swarm.learn import ppo
+    from swarm.learn.models import Actor
+    actor = Actor("lstm", hidden=8, seed=2, anneal=5, policy="choice")
+    actor.save_npz(tmp_path / "c0.npz")
+    args = ppo.Args(policy="choice", anneal=5)
+    for seed in range(8):
+        w = generate_mt(5, seed=100 + seed)
+        ep = ppo.run_episode(w, None, ppo.numpy_policy("lstm", actor.numpy_params(), 5, "choice"), args,
+                             0.0, None, 100, record=False)
+        ref = ppo.run_episode(w, None, ppo.teacher_policy(5), replace(args, policy="bid"), 0.0, None, 100,
+                              record=False)
+        mine = run_sync(w, "learned-lstm", params={"checkpoint": str(tmp_path / "c0.npz")})
+        base = run_sync(w, "learned-reference", params={"anneal": 5})
+        assert ep.converged and ep.iterations == ref.iterations == mine.iterations == base.iterations
+        assert ep.cost == pytest.approx(ref.cost) and mine.paths == base.paths
+        assert mine.cost == pytest.approx(ep.cost)
+    out = tmp_path / "runs"
+    ppo.train(ppo.Args(name="tinyc", arch="nam", hidden=4, policy="choice", runs=str(out),
+                       cache=str(tmp_path / "cache"), train_worlds=3, dev_worlds=2, max_iterations=12,
+                       eval_max_iterations=12, updates=2, episodes_per_update=2, minibatches=1,
+                       update_epochs=1, eval_every=1, progress=False))
+    arch, _, cfg = nets.load_npz(out / "tinyc" / "best.npz")
+    assert arch == "nam" and cfg["policy"] == "choice" and cfg["anneal"] == ppo.Args().anneal
+    hist = json.loads((out / "tinyc" / "history.json").read_text())
+    assert hist["update"] == 2 and all(np.isfinite(t["pg_loss"]) for t in hist["train"])

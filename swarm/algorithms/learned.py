@@ -147,7 +147,7 @@ class LearnedBidder(CBBA):
     def bids(self, state: LearnedState) -> tuple[np.ndarray, tuple]:
         """The deterministic bid vectors c_i(t) (R, N_t) and the next memory, robot by robot."""
         arch, p, config = load_model(state.model)
-        anneal = int(config.get("anneal", nets.LEGACY_ANNEAL))
+        head = nets.head_settings(config)
         x, _ = observe(state)
         R, T = state.y.shape
         mask = np.ones((1, T))
@@ -156,7 +156,7 @@ class LearnedBidder(CBBA):
         recurrent = nets.RECURRENT[arch]
         for r in range(R):
             mem = (state.memory_h[r:r + 1], state.memory_c[r:r + 1]) if recurrent else ()
-            b, mem = nets.forward(arch, p, x[r:r + 1], mask, mem, anneal=anneal)
+            b, mem = nets.forward(arch, p, x[r:r + 1], mask, mem, **head)
             out[r] = b[0]
             if recurrent:
                 hs[r], cs[r] = mem[0][0], mem[1][0]

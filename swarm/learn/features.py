@@ -50,7 +50,7 @@ from .nets import K_REF
 N_FEATURES = 22
 #: The reference bidder stops raising bids above its DMG cap after this many iterations
 #: (the default of ``swarm.learn.ppo.Args.anneal``; a checkpoint stores its own).
-REF_ANNEAL = 6
+REF_ANNEAL = 10
 FEATURE_NAMES = ("dist", "insert", "insert_rel", "y", "z_me", "z_other", "z_none", "in_bundle",
                  "rel_x", "rel_y", "q_x", "q_y", "fill", "unassigned", "load", "nearest", "round", "last_bid", "win_ref", "best_ref",
                  "best_cap", "win_cap")

@@ -38,7 +38,7 @@ if mode == "numpy":
     mem = (m.state.memory_h, m.state.memory_c)
     t1b = time.perf_counter()
     for _ in range(20):
-        b, mem = nets.forward(arch, p, x, np.ones((1, w.n_tasks)), mem)
+        b, mem = nets.forward(arch, p, x, np.ones((1, w.n_tasks)), mem, **nets.head_settings(cfg))
     t2 = time.perf_counter()
     bid_s = (t2 - t1b) / 20
 else:
@@ -59,10 +59,12 @@ else:
     H = int(cfg["hidden"])
     mem = (torch.zeros(1, w.n_tasks, H), torch.zeros(1, w.n_tasks, H))
     with torch.no_grad():
-        b, mem = nets.forward(arch, tp, torch.tensor(x, dtype=torch.float32), torch.ones(1, w.n_tasks), mem, TORCH)
+        b, mem = nets.forward(arch, tp, torch.tensor(x, dtype=torch.float32), torch.ones(1, w.n_tasks), mem, TORCH,
+                              **nets.head_settings(cfg))
         t1 = time.perf_counter()
         for _ in range(20):
-            b, mem = nets.forward(arch, tp, torch.tensor(x, dtype=torch.float32), torch.ones(1, w.n_tasks), mem, TORCH)
+            b, mem = nets.forward(arch, tp, torch.tensor(x, dtype=torch.float32), torch.ones(1, w.n_tasks), mem, TORCH,
+                              **nets.head_settings(cfg))
         t2 = time.perf_counter()
     bid_s = (t2 - t1) / 20
 print(json.dumps({"startup_s": t1 - t0, "bid_ms": 1000 * bid_s,

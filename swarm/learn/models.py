@@ -47,6 +47,10 @@ class TorchOps:
     def mean(x, axis, keepdims=False):
         return torch.mean(x, dim=axis, keepdim=keepdims)
 
+    @staticmethod
+    def cumsum(x, axis):
+        return torch.cumsum(x, dim=axis)
+
     where = staticmethod(torch.where)
     minimum = staticmethod(torch.minimum)
 
@@ -74,12 +78,15 @@ class Actor(nn.Module):
     """A neural bidder: o_i(t) (..., N_t, F) -> bids (..., N_t) (+ recurrent memory)."""
 
     def __init__(self, arch: str, hidden: int = 32, n_features: int = N_FEATURES, seed: int = 0,
-                 init_log_std: float = math.log(0.2), anneal: int = REF_ANNEAL):
+                 init_log_std: float = math.log(0.2), anneal: int = REF_ANNEAL, policy: str = "bid",
+                 tau: float = nets.CHOICE_TAU):
         super().__init__()
         if arch not in nets.ARCHS:
             raise ValueError(f"unknown architecture {arch!r}; expected one of {nets.ARCHS}")
         self.arch, self.hidden, self.n_features = arch, hidden, n_features
-        self.anneal = int(anneal)
+        if policy not in nets.POLICIES:
+            raise ValueError(f"unknown policy {policy!r}; expected one of {nets.POLICIES}")
+        self.anneal, self.policy, self.tau = int(anneal), policy, float(tau)
         init = nets.init_params(arch, n_features, hidden, np.random.default_rng(seed))
         self.p = nn.ParameterDict({k: nn.Parameter(torch.tensor(v, dtype=torch.float32))
                                    for k, v in init.items()})
@@ -96,14 +103,21 @@ class Actor(nn.Module):
         return (z, z.clone())
 
     def forward(self, x, mask, memory=()):
-        return nets.forward(self.arch, self.p, x, mask, memory, TORCH, self.anneal)
+        return nets.forward(self.arch, self.p, x, mask, memory, TORCH, **self.head())
+
+    def scores(self, x, mask, memory=()):
+        """The choice policy's (scores, live, memory) (``swarm.learn.nets.choice_scores``)."""
+        return nets.choice_scores(self.arch, self.p, x, mask, memory, TORCH, self.tau)
+
+    def head(self) -> dict:
+        return {"anneal": self.anneal, "policy": self.policy, "tau": self.tau}
 
     def numpy_params(self) -> dict[str, np.ndarray]:
         return {k: v.detach().cpu().double().numpy().copy() for k, v in self.p.items()}
 
     def config(self) -> dict:
         return {"arch": self.arch, "hidden": self.hidden, "n_features": self.n_features,
-                "anneal": self.anneal, "format": 1}
+                **self.head(), "format": 1}
 
     def save_npz(self, path) -> None:
         nets.save_npz(path, self.arch, self.numpy_params(), self.config())

@@ -83,6 +83,10 @@ class NumpyOps:
         return np.mean(x, axis=axis, keepdims=keepdims)
 
     @staticmethod
+    def cumsum(x, axis):
+        return np.cumsum(x, axis=axis)
+
+    @staticmethod
     def expand_as(x, like):
         return np.broadcast_to(x, like.shape)
 
@@ -230,7 +234,51 @@ def reference(x, ops=NP, anneal: int = LEGACY_ANNEAL):
                      ops.where(x[..., 19] > 0, ref, ref * 0.0 - 1.0))
 
 
-def forward(arch: str, p, x, mask, memory, ops=NP, anneal: int = LEGACY_ANNEAL):
+#: temperature of the choice policy: scores are (g_theta - Delta D / S) / tau
+CHOICE_TAU = 0.05
+#: output layers: "bid" (residual bid vector, Gaussian exploration) or "choice" (which task to
+#: add, categorical exploration; the bid itself is the reference's)
+POLICIES = ("bid", "choice")
+
+
+def head_settings(config: dict) -> dict:
+    """The output-layer settings a checkpoint was trained with, as ``forward`` keywords
+    (a setting a checkpoint does not store has the value the first checkpoints used)."""
+    return {"anneal": int(config.get("anneal", LEGACY_ANNEAL)), "policy": str(config.get("policy", "bid")),
+            "tau": float(config.get("tau", CHOICE_TAU))}
+
+
+def choice_scores(arch: str, p, x, mask, memory, ops=NP, tau: float = CHOICE_TAU):
+    """The choice policy: scores (..., N_t), the live tasks (..., N_t) bool, next memory.
+
+    Live tasks are those the reference bid K_REF - Delta D / S would win (feature 18) and
+    that are not in the bundle; score = (g_theta(o) - Delta D / S) / tau: the network
+    corrects the insertion cost (in units of S) by which the robot ranks its candidates, so
+    with its zero-initialised head the top score is the reference's greedy choice.
+    """
+    out, memory = _network(arch, p, x, mask, memory, ops)
+    live = (x[..., 18] > 0) & (x[..., 7] == 0) & (mask > 0)
+    return (out - x[..., 1]) / tau, live, memory
+
+
+def bids_for_choice(x, chosen, anneal: int, ops=NP):
+    """Bids when ``chosen`` (..., N_t) bool marks at most one task per robot: before
+    ``anneal`` the reference bid K_REF - Delta D / S on it and -1 elsewhere (so one task joins
+    the bundle per iteration, as with the reference); from ``anneal`` on the reference's
+    DMG-capped bid."""
+    early = ops.where(chosen, K_REF - x[..., 1], x[..., 1] * 0.0 - 1.0)
+    return ops.where(is_late(x, anneal), reference(x, ops, anneal), early)
+
+
+def top_choice(scores, live, ops=NP):
+    """(..., N_t) bool: the live task with the highest score (the lowest index among ties)."""
+    masked = ops.where(live, scores, scores * 0.0 - 1e30)
+    top = live & (masked >= ops.amax(masked, -1, True))
+    return top & (ops.cumsum(top * 1.0, -1) <= 1.0)
+
+
+def forward(arch: str, p, x, mask, memory, ops=NP, anneal: int = LEGACY_ANNEAL, policy: str = "bid",
+            tau: float = CHOICE_TAU):
     """Bids (..., N_t) and the next memory, for one auction iteration.
 
     Every architecture is a residual bidder: bid = reference(o) + RESIDUAL_SCALE * g_theta(o),
@@ -239,7 +287,13 @@ def forward(arch: str, p, x, mask, memory, ops=NP, anneal: int = LEGACY_ANNEAL):
     reference's DMG-capped bid (see below). The network's last layer starts at zero, so
     training starts from the reference bidder and PPO learns the corrections. ``anneal`` is
     part of a checkpoint (its config), because the network was trained under it.
+
+    ``policy="choice"``: the network scores the tasks instead (``choice_scores``) and the
+    robot adds its top-scored live task at the reference's bid (``bids_for_choice``).
     """
+    if policy == "choice":
+        scores, live, memory = choice_scores(arch, p, x, mask, memory, ops, tau)
+        return bids_for_choice(x, top_choice(scores, live, ops), anneal, ops), memory
     out, memory = _network(arch, p, x, mask, memory, ops)
     ref = reference(x, ops, anneal)
     # the output layer's settling rule: from iteration ``anneal`` on, the bid is the

@@ -38,6 +38,15 @@ cloning towards the reference before PPO (off by default: it is redundant for re
 actors; it was the warm start of the first, non-residual version, which timed out, see
 swarm/learn/checkpoints/README.md).
 
+Output layer (``policy``). ``bid`` (the default, the shipped checkpoints): the network
+corrects the reference's bid vector and PPO explores with Gaussian noise on the bids. Because
+the reference bids -1 on every task but its greedy choice, that noise changes the bid of the
+chosen task, never which task is chosen. ``choice``: the network corrects the insertion cost
+by which the robot ranks the tasks it could win (``swarm.learn.nets.choice_scores``), PPO
+samples the task to add from a softmax over them (one categorical decision per robot and
+iteration) and the bid is the reference's, so exploration does change the allocation. On
+this budget neither beat the reference on the dev worlds (swarm/learn/checkpoints/README.md).
+
 Outputs under ``runs/<name>/``: ``checkpoint.pt`` (everything needed to resume), ``best.npz``
 (the NumPy actor with the best dev-set score), ``last.npz``, ``history.json`` and
 ``curve.png`` (percent optimality on the dev worlds vs PPO updates).
@@ -50,7 +59,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -78,7 +87,7 @@ class Args:
     """folder of the cached MILP optima (swarm.learn.data)"""
     train_worlds: int = 1000
     """number of training worlds (5 robots, 10-20 tasks, sides 25-55)"""
-    dev_worlds: int = 300
+    dev_worlds: int = 100
     """worlds of the separate dev set used for periodic evaluation and checkpoint choice"""
     max_iterations: int = 60
     """auction iteration cap of a training episode (reaching it is a timeout)"""
@@ -120,6 +129,12 @@ class Args:
     anneal: int = REF_ANNEAL
     """settling iteration: from this auction iteration on, the bid is the reference's
     DMG-capped bid and the learned correction is off (stored in the checkpoint)"""
+    policy: str = "bid"
+    """output layer: bid (the network corrects the bid vector; Gaussian exploration on bids) |
+    choice (the network scores which live task to add; categorical exploration, the bid is
+    the reference's; swarm.learn.nets.choice_scores)"""
+    choice_tau: float = nets.CHOICE_TAU
+    """temperature of the choice policy's scores (g_theta - Delta D / S) / tau"""
     w_distance: float = 1.0
     """w_D of eq. 5.2"""
     w_coverage: float = 0.5
@@ -212,19 +227,24 @@ def run_episode(world, opt: dict | None, policy, args: Args, sigma: float, rng, 
     for it in range(1, cap + 1):
         x, inb = observe(state)
         mean, memory = policy(x, memory)
-        if sigma > 0:
-            act = mean + sigma * rng.standard_normal(mean.shape)
-            free = ~inb
-            lp = (-0.5 * ((act - mean) / sigma) ** 2 - math.log(sigma) - 0.5 * math.log(2 * math.pi))
-            logp = np.where(free, lp, 0.0).sum(axis=1)
+        # act: the bids the robots use; taken, scored: the action PPO scores and its mask
+        if args.policy == "choice":
+            act, logp, chosen, scored = _sample_choice(x, *mean, args.anneal, sigma > 0, rng)
+            taken = chosen                         # one-hot choice among the live tasks
         else:
-            act, logp = mean, np.zeros(R)
+            scored = ~inb
+            if sigma > 0:
+                act = mean + sigma * rng.standard_normal(mean.shape)
+                lp = (-0.5 * ((act - mean) / sigma) ** 2 - math.log(sigma) - 0.5 * math.log(2 * math.pi))
+                logp = np.where(scored, lp, 0.0).sum(axis=1)
+            else:
+                act, logp = mean, np.zeros(R)
+            taken = act
         if record:
-            conflicts = 0.0
-            ep.g.append(global_obs(x, prev_pot, conflicts, it - 1, args, R))
+            ep.g.append(global_obs(x, prev_pot, 0.0, it - 1, args, R))
             ep.x.append(x.astype(np.float32))
-            ep.inb.append(inb)
-            ep.act.append(act.astype(np.float32))
+            ep.inb.append(~scored)                 # _pad_batch's action mask is ~inb
+            ep.act.append(taken.astype(np.float32))
             ep.logp.append(logp)
         state = build_bundles(state, act)
         state = alg.consensus(state, _inbox(alg, state))
@@ -256,24 +276,63 @@ def run_episode(world, opt: dict | None, policy, args: Args, sigma: float, rng, 
     return ep
 
 
+def _sample_choice(x, scores, live, anneal: int, stochastic: bool, rng):
+    """The choice policy's step: (bids, log-probability per robot, one-hot choice, live mask).
+
+    Before ``anneal`` a robot with live tasks picks one: sampled from softmax(scores) over
+    its live tasks in training, the top score at execution (``nets.top_choice``, what the
+    robots run). From ``anneal`` on, and for robots with no live task, nothing is decided
+    (log-probability 0, no choice, no live task: such steps carry no gradient).
+    """
+    R, T = scores.shape
+    decide = ~nets.is_late(x, anneal)[:, 0] & live.any(axis=1)
+    live = live & decide[:, None]
+    if stochastic:
+        z = np.where(live, scores, -np.inf)
+        z = z - np.where(decide, z.max(axis=1), 0.0)[:, None]
+        prob = np.where(live, np.exp(z), 0.0)
+        prob = prob / np.where(decide, prob.sum(axis=1), 1.0)[:, None]
+        chosen = np.zeros((R, T), dtype=bool)
+        logp = np.zeros(R)
+        for r in np.flatnonzero(decide):
+            j = rng.choice(T, p=prob[r])
+            chosen[r, j] = True
+            logp[r] = math.log(prob[r, j])
+    else:
+        chosen = nets.top_choice(scores, live) & decide[:, None]
+        logp = np.zeros(R)
+    return nets.bids_for_choice(x, chosen, anneal), logp, chosen, live
+
+
 def _inbox(alg, state):
     from ..algorithms.protocol import Inbox
     return Inbox(alg.outgoing(state), None)   # training worlds use the complete graph
 
 
-def numpy_policy(arch: str, params: dict, anneal: int = REF_ANNEAL):
-    """The execution-path actor (NumPy) as a ``policy(x, memory)`` for ``run_episode``."""
+def numpy_policy(arch: str, params: dict, anneal: int = REF_ANNEAL, policy: str = "bid",
+                 tau: float = nets.CHOICE_TAU):
+    """The execution-path actor (NumPy) as a ``policy(x, memory)`` for ``run_episode``:
+    it returns (mean bids, memory) for the bid policy, ((scores, live), memory) for the
+    choice policy."""
     recurrent = nets.RECURRENT[arch]
 
-    def policy(x, memory):
+    def act(x, memory):
         R, T, _ = x.shape
         if recurrent and memory is None:
             H = params["lstm_wh"].shape[0]
             memory = (np.zeros((R, T, H)), np.zeros((R, T, H)))
-        bids, mem = nets.forward(arch, params, x, np.ones((R, T)), memory if recurrent else (),
-                                 anneal=anneal)
-        return bids, (mem if recurrent else None)
-    return policy
+        mem_in = memory if recurrent else ()
+        if policy == "choice":
+            scores, live, mem = nets.choice_scores(arch, params, x, np.ones((R, T)), mem_in, tau=tau)
+            out = (scores, live)
+        else:
+            out, mem = nets.forward(arch, params, x, np.ones((R, T)), mem_in, anneal=anneal)
+        return out, (mem if recurrent else None)
+    return act
+
+
+def _policy_of(args: "Args", params: dict):
+    return numpy_policy(args.arch, params, args.anneal, args.policy, args.choice_tau)
 
 
 def teacher_policy(anneal: int = REF_ANNEAL):
@@ -314,15 +373,32 @@ def _pad_batch(episodes: list[Episode], targets: list | None = None):
 
 
 def _actor_means(actor, X, TM):
-    """Mean bids (B, S, T) of the actor over whole sequences (memory carried step to step)."""
+    """Mean bids (B, S, T) of the actor over whole sequences (memory carried step to step);
+    for the choice policy its scores (B, S, T)."""
     import torch
     B, S, T, _ = X.shape
     memory = actor.initial_memory((B, T))
     outs = []
     for s in range(S):
-        mu, memory = actor(X[:, s], TM, memory)
+        if actor.policy == "choice":
+            mu, _, memory = actor.scores(X[:, s], TM, memory)
+        else:
+            mu, memory = actor(X[:, s], TM, memory)
         outs.append(mu)
     return torch.stack(outs, dim=1)
+
+
+def _log_prob(actor, mu, A, M):
+    """log pi(action) per agent-step (B, S): Gaussian over the free tasks' bids (bid policy),
+    or the log-softmax over the live tasks at the one-hot choice (choice policy; 0 where no
+    choice was made)."""
+    import torch
+    m = M.float()
+    if actor.policy == "choice":
+        z = torch.where(M, mu, torch.full_like(mu, -1e9))
+        return (torch.log_softmax(z, dim=-1) * A * m).sum(-1)
+    std = torch.exp(actor.log_std)
+    return ((-0.5 * ((A - mu) / std) ** 2 - actor.log_std - 0.5 * math.log(2 * math.pi)) * m).sum(-1)
 
 
 # ------------------------------------------------------------------------------------
@@ -331,7 +407,7 @@ def _actor_means(actor, X, TM):
 
 def evaluate(arch: str, params: dict, worlds, optima, args: Args) -> dict:
     """Deterministic bidder on the dev worlds: percent optimality, iterations, timeouts."""
-    pol = numpy_policy(arch, params, args.anneal)
+    pol = _policy_of(args, params)
     pct, its, timeouts = [], [], 0
     for k, w in enumerate(worlds):
         ep = run_episode(w, optima.get(k), pol, args, 0.0, None, args.eval_max_iterations, record=False)
@@ -395,8 +471,12 @@ def train(args: Args) -> dict:
     dev_worlds = dev_ws.worlds()
 
     from .models import Actor, Critic
+    if args.policy not in nets.POLICIES:
+        raise ValueError(f"policy: expected one of {nets.POLICIES}, got {args.policy!r}")
+    if args.policy == "choice" and args.bc_rounds:
+        raise ValueError("bc_rounds: behaviour cloning is for the bid policy (the choice policy starts at the reference)")
     actor = Actor(args.arch, args.hidden, seed=args.seed, init_log_std=args.init_log_std,
-                  anneal=args.anneal)
+                  anneal=args.anneal, policy=args.policy, tau=args.choice_tau)
     critic = Critic(N_GLOBAL)
     opt = torch.optim.Adam(list(actor.parameters()) + list(critic.parameters()), lr=args.lr, eps=1e-5)
     history = {"args": asdict(args), "eval": [], "train": [], "bc": [], "phase": "bc", "update": 0,
@@ -438,7 +518,8 @@ def train(args: Args) -> dict:
               f"iterations {ev['iterations']:.1f}, timeouts {ev['timeouts']}/{ev['worlds']}", file=sys.stderr)
 
     if "reference" not in history:
-        history["reference"] = evaluate_policy(teacher_policy(args.anneal), dev_worlds, dev_opt, args)
+        history["reference"] = evaluate_policy(teacher_policy(args.anneal), dev_worlds, dev_opt,
+                                                   replace(args, policy="bid"))
         history["cbba"] = evaluate_cbba(dev_worlds, dev_opt)
 
     # -- phase 1: behaviour cloning warm start (DAgger towards reference_bids) -------------
@@ -448,7 +529,7 @@ def train(args: Args) -> dict:
         targets: list = []
         for rnd in range(len(history["bc"]), args.bc_rounds):
             pol = (teacher_policy(args.anneal) if rnd == 0
-                   else numpy_policy(args.arch, actor.numpy_params(), args.anneal))
+                   else _policy_of(args, actor.numpy_params()))
             ks = rng.choice(len(train_worlds), size=args.bc_episodes, replace=False)
             for k in tqdm(ks, desc=f"BC round {rnd + 1} rollouts", disable=not args.progress, file=sys.stderr):
                 ep = run_episode(train_worlds[k], train_opt.get(int(k)), pol, args, 0.0, None, args.max_iterations)
@@ -484,7 +565,7 @@ def train(args: Args) -> dict:
             print(f"[{args.name}] time budget reached at update {history['update']}", file=sys.stderr)
             break
         sigma = float(torch.exp(actor.log_std).detach())
-        pol = numpy_policy(args.arch, actor.numpy_params(), args.anneal)
+        pol = _policy_of(args, actor.numpy_params())
         ks = rng.choice(len(train_worlds), size=args.episodes_per_update, replace=False)
         eps = [run_episode(train_worlds[k], train_opt.get(int(k)), pol, args, sigma, rng, args.max_iterations)
                for k in ks]
@@ -525,10 +606,8 @@ def train(args: Args) -> dict:
                 sd_a = adv_t[SM].std() + 1e-8 if SM.sum() > 1 else torch.tensor(1.0)
                 adv_t = (adv_t - mu_a) / sd_a
                 mu = _actor_means(actor, X, TM)                       # (B, S, T)
-                std = torch.exp(actor.log_std)
                 m = M.float()
-                lp = (-0.5 * ((A - mu) / std) ** 2 - actor.log_std - 0.5 * math.log(2 * math.pi)) * m
-                lp = lp.sum(-1)                                        # (B, S)
+                lp = _log_prob(actor, mu, A, M)                        # (B, S)
                 lp = lp.reshape(len(mb), R, S).permute(0, 2, 1)        # (E, S, R)
                 ratio_log = lp - torch.from_numpy(oldlp)
                 ratio = torch.exp(ratio_log.clamp(-20, 20))
@@ -538,7 +617,11 @@ def train(args: Args) -> dict:
                 pg_loss = (pg * w).sum() / w.sum()
                 v = critic(torch.from_numpy(G))
                 v_loss = (((v - torch.from_numpy(ret)) ** 2) * sm).sum() / sm.sum()
-                ent = (actor.log_std + 0.5 * math.log(2 * math.pi * math.e)) * m.mean()
+                if actor.policy == "choice":
+                    lsm = torch.log_softmax(torch.where(M, mu, torch.full_like(mu, -1e9)), dim=-1)
+                    ent = -(lsm.exp() * lsm * m).sum(-1).mean()
+                else:
+                    ent = (actor.log_std + 0.5 * math.log(2 * math.pi * math.e)) * m.mean()
                 loss = pg_loss + args.vf_coef * v_loss - args.ent_coef * ent
                 opt.zero_grad()
                 loss.backward()
