@@ -133,6 +133,10 @@ class Args:
     """output layer: bid (the network corrects the bid vector; Gaussian exploration on bids) |
     choice (the network scores which live task to add; categorical exploration, the bid is
     the reference's; swarm.learn.nets.choice_scores)"""
+    advantage: str = "gae"
+    """gae (the critic's GAE, CTDE) | greedy (self-critical: an episode's return minus the
+    return of the deterministic policy on the same world, for every step; the critic is
+    still trained but not used)"""
     choice_tau: float = nets.CHOICE_TAU
     """temperature of the choice policy's scores (g_theta - Delta D / S) / tau"""
     w_distance: float = 1.0
@@ -471,6 +475,8 @@ def train(args: Args) -> dict:
     dev_worlds = dev_ws.worlds()
 
     from .models import Actor, Critic
+    if args.advantage not in ("gae", "greedy"):
+        raise ValueError(f"advantage: expected gae or greedy, got {args.advantage!r}")
     if args.policy not in nets.POLICIES:
         raise ValueError(f"policy: expected one of {nets.POLICIES}, got {args.policy!r}")
     if args.policy == "choice" and args.bc_rounds:
@@ -584,6 +590,12 @@ def train(args: Args) -> dict:
                 adv[t] = last
             advs.append(adv)
             rets.append(adv + v)
+        if args.advantage == "greedy":
+            # world difficulty cancels: what the sampled bids did better than the policy's own
+            # deterministic bids on the same world (Kool et al. 2019's greedy rollout baseline)
+            greedy = {int(k): run_episode(train_worlds[k], train_opt.get(int(k)), pol, args, 0.0, None,
+                                          args.max_iterations) for k in set(ks.tolist())}
+            advs = [np.full(len(e), sum(e.rew) - sum(greedy[int(k)].rew)) for e, k in zip(eps, ks)]
         stats = []
         for _ in range(args.update_epochs):
             order = rng.permutation(len(eps))
