@@ -682,8 +682,10 @@ class Emulation:
                 # final states may still be on their way through the router
                 if (self.ever_alive - self.killed) <= set(self.final) or self.router is None:
                     break
+                # (on a loaded machine the router can hold them for a while: wait up to the
+                # grace deadline, or 2 s after the last robot exited)
                 exited_at = exited_at or time.monotonic()
-                if time.monotonic() - exited_at > 1.0 and not (self.ever_alive - set(self.procs)):
+                if time.monotonic() - exited_at > 2.0 and not (self.ever_alive - set(self.procs)):
                     break
             if self.router is not None:
                 self._drain(0.05)
