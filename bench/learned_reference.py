@@ -1,0 +1,106 @@
+"""The learned bidders' starting point, the reference bidder, under small changes.
+
+    .venv/bin/python bench/learned_reference.py anneal                 # settling iteration 4..12
+    .venv/bin/python bench/learned_reference.py anneal --set valid10 --worlds 100
+    .venv/bin/python bench/learned_reference.py perturb                # one-feature rule changes
+
+``anneal``: percent optimality and iterations of the reference bidder
+(``swarm.learn.features.reference_bids``) for several settling iterations: the trade-off
+behind ``swarm train --anneal`` (fewer iterations for an earlier DMG cap).
+
+``perturb``: the reference with one hand-made change at a time (bid shading by the regret
+to the second-best insertion; re-ranking the candidate tasks by one feature), each run with
+``swarm.learn.ppo``'s evaluation on the same worlds. It asks whether the reference is a
+local optimum that PPO would have to climb out of (swarm/learn/checkpoints/README.md).
+
+Worlds: a ``swarm.learn.data`` set (dev5 by default) whose optima are cached (run
+``swarm train`` or ``python -m swarm.learn.data`` first; worlds without a proven optimum
+are skipped). Prints one row per variant: mean percent optimality, mean iterations,
+timeouts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from swarm.learn import data, ppo  # noqa: E402
+from swarm.learn.features import FEATURE_NAMES, reference_bids  # noqa: E402
+
+F = {name: k for k, name in enumerate(FEATURE_NAMES)}
+
+
+def world_set(name: str, count: int):
+    kind, n = name.rstrip("0123456789"), int(name[len(name.rstrip("0123456789")):])
+    ws = {"dev": data.dev_set, "valid": data.valid_set, "train": data.train_set}[kind](count, n) \
+        if kind != "valid" else data.valid_set(n, count)
+    opt = {k: v for k, v in data.load_optima(ws).items() if v["status"] == "optimal"}
+    keys = sorted(opt)
+    return [ws.world(k) for k in keys], {i: opt[k] for i, k in enumerate(keys)}
+
+
+def shaded(alpha: float, anneal: int):
+    """Reference, with the greedy bid raised by alpha x (second-best - best insertion) / S."""
+    def policy(x, memory):
+        b = reference_bids(x, anneal)
+        early = x[..., F["round"]] < anneal / 20 - 1e-9
+        win = (x[..., F["win_ref"]] > 0) & (x[..., F["in_bundle"]] == 0)
+        d = np.sort(np.where(win, x[..., F["insert"]], np.inf), axis=-1)
+        second = np.where(np.isfinite(d[..., 1:2]), d[..., 1:2], d[..., 0:1] + 0.5)
+        with np.errstate(invalid="ignore"):          # no winnable task: inf - inf
+            regret = np.minimum(np.nan_to_num(second - d[..., 0:1], nan=0.0), 0.5)
+        return np.where(early & (x[..., F["best_ref"]] > 0), b + alpha * regret, b), None
+    return policy
+
+
+def reranked(feature: str, weight: float, anneal: int):
+    """Reference, choosing the winnable task that minimises insertion - weight x feature."""
+    def policy(x, memory):
+        late = x[..., F["round"]] >= anneal / 20 - 1e-9
+        live = (x[..., F["win_ref"]] > 0) & (x[..., F["in_bundle"]] == 0)
+        value = (np.hypot(x[..., F["q_x"]], x[..., F["q_y"]]) if feature == "centroid_distance"
+                 else x[..., F[feature]])
+        score = np.where(live, weight * value - x[..., F["insert"]], -np.inf)
+        pick = np.zeros(live.shape, dtype=bool)
+        rows = np.arange(len(live))
+        pick[rows, np.argmax(score, axis=-1)] = live.any(axis=-1)
+        early = np.where(pick, 3.0 - x[..., F["insert"]], -1.0)
+        return np.where(late, reference_bids(x, anneal), early), None
+    return policy
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("study", choices=["anneal", "perturb"])
+    ap.add_argument("--set", default="dev5", help="world set: dev5, valid5, valid10, ...")
+    ap.add_argument("--worlds", type=int, default=300)
+    ap.add_argument("--anneal", type=int, default=6, help="settling iteration of the perturb study")
+    a = ap.parse_args(argv)
+    worlds, optima = world_set(a.set, a.worlds)
+    if not worlds:
+        raise SystemExit(f"no cached optimum for {a.set}: run python -m swarm.learn.data first")
+    args = replace(ppo.Args(), policy="bid")
+    if a.study == "anneal":
+        variants = [(f"anneal {k}", ppo.teacher_policy(k)) for k in (4, 6, 8, 10, 12)]
+    else:
+        variants = [("reference", ppo.teacher_policy(a.anneal))]
+        variants += [(f"regret shading {s:+.2f}", shaded(s, a.anneal)) for s in (0.25, 0.5, 1.0, -0.25)]
+        for feature, weights in (("z_other", (-0.05, -0.15, 0.05)), ("nearest", (-0.1, 0.1)),
+                                 ("centroid_distance", (0.05, -0.05)), ("dist", (-0.1, 0.1))):
+            variants += [(f"rank by {feature} {w:+.2f}", reranked(feature, w, a.anneal)) for w in weights]
+    print(f"{len(worlds)} worlds of {a.set} with a proven optimum", file=sys.stderr)
+    print(f"| variant | % optimality (mean) | iterations (mean) | timeouts |\n|---|---|---|---|")
+    for name, policy in variants:
+        ev = ppo.evaluate_policy(policy, worlds, optima, args)
+        print(f"| {name} | {ev['pct']:.2f} | {ev['iterations']:.2f} | {ev['timeouts']} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
