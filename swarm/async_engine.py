@@ -216,10 +216,10 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
                 links.set_down(cut_links(f.partition(), n), False)
             elif a.kind == "link":
                 for key in f.targets:
-                    _retune(links, key, f.link, n, True)
+                    links.retune(key, f.link, n)
             elif a.kind == "link-end":
                 for key in f.targets:
-                    _retune(links, key, f.link, n, False)
+                    links.restore(key, n)
             elif a.kind == "heal-all":
                 paused[:] = False
                 links.set_down([(i, k) for i in range(n) for k in nbrs[i]], False)
@@ -326,20 +326,3 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
                        messages_delivered=delivered, messages_dropped=dropped, live=live,
                        problems=problems, algorithm=algorithm,
                        wall_s=time.perf_counter() - start)
-
-
-def _retune(links: LinkTable, key: str, values: dict, n: int, on: bool) -> None:
-    """Apply (or undo) a timed link fault on the links matching ``key``."""
-    from dataclasses import replace
-    from .links import parse_link_key
-    a, b = parse_link_key(key)
-    for i in range(n):
-        for k in range(n):
-            if i != k and (a is None or a == i) and (b is None or b == k):
-                link = links.link(i, k)
-                if on:
-                    link._saved_spec = getattr(link, "_saved_spec", link.spec)
-                    link.spec = replace(link.spec, **values)
-                elif hasattr(link, "_saved_spec"):
-                    link.spec = link._saved_spec
-                    del link._saved_spec

@@ -158,6 +158,7 @@ class LinkTable:
         for key in self.overrides:
             parse_link_key(key)
         self._links: dict[tuple[int, int], Link] = {}
+        self._saved: dict[tuple[int, int], LinkSpec] = {}
 
     @classmethod
     def from_config(cls, config: Mapping | None, seed: int = 0, where: str = "links") -> "LinkTable":
@@ -187,6 +188,27 @@ class LinkTable:
     @property
     def ideal(self) -> bool:
         return self.default.ideal and all(s.ideal for s in self.overrides.values())
+
+    def _matching(self, key: str, n: int):
+        a, b = parse_link_key(key)
+        return [(i, k) for i in range(n) for k in range(n)
+                if i != k and (a is None or a == i) and (b is None or b == k)]
+
+    def retune(self, key: str, values: Mapping, n: int) -> None:
+        """A timed link fault: change ``values`` (LinkSpec fields) on the links among ``n``
+        robots that ``key`` matches, keeping each link's spec for ``restore``."""
+        for ik in self._matching(key, n):
+            link = self.link(*ik)
+            self._saved.setdefault(ik, link.spec)
+            link.spec = replace(link.spec, **values)
+
+    def restore(self, key: str, n: int) -> None:
+        """Undo ``retune`` on the links ``key`` matches (the others keep their spec). A link
+        returns to the spec it had before its first retune, so overlapping timed faults on
+        one link end together, at the first restore."""
+        for ik in self._matching(key, n):
+            if ik in self._saved:
+                self.link(*ik).spec = self._saved.pop(ik)
 
     def set_down(self, pairs, down: bool = True) -> None:
         """Partition support: mark directed links (sender, receiver) down or up."""

@@ -107,3 +107,18 @@ def test_partitions_cut_the_right_links():
     assert set(cut_links([[0], [1]], 3)) == {(0, 1), (1, 0), (0, 2), (2, 0), (1, 2), (2, 1)}
     with pytest.raises(ValueError, match="no robot"):
         cut_links("isolate:9", 3)
+
+
+def test_retune_and_restore_a_timed_link_fault():
+    """A timed link fault changes only the links its key matches, stacks, and is undone
+    to each link's own spec (an override stays an override)."""
+    table = LinkTable(LinkSpec(delay_ms=5.0), {"2->0": LinkSpec(delay_ms=50.0)}, seed=1)
+    before = {(i, k): table.link(i, k).spec for i in range(3) for k in range(3) if i != k}
+    table.retune("*->0", {"drop": 1.0}, 3)
+    table.retune("2->*", {"jitter_ms": 3.0}, 3)
+    assert table.link(1, 0).spec.drop == 1.0 and table.link(1, 0).spec.delay_ms == 5.0
+    assert table.link(2, 0).spec == LinkSpec(delay_ms=50.0, drop=1.0, jitter_ms=3.0)
+    assert table.link(0, 1).spec == before[(0, 1)]
+    table.restore("*->0", 3)
+    table.restore("2->*", 3)
+    assert {ik: table.link(*ik).spec for ik in before} == before
