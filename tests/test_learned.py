@@ -269,6 +269,11 @@ def test_evaluate_pairs_algorithms_and_keeps_unproved_optima_out(tmp_path):
     assert set(by["cbba"]["vs"]) == {"learned-reference"}
     for name in ("summary.md", "percent_optimality.png", "iterations.png"):
         assert (out / name).stat().st_size > 0
+    # --merge re-reads results.csv: the same summary; a world present twice is an error
+    assert main(["evaluate", "--merge", str(out), "--baselines", "cbba", "learned-reference",
+                 "--out", str(tmp_path / "merged"), "-q"]) == 0
+    assert json.loads((tmp_path / "merged" / "summary.json").read_text()) == summary
+    assert main(["evaluate", "--merge", str(out), str(out), "--out", str(tmp_path / "m2"), "-q"]) == 2
     # a baseline that is not evaluated is a clear error before any world is run
     assert main(["evaluate", "--sizes", "5", "--worlds", "4", "--cache", str(cache), "-q",
                  "--algorithms", "cbba", "--baselines", "learned-nam", "--out", str(tmp_path / "o2")]) == 2

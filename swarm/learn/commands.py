@@ -77,6 +77,8 @@ def register(subparsers) -> None:
                    help="default: cbba, learned-nam, learned-lstm (+ st/hybrid if shipped)")
     p.add_argument("--checkpoint", action="append", default=[], metavar="ALG=PATH",
                    help="use this checkpoint for a learned algorithm")
+    p.add_argument("--merge", nargs="+", default=None, metavar="DIR",
+                   help="summarise and plot earlier evaluation folders together (runs nothing)")
     p.add_argument("--baselines", nargs="+", default=["cbba"],
                    help="algorithms every other one is paired against (the first: top-level keys)")
     p.add_argument("--cache", default=None, help="optimum cache folder (default runs/learn_cache)")

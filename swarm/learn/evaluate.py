@@ -189,7 +189,61 @@ def markdown(summary: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: column types of results.csv (everything else is a string)
+_CSV_TYPES = {"size": int, "world": int, "tasks": int, "iterations": int, "cost": float,
+              "optimal_cost": float, "percent_optimality": float, "lower_bound": float,
+              "percent_of_bound": float, "wall_s": float,
+              "converged": lambda v: v == "True", "feasible": lambda v: v == "True"}
+
+
+def read_results(path: Path) -> list[dict]:
+    """The rows of an evaluation's results.csv, typed as ``_run_chunk`` made them."""
+    with open(path, newline="") as fh:
+        return [{k: _CSV_TYPES.get(k, str)(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+def _write(rows: list[dict], algs: list[str], baselines: list[str], out: Path) -> list[dict]:
+    rows.sort(key=lambda r: (r["size"], r["world"], algs.index(r["algorithm"])))
+    with open(out / "results.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    summary = summarise(rows, algs, baselines)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    md = markdown(summary)
+    (out / "summary.md").write_text(md)
+    plot(rows, algs, out)
+    print(md)
+    return summary
+
+
+def merge_evaluations(dirs, out, baselines=("cbba",)) -> list[dict]:
+    """One summary and one pair of plots from several evaluation folders (e.g. sizes run
+    separately); a (size, world, algorithm) row present twice is an error."""
+    rows, seen, algs = [], set(), []
+    for d in dirs:
+        path = Path(d) / "results.csv"
+        if not path.exists():
+            raise ValueError(f"--merge: {path} not found")
+        for r in read_results(path):
+            key = (r["size"], r["world"], r["algorithm"])
+            if key in seen:
+                raise ValueError(f"--merge: {path}: size {key[0]}, world {key[1]}, {key[2]} is already in another folder")
+            seen.add(key)
+            rows.append(r)
+            if r["algorithm"] not in algs:
+                algs.append(r["algorithm"])
+    unknown = [b for b in baselines if b not in algs]
+    if unknown:
+        raise ValueError(f"--baselines: {', '.join(unknown)} not in the merged results ({', '.join(algs)})")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    return _write(rows, algs, list(baselines), out)
+
+
 def run_evaluation(args) -> list[dict]:
+    if getattr(args, "merge", None):
+        return merge_evaluations(args.merge, args.out, list(args.baselines or ["cbba"]))
     algs = args.algorithms or default_algorithms()
     baselines = list(getattr(args, "baselines", None) or ["cbba"])
     unknown = [b for b in baselines if b not in algs]
@@ -222,15 +276,4 @@ def run_evaluation(args) -> list[dict]:
         for res in tqdm(ex.map(_run_chunk, jobs), total=len(jobs), desc="evaluate", disable=args.quiet,
                         file=sys.stderr):
             rows.extend(res)
-    rows.sort(key=lambda r: (r["size"], r["world"], algs.index(r["algorithm"])))
-    with open(out / "results.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    summary = summarise(rows, algs, baselines)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    md = markdown(summary)
-    (out / "summary.md").write_text(md)
-    plot(rows, algs, out)
-    print(md)
-    return summary
+    return _write(rows, algs, baselines, out)
