@@ -291,7 +291,7 @@ class Emulation:
         self._keep.append(s.declare_queryable(f"{k.prefix}/ctl/view/*",
                                               Callback(self._on_view, indirect=False)))
         self.ctl = {w: s.declare_publisher(k.ctl(w), congestion_control=zenoh.CongestionControl.BLOCK)
-                    for w in ("start", "horizon", "stop", "links")}
+                    for w in ("start", "horizon", "stop", "links", "final")}
         self._keep += list(self.ctl.values())
         self._keep.append(s.liveliness().declare_token(k.orchestrator_alive))
 
@@ -430,6 +430,7 @@ class Emulation:
             self.latest_t[i] = time.monotonic()
             if frame.final:
                 self.final[i] = frame
+                self._publish("final", {"robots": sorted(self.final)})   # robots may now close
             elif frame.iteration >= 1:
                 self.rounds.setdefault(frame.iteration, {})[i] = (frame.path(), frame.arrays.get("y"),
                                                                   frame.ckey())
@@ -679,13 +680,12 @@ class Emulation:
         while time.monotonic() < deadline:
             running = [i for i, p in self.procs.items() if p.poll() is None]
             if not running:
-                # final states may still be on their way through the router
+                # final states may still be on their way through the router (each robot
+                # re-publishes its final state until ctl/final confirms it)
                 if (self.ever_alive - self.killed) <= set(self.final) or self.router is None:
                     break
-                # (on a loaded machine the router can hold them for a while: wait up to the
-                # grace deadline, or 2 s after the last robot exited)
                 exited_at = exited_at or time.monotonic()
-                if time.monotonic() - exited_at > 2.0 and not (self.ever_alive - set(self.procs)):
+                if time.monotonic() - exited_at > 1.0 and not (self.ever_alive - set(self.procs)):
                     break
             if self.router is not None:
                 self._drain(0.05)

@@ -3,7 +3,7 @@
 Life of a robot (keys in ``robot_agent.net.Keys``):
 
 1. open a session (client of the orchestrator's router by default);
-2. subscribe to ``ctl/**`` (start, horizon, stop) and to the orchestrator's liveliness
+2. subscribe to ``ctl/**`` (start, horizon, stop, links, final) and to the orchestrator's liveliness
    token; query ``ctl/view/<i>`` until the orchestrator answers with the robot's
    ``View``, the algorithm and the mode;
 3. declare one subscriber per neighbour on ``robot/<k>/bids``, the bid and state
@@ -13,7 +13,8 @@ Life of a robot (keys in ``robot_agent.net.Keys``):
 4. wait for ``ctl/start``, then run the synchroniser (below) until ``ctl/stop``,
    SIGTERM/SIGINT, or the orchestrator's token going away (or, when started by the
    orchestrator, its parent process dying);
-5. publish a final state (counters, peak RSS) and close the session.
+5. publish a final state (counters, peak RSS), again every 0.2 s until the orchestrator
+   lists this robot in ``ctl/final`` (at most 2 s), and close the session.
 
 Synchronous mode (the local synchroniser). Iteration ``t`` (0-based) is: ``select``,
 publish the round-t bid frame, wait until the round-t frame of *every* neighbour is
@@ -95,6 +96,11 @@ _BID, _CTL, _ORCH, _SIGNAL, _LIVE = 0, 1, 2, 3, 4
 MAX_AHEAD = 100_000
 #: Seconds without any router before a client robot gives up.
 ROUTER_LOSS_S = 5.0
+#: the final state is re-published every FINAL_RESEND_S until the orchestrator confirms it
+#: (``ctl/final``), for at most FINAL_ACK_S: a put still queued in the session when it
+#: closes can be lost on a loaded host
+FINAL_RESEND_S = 0.2
+FINAL_ACK_S = 2.0
 
 
 def _cpu_ms() -> float:
@@ -123,6 +129,7 @@ class RobotAgent:
         # arrived (``_wake_at`` items: the bids it still misses) or on any control event.
         self.pending: collections.deque = collections.deque()
         self._wake = threading.Event()
+        self.final_acked = False
         self._wake_at = 1
         self.counters = {k: 0 for k in wire.STATE_COUNTERS}
         self.counters["pid"] = os.getpid()
@@ -392,6 +399,10 @@ class RobotAgent:
         if what == "links":
             self._apply_links(body)
             return
+        if what == "final":
+            robots = body.get("robots", ())
+            self.final_acked = isinstance(robots, list) and self.robot in robots
+            return
         try:
             horizon = int(body.get("horizon", 0))
         except (TypeError, ValueError):
@@ -659,16 +670,36 @@ class RobotAgent:
                 self.run_async()
         except Stop:
             pass
-        try:
-            self.publish_state(final=True)
-        except Exception as exc:     # the session may already be gone
-            log(self.robot, f"final state not sent: {exc}")
+        self._send_final_state()
         c = self.counters
         log(self.robot, f"done after {self.iteration} iterations ({self.stop_reason or 'end'}); "
                         f"sent {c['messages_sent']}, received {c['messages_received']}, dropped "
                         f"{c['messages_dropped']} (lost on links {c['messages_lost']}); "
                         f"cpu s per thread: {_thread_cpu()}")
         return self.exit_code
+
+    def _send_final_state(self) -> None:
+        """Publish the final state until the orchestrator confirms it (``ctl/final``), at
+        most FINAL_ACK_S; not at all waiting when the orchestrator is known to be gone."""
+        deadline = time.monotonic() + FINAL_ACK_S
+        while True:
+            try:
+                self.publish_state(final=True)
+            except Exception as exc:     # the session may already be gone
+                log(self.robot, f"final state not sent: {exc}")
+                return
+            if self.exit_code == EXIT_ORCHESTRATOR_LOST:
+                return
+            resend_at = min(deadline, time.monotonic() + FINAL_RESEND_S)
+            while not self.final_acked and time.monotonic() < resend_at:
+                self._wake.clear()
+                if not self.pending:
+                    self._wake.wait(max(0.0, resend_at - time.monotonic()))
+                self._handle_pending()
+            if self.final_acked or time.monotonic() >= deadline:
+                if not self.final_acked:
+                    log(self.robot, "final state not confirmed by the orchestrator")
+                return
 
     def close(self) -> None:
         tok = getattr(self, "token", None)

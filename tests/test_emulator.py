@@ -342,3 +342,22 @@ def test_robots_leave_when_the_orchestrator_token_vanishes(tmp_path):
     _, res = emulate(world, "acalm", tmp_path, cls=_Vanishing, timeout_s=20.0)
     assert res["status"] == "failed"
     assert all(r["exit_code"] == EXIT_ORCHESTRATOR_LOST for r in res["robots"])
+
+
+def test_robots_resend_their_final_state_until_confirmed(tmp_path):
+    """A robot closes its session only once ctl/final lists it (a put still queued when a
+    session closes can be lost on a loaded host); without that confirmation it re-publishes
+    its final state and gives up after FINAL_ACK_S instead of hanging."""
+    class NoConfirmation(Emulation):
+        def _publish(self, what, body):
+            if what != "final":
+                super()._publish(what, body)
+
+    world = generate(5, 5, seed=4)
+    for cls, confirmed in ((Emulation, True), (NoConfirmation, False)):
+        emu, res = emulate(world, "cbaa", tmp_path / cls.__name__, cls=cls)
+        assert res["status"] == "converged" and all(r["final_state"] for r in res["robots"])
+        logs = [(tmp_path / cls.__name__ / "run-cbaa" / "logs" / f"robot-{i}.log").read_text()
+                for i in range(5)]
+        unconfirmed = ["final state not confirmed" in text for text in logs]
+        assert unconfirmed == [not confirmed] * 5
