@@ -732,7 +732,7 @@ def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
     # 3. the MILP on the surviving arcs
     r = _solve_mip(world, arcs, inc_mask, None if deadline is None else left(), threads,
                    FINAL_MIP_OPTIONS)
-    for k in ("build_s", "variables", "constraints", "mip_s", "highs_status", "nodes"):
+    for k in ("build_s", "variables", "constraints", "mip_s", "highs_status", "nodes", "stale_start_solution"):
         if k in r:
             extra[k] = r[k]
     best_paths, best_cost = inc_paths, inc_cost
@@ -747,8 +747,15 @@ def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
 
 
 def _solve_mip(world: World, arcs: _Arcs, inc_mask: np.ndarray, time_limit: float | None,
-               threads: int | None, options: dict | None = None) -> dict:
-    """The layered MILP over ``arcs`` (with its cuts), started from ``inc_mask``."""
+               threads: int | None, options: dict | None = None, warm: bool = True) -> dict:
+    """The layered MILP over ``arcs`` (with its cuts), started from ``inc_mask`` (``warm``).
+
+    The solution read back is checked against the objective HiGHS proved: HiGHS 1.16 can
+    report a proven optimum yet hand back the start solution (seen on models it solves
+    in presolve). Then the model is solved again without the start; a mismatch there too
+    is reported as not proven, never as optimal.
+    """
+    t_call = time.perf_counter()
     out: dict = {"paths": None, "cost": math.inf, "proven": False, "lb": -math.inf,
                  "objective": float("nan")}
     tb = time.perf_counter()
@@ -768,8 +775,9 @@ def _solve_mip(world: World, arcs: _Arcs, inc_mask: np.ndarray, time_limit: floa
             expr = pulp.LpAffineExpression([(x[int(c)], float(v))
                                             for c, v in zip(A.indices[s:e], A.data[s:e])])
             prob += (expr <= float(b[r])) if sense == "<=" else (expr == float(b[r])), f"{tag}{r}"
-    for c in range(len(arcs)):
-        x[c].setInitialValue(1.0 if inc_mask[c] else 0.0)
+    if warm:
+        for c in range(len(arcs)):
+            x[c].setInitialValue(1.0 if inc_mask[c] else 0.0)
     out["build_s"] = time.perf_counter() - tb
     out["variables"] = len(x)
     out["constraints"] = prob.numConstraints()
@@ -816,4 +824,18 @@ def _solve_mip(world: World, arcs: _Arcs, inc_mask: np.ndarray, time_limit: floa
             out["objective"] = float(pulp.value(prob.objective))
     if out["proven"] and out["paths"] is None:
         out["proven"] = False
+    if name == "highs" and out["proven"]:
+        proved = float(prob.solverModel.getObjectiveValue())
+        if abs(out["cost"] - proved) > 1e-6 * max(1.0, abs(proved)):
+            if warm:
+                left = None if time_limit is None else time_limit - (time.perf_counter() - t_call)
+                if left is None or left > 0.05:
+                    again = _solve_mip(world, arcs, inc_mask, left, threads, options, warm=False)
+                    again["stale_start_solution"] = True
+                    if again["paths"] is None or again["cost"] > out["cost"]:
+                        again["paths"], again["cost"] = out["paths"], out["cost"]
+                        again["proven"] = False
+                    return again
+            out["proven"] = False
+            out["stale_start_solution"] = True
     return out

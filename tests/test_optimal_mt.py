@@ -131,6 +131,21 @@ def test_pruning_is_exact_on_medium_worlds():
         assert_sound(w, fast)
 
 
+def test_a_proven_optimum_is_the_solution_handed_back():
+    """HiGHS can prove an optimum yet return its start solution (a world of the shipped
+    dev set where it did: the heuristic's 99.07 came back as "optimal" while HiGHS had
+    proved 96.33). The solution read back must have the proven objective."""
+    from swarm.learn import data
+    w = data.dev_set(100).world(71)
+    fast = solve_mt(w)
+    plain = solve_mt(w, prune=False)
+    assert fast.extra["heuristic_cost"] > plain.cost + 1.0      # the start is not the optimum
+    assert fast.status == plain.status == "optimal"
+    assert fast.cost == pytest.approx(plain.cost, abs=1e-6)
+    assert fast.cost == pytest.approx(w.team_cost(fast.paths), abs=1e-9)
+    assert_sound(w, fast)
+
+
 def _cuts_needed(world):
     from swarm.optimal_mt import _Arcs, _lp_bound
     arcs = _Arcs(world)
