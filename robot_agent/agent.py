@@ -130,6 +130,7 @@ class RobotAgent:
         self.pending: collections.deque = collections.deque()
         self._wake = threading.Event()
         self.final_acked = False
+        self.orchestrator_gone = False
         self._wake_at = 1
         self.counters = {k: 0 for k in wire.STATE_COUNTERS}
         self.counters["pid"] = os.getpid()
@@ -322,8 +323,10 @@ class RobotAgent:
         elif kind == _LIVE:
             self._on_liveliness(key, payload)
         elif kind == _ORCH:
-            self.stop_reason = "orchestrator gone"
-            self.exit_code = EXIT_ORCHESTRATOR_LOST
+            self.orchestrator_gone = True
+            if not self.stop_reason:       # after a stop it is the orchestrator's normal exit
+                self.stop_reason = "orchestrator gone"
+                self.exit_code = EXIT_ORCHESTRATOR_LOST
         elif kind == _SIGNAL:
             self.stop_reason = f"signal {key}"
 
@@ -691,12 +694,12 @@ class RobotAgent:
             if self.exit_code == EXIT_ORCHESTRATOR_LOST:
                 return
             resend_at = min(deadline, time.monotonic() + FINAL_RESEND_S)
-            while not self.final_acked and time.monotonic() < resend_at:
+            while not (self.final_acked or self.orchestrator_gone) and time.monotonic() < resend_at:
                 self._wake.clear()
                 if not self.pending:
                     self._wake.wait(max(0.0, resend_at - time.monotonic()))
                 self._handle_pending()
-            if self.final_acked or time.monotonic() >= deadline:
+            if self.final_acked or self.orchestrator_gone or time.monotonic() >= deadline:
                 if not self.final_acked:
                     log(self.robot, "final state not confirmed by the orchestrator")
                 return
