@@ -310,3 +310,23 @@ def test_choice_policy_starts_at_the_reference_and_trains(tmp_path):
     assert arch == "nam" and cfg["policy"] == "choice" and cfg["anneal"] == ppo.Args().anneal
     hist = json.loads((out / "tinyc" / "history.json").read_text())
     assert hist["update"] == 2 and all(np.isfinite(t["pg_loss"]) for t in hist["train"])
+
+
+def test_recheck_repairs_a_cached_optimum_that_is_not_one(tmp_path):
+    """A cache record that claims "optimal" for a worse allocation (what the older solver
+    could write) is found and rewritten by ``swarm.learn.data.recheck``; the others stay."""
+    from swarm.learn import data
+    ws = data.valid_set(5, 3)
+    good = data.precompute(ws, tmp_path, progress=False)
+    w = ws.world(1)
+    worse = run_sync(w, "cbba").paths
+    assert w.team_cost(worse) > good[1]["cost"] + 1e-6
+    path = tmp_path / f"{ws.name}.jsonl"
+    recs = [json.loads(line) for line in path.read_text().splitlines()]
+    recs[1].update(paths=[list(p) for p in worse], cost=w.team_cost(worse))
+    path.write_text("".join(json.dumps(r) + "\n" for r in recs))
+    changes = data.recheck(ws, tmp_path, progress=False)
+    assert [c["k"] for c in changes] == [1]
+    fixed = data.load_optima(ws, tmp_path)
+    assert {k: r["cost"] for k, r in fixed.items()} == pytest.approx({k: r["cost"] for k, r in good.items()})
+    assert data.recheck(ws, tmp_path, progress=False) == []

@@ -124,6 +124,47 @@ def precompute(ws: WorldSet, cache: str | Path = DEFAULT_CACHE, count: int | Non
     return have
 
 
+def recheck(ws: WorldSet, cache: str | Path = DEFAULT_CACHE, count: int | None = None,
+            time_limit: float | None = None, progress: bool = True) -> list[dict]:
+    """Re-solve the cached optima of worlds 0..count-1 with the current solver, warm-started
+    from the cached paths, and rewrite the cache with every record that improved (a lower
+    cost, or a proof where there was none). Returns the changes. For caches written by an
+    older solver (one handed back HiGHS's start solution as "optimal"; see optimal_mt)."""
+    from .. import optimal
+    have = load_optima(ws, cache)
+    keys = sorted(k for k in have if count is None or k < count)
+    changes = []
+    bar = None
+    if progress and keys:
+        from tqdm import tqdm
+        bar = tqdm(total=len(keys), desc=f"recheck {ws.name}", file=sys.stderr)
+    for k in keys:
+        old = have[k]
+        w = ws.world(k)
+        t = time.perf_counter()
+        res = optimal(w, warm_start=[tuple(p) for p in old["paths"]],
+                      **({} if time_limit is None else {"time_limit": time_limit}))
+        better = res.cost < old["cost"] - 1e-9 * max(1.0, abs(old["cost"]))
+        if better or (res.status == "optimal" and old["status"] != "optimal"):
+            rec = {"k": k, "sha256": old["sha256"], "cost": float(res.cost), "status": res.status,
+                   "paths": [list(map(int, p)) for p in res.paths],
+                   "solve_s": round(time.perf_counter() - t, 3), "time_limit": time_limit,
+                   "lower_bound": _lower_bound(res), "gap": float(res.gap)}
+            changes.append({"k": k, "old_cost": old["cost"], "old_status": old["status"],
+                            "cost": rec["cost"], "status": rec["status"]})
+            have[k] = rec
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    if changes:
+        path = Path(cache) / f"{ws.name}.jsonl"
+        tmp = path.with_suffix(".jsonl.tmp")
+        tmp.write_text("".join(json.dumps(have[k]) + "\n" for k in sorted(have)))
+        os.replace(tmp, path)
+    return changes
+
+
 def main(argv=None) -> int:
     """python -m swarm.learn.data: precompute the shipped train/validation optima."""
     import argparse
@@ -132,7 +173,25 @@ def main(argv=None) -> int:
     ap.add_argument("--train", type=int, default=1000)
     ap.add_argument("--valid", nargs="*", default=["5:500", "10:300", "15:150:30", "20:80:30"],
                     help="N:count[:time_limit_s] per validation size")
+    ap.add_argument("--recheck", nargs="*", default=None, metavar="SET[:count[:time_limit_s]]",
+                    help="re-solve cached optima (e.g. valid15:500:60, train5) and keep improvements; "
+                         "nothing else is computed")
     a = ap.parse_args(argv)
+    if a.recheck is not None:
+        sets = {"train": lambda n, c: train_set(c or 1000, n), "dev": lambda n, c: dev_set(c or 100, n),
+                "valid": lambda n, c: valid_set(n, max(c or 500, 500))}
+        for spec in a.recheck:
+            parts = spec.split(":")
+            kind = parts[0].rstrip("0123456789")
+            if kind not in sets or kind == parts[0]:
+                ap.error(f"--recheck {spec}: expected train<N>, dev<N> or valid<N>")
+            n = int(parts[0][len(kind):])
+            c = int(parts[1]) if len(parts) > 1 else None
+            tl = float(parts[2]) if len(parts) > 2 else None
+            for ch in recheck(sets[kind](n, c), a.cache, count=c, time_limit=tl):
+                print(f"{spec}: world {ch['k']}: {ch['old_cost']:.6f} ({ch['old_status']}) -> "
+                      f"{ch['cost']:.6f} ({ch['status']})")
+        return 0
     precompute(train_set(a.train), a.cache)
     for spec in a.valid:
         parts = spec.split(":")
