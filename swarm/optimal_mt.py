@@ -46,7 +46,9 @@ Speed-ups, all of which keep the optimum exact:
    its optimum is the true optimum. On 20 x 60 worlds this keeps ~4-20 % of the arcs.
 4. The pruned MILP goes to HiGHS with the incumbent as a start solution (PuLP's HiGHS
    does not pass one, ``_HiGHSWarm`` does) and a relative gap of 1e-9 (not the default
-   1e-4), so "optimal" means optimal, not "within 0.01 %".
+   1e-4), so "optimal" means optimal, not "within 0.01 %". The solution read back must
+   have the objective HiGHS proved (HiGHS 1.16 once handed back the start solution with
+   "optimal"); otherwise the model is solved again without the start.
 
 Status is reported honestly: "optimal" only when HiGHS (or CBC) proved optimality, or when
 the Lagrangian bound already meets the incumbent. A time limit gives "time_limit" with the
