@@ -62,7 +62,7 @@ def _cmd_run(args) -> int:
                    serve=args.serve or sc.record.serve, record=not args.no_record,
                    scenario_toml=dump_toml(resolved_dict(sc)), progress=not args.quiet,
                    links=None if sc.links.ideal else sc.links.config(), faults=list(sc.faults),
-                   period_s=sc.run.period_ms / 1000.0)
+                   period_s=sc.run.period_ms / 1000.0, optimal_time_limit_s=sc.run.optimal_time_limit_s)
     emu = Emulation(world, spec)
     emu.t0 = t0
 

@@ -112,6 +112,7 @@ class RunSpec:
     faults: list = field(default_factory=list)  # [[faults]] (FaultSpec or dicts)
     period_s: float = 0.05                     # async activation / retransmission period
     settle_activations: int = 3                # async: quiet activations before "settled"
+    optimal_time_limit_s: float | None = 60.0  # the summary's MILP optimum (None: no limit)
 
 
 def parse_spawn(text: str, n_robots: int) -> str | list[int]:
@@ -823,19 +824,26 @@ class Emulation:
             try:
                 from swarm import optimal
                 t_opt = time.monotonic()
-                opt = optimal(w)
+                limit = {} if spec.optimal_time_limit_s is None else {"time_limit": spec.optimal_time_limit_s}
+                opt = optimal(w, **limit)
                 res["optimal_s"] = time.monotonic() - t_opt
                 res["optimal_cost"] = opt.cost
                 res["optimal_status"] = opt.status
-                if feasible:
+                # percent optimality only against a proven optimum; else a certified lower
+                # bound on it from the MILP's bound (optimal_cost is then the best incumbent)
+                lb = opt.cost if opt.status == "optimal" else opt.extra.get("lower_bound")
+                res["optimal_lower_bound"] = lb
+                if feasible and opt.status == "optimal":
                     res["percent_optimality"] = percent_optimality(cost, opt.cost)
+                res["percent_of_bound"] = (percent_optimality(cost, lb)
+                                           if feasible and lb is not None and lb > 0 else None)
                 live = res["live_robots"]
                 if len(live) == self.n or not live:
                     res["optimal_cost_live"] = opt.cost
                 else:      # the optimum over the survivors
                     sub = World(robots=w.robots[live], tasks=w.tasks, variant=w.variant,
                                 max_tasks=w.max_tasks, comm=None)
-                    res["optimal_cost_live"] = optimal(sub).cost
+                    res["optimal_cost_live"] = optimal(sub, **limit).cost
                 res["percent_optimality_live"] = (
                     percent_optimality(cost, res["optimal_cost_live"])
                     if res["all_tasks_owned_by_live"] and res["conflict_free"] else None)
@@ -927,6 +935,8 @@ def summary(res: dict) -> str:
             ("cost", fmt(res["cost"]), fmt(eng.get("cost"))),
             ("optimal cost", fmt(res["optimal_cost"]), ""),
             ("% optimal", fmt(res["percent_optimality"], "{:.2f}"), ""),
+            *([("% of bound", fmt(res.get("percent_of_bound"), "{:.2f}"),
+                f"({res['optimal_status']})")] if res.get("optimal_status") not in (None, "optimal") else []),
             ("ready (s)", fmt(res["ready_s"], "{:.2f}"), ""),
             ("converge (s)", fmt(res["converge_s"], "{:.2f}"), fmt(eng.get("wall_s"), "{:.3f}")),
             ("wall (s)", fmt(res["wall_s"], "{:.2f}"), "")]

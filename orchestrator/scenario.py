@@ -50,6 +50,7 @@ class RunSpec:
     max_iterations: int = 10000
     timeout_s: float = 120.0
     period_ms: float = 50.0       # async activation period (and sync retransmission period)
+    optimal_time_limit_s: float = 60.0   # the MILP optimum of the summary (never reported as optimal unproven)
 
 
 @dataclass(frozen=True)
@@ -352,7 +353,8 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
                             f"(expected sections: {', '.join(f'[{s}]' for s in SECTIONS)})")
 
     # [run]
-    t = c.table(data, "run", ("name", "seed", "mode", "max_iterations", "timeout_s", "period_ms"))
+    t = c.table(data, "run", ("name", "seed", "mode", "max_iterations", "timeout_s", "period_ms",
+                              "optimal_time_limit_s"))
     default_name = path.stem if path is not None else "scenario"
     name = c.string("[run] name", t.get("name", default_name))
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name):
@@ -365,9 +367,12 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
         max_iterations=c.integer("[run] max_iterations", t.get("max_iterations", 10000), lo=1),
         timeout_s=c.number("[run] timeout_s", t.get("timeout_s", 120.0), lo=0.0),
         period_ms=c.number("[run] period_ms", t.get("period_ms", 50.0), lo=1.0, hi=60_000.0),
+        optimal_time_limit_s=c.number("[run] optimal_time_limit_s", t.get("optimal_time_limit_s", 60.0),
+                                      lo=0.0),
     )
-    if run.timeout_s <= 0:
-        c.fail("[run] timeout_s", f"expected a value > 0, got {run.timeout_s}")
+    for key in ("timeout_s", "optimal_time_limit_s"):
+        if getattr(run, key) <= 0:
+            c.fail(f"[run] {key}", f"expected a value > 0, got {getattr(run, key)}")
 
     world = _parse_world(c, data, base_dir)
     n_robots = _known_robot_count(world)
@@ -863,7 +868,7 @@ def resolved_dict(sc: Scenario) -> dict:
     out = {
         "run": {"name": sc.run.name, "seed": sc.run.seed, "mode": sc.run.mode,
                 "max_iterations": sc.run.max_iterations, "timeout_s": sc.run.timeout_s,
-                "period_ms": sc.run.period_ms},
+                "period_ms": sc.run.period_ms, "optimal_time_limit_s": sc.run.optimal_time_limit_s},
         "world": world,
         "algorithm": {"name": sc.algorithm.name, **sc.algorithm.params},
         "network": network,

@@ -361,3 +361,17 @@ def test_robots_resend_their_final_state_until_confirmed(tmp_path):
                 for i in range(5)]
         unconfirmed = ["final state not confirmed" in text for text in logs]
         assert unconfirmed == [not confirmed] * 5
+
+
+def test_an_unproven_optimum_gives_no_percent_optimality(tmp_path):
+    """The summary's optimum has a time limit; when it stops the MILP, results.json says so
+    (optimal_status) and percent optimality is left out rather than computed against an
+    incumbent."""
+    world = generate_mt(6, seed=5)
+    _, res = emulate(world, "cbba", tmp_path, optimal_time_limit_s=0.01)
+    assert res["status"] == "converged" and res["optimal_status"] == "time_limit"
+    assert res["percent_optimality"] is None and res["optimal_cost"] is not None
+    _, res = emulate(world, "cbba", tmp_path / "again")
+    assert res["optimal_status"] == "optimal"
+    assert res["percent_of_bound"] == pytest.approx(res["percent_optimality"])
+    assert res["optimal_lower_bound"] == pytest.approx(res["optimal_cost"])

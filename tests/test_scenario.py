@@ -91,6 +91,7 @@ def test_defaults(tmp_path):
     sc = load_scenario(write(tmp_path, MINIMAL, "mini.toml"))
     assert sc.run.name == "mini" and sc.run.seed == 0 and sc.run.mode == "sync"
     assert sc.run.max_iterations == 10000 and sc.run.timeout_s == 120.0
+    assert sc.run.optimal_time_limit_s == 60.0
     assert sc.network.graph == "complete" and sc.links.drop == 0 and sc.links.ideal
     assert sc.faults == [] and sc.record.rrd is None
     r = resolved_dict(sc)
@@ -154,6 +155,7 @@ def test_links_faults_and_overrides(tmp_path):
     ('[world]\nrobots = 4.5\n[algorithm]\nname = "acalm"\n', "[world] robots", "expected an integer"),
     ("[run]\nseed = true\n" + MINIMAL, "[run] seed", "expected an integer, got true"),
     ("[run]\ntimeout_s = \"long\"\n" + MINIMAL, "[run] timeout_s", "expected a number"),
+    ("[run]\noptimal_time_limit_s = 0\n" + MINIMAL, "[run] optimal_time_limit_s", "expected a value > 0"),
     (MINIMAL + "[links]\ndelay_ms = [1]\n", "[links] delay_ms", "expected a number"),
     (MINIMAL + "[record]\nrrd = 3\n", "[record] rrd", "expected a string"),
     ('[world]\nrobots = 2\nrobot_positions = [[0, 0], [1]]\n[algorithm]\nname = "acalm"\n',
