@@ -132,17 +132,27 @@ def test_pruning_is_exact_on_medium_worlds():
 
 
 def test_a_proven_optimum_is_the_solution_handed_back():
-    """HiGHS can prove an optimum yet return its start solution (a world of the shipped
-    dev set where it did: the heuristic's 99.07 came back as "optimal" while HiGHS had
-    proved 96.33). The solution read back must have the proven objective."""
+    """HiGHS can prove an optimum yet return its start solution: on world 71 of the shipped
+    dev set, started from the allocation of cost 99.07, HiGHS proved 96.33 and handed back
+    the start. The MILP step must return the allocation with the proven objective (the
+    exact situation of solve_mt's last step: LP bound, reduced-cost fixing, warm MILP)."""
     from swarm.learn import data
+    from swarm.optimal_mt import _Arcs, _keep, _lp_bound, _solve_mip
     w = data.dev_set(100).world(71)
-    fast = solve_mt(w)
+    start = [(9, 8), (4,), (), (6, 2, 7), (3, 1, 5, 0)]
     plain = solve_mt(w, prune=False)
-    assert fast.extra["heuristic_cost"] > plain.cost + 1.0      # the start is not the optimum
-    assert fast.status == plain.status == "optimal"
-    assert fast.cost == pytest.approx(plain.cost, abs=1e-6)
-    assert fast.cost == pytest.approx(w.team_cost(fast.paths), abs=1e-9)
+    assert plain.status == "optimal" and w.team_cost(start) > plain.cost + 1.0
+    arcs = _Arcs(w)
+    _, lower, d, _ = _lp_bound(arcs, w.team_cost(start), None)
+    inc = arcs.incumbent_mask(start)
+    keep = _keep(lower, d, w.team_cost(start), inc)
+    arcs.subset(keep)
+    r = _solve_mip(w, arcs, inc[keep], None, None, {})
+    assert r["proven"] and r["cost"] == pytest.approx(plain.cost, abs=1e-6)
+    assert r["cost"] == pytest.approx(w.team_cost(r["paths"]), abs=1e-9)
+    # and the whole solver, started from that allocation
+    fast = solve_mt(w, warm_start=start)
+    assert fast.status == "optimal" and fast.cost == pytest.approx(plain.cost, abs=1e-6)
     assert_sound(w, fast)
 
 
