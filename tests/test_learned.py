@@ -330,3 +330,12 @@ def test_recheck_repairs_a_cached_optimum_that_is_not_one(tmp_path):
     fixed = data.load_optima(ws, tmp_path)
     assert {k: r["cost"] for k, r in fixed.items()} == pytest.approx({k: r["cost"] for k, r in good.items()})
     assert data.recheck(ws, tmp_path, progress=False) == []
+
+
+def test_bad_training_arguments_fail_before_any_work(tmp_path, capsys):
+    from swarm.cli import main
+    for argv, what in ((["--policy", "foo"], "--policy"), (["--updates", "0"], "--updates"),
+                       (["--arch", "mlp"], "--arch"), (["--policy", "choice", "--bc-rounds", "1"], "--bc-rounds")):
+        assert main(["train", "--runs", str(tmp_path), "--cache", str(tmp_path / "c")] + argv) == 2
+        assert what in capsys.readouterr().err
+    assert not (tmp_path / "c").exists()          # nothing was solved

@@ -35,8 +35,14 @@ def _bool(text: str) -> bool:
 
 
 def cmd_train(args) -> int:
-    from .ppo import args_from_namespace, train
-    history = train(args_from_namespace(args))
+    from ..cli import UserError
+    from .ppo import args_from_namespace, check_args, train
+    targs = args_from_namespace(args)
+    try:
+        check_args(targs)
+    except ValueError as exc:
+        raise UserError(f"train: --{str(exc).replace('_', '-')}") from None
+    history = train(targs)
     last = history["eval"][-1] if history["eval"] else {}
     print(f"trained {history['args']['name']}: {history['update']} PPO updates, "
           f"{history['elapsed_s'] / 60:.1f} min in all; dev {last.get('pct', float('nan')):.2f}% optimality, "

@@ -456,7 +456,24 @@ def plot_curve(history: dict, path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def check_args(args: Args) -> None:
+    """Bad arguments fail here, before any optimum is solved (ValueError naming the argument)."""
+    if args.arch not in nets.ARCHS:
+        raise ValueError(f"arch: expected one of {', '.join(nets.ARCHS)}, got {args.arch!r}")
+    if args.advantage not in ("gae", "greedy"):
+        raise ValueError(f"advantage: expected gae or greedy, got {args.advantage!r}")
+    if args.policy not in nets.POLICIES:
+        raise ValueError(f"policy: expected one of {', '.join(nets.POLICIES)}, got {args.policy!r}")
+    if args.policy == "choice" and args.bc_rounds:
+        raise ValueError("bc_rounds: behaviour cloning is for the bid policy (the choice policy starts at the reference)")
+    for name in ("updates", "episodes_per_update", "update_epochs", "minibatches", "train_worlds",
+                 "dev_worlds", "max_iterations", "eval_every", "hidden", "anneal"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"{name}: expected a positive integer, got {getattr(args, name)}")
+
+
 def train(args: Args) -> dict:
+    check_args(args)
     import torch
     from tqdm import tqdm
     torch.set_num_threads(max(1, int(args.threads)))
@@ -475,12 +492,6 @@ def train(args: Args) -> dict:
     dev_worlds = dev_ws.worlds()
 
     from .models import Actor, Critic
-    if args.advantage not in ("gae", "greedy"):
-        raise ValueError(f"advantage: expected gae or greedy, got {args.advantage!r}")
-    if args.policy not in nets.POLICIES:
-        raise ValueError(f"policy: expected one of {nets.POLICIES}, got {args.policy!r}")
-    if args.policy == "choice" and args.bc_rounds:
-        raise ValueError("bc_rounds: behaviour cloning is for the bid policy (the choice policy starts at the reference)")
     actor = Actor(args.arch, args.hidden, seed=args.seed, init_log_std=args.init_log_std,
                   anneal=args.anneal, policy=args.policy, tau=args.choice_tau)
     critic = Critic(N_GLOBAL)
