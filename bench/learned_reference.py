@@ -95,7 +95,7 @@ def main(argv=None) -> int:
                                  ("centroid_distance", (0.05, -0.05)), ("dist", (-0.1, 0.1))):
             variants += [(f"rank by {feature} {w:+.2f}", reranked(feature, w, a.anneal)) for w in weights]
     print(f"{len(worlds)} worlds of {a.set} with a proven optimum", file=sys.stderr)
-    print(f"| variant | % optimality (mean) | iterations (mean) | timeouts |\n|---|---|---|---|")
+    print("| variant | % optimality (mean) | iterations (mean) | timeouts |\n|---|---|---|---|")
     for name, policy in variants:
         ev = ppo.evaluate_policy(policy, worlds, optima, args)
         print(f"| {name} | {ev['pct']:.2f} | {ev['iterations']:.2f} | {ev['timeouts']} |", flush=True)
