@@ -143,6 +143,19 @@ def test_pause_and_resume(tmp_path):
     assert all(r["final_state"] for r in res["robots"])
 
 
+def test_sync_restart_over_lossy_links(tmp_path):
+    """Synchronous mode over links that drop half the messages: the restarted robot still
+    joins (its neighbours resend the frames of the join iteration) and the run converges."""
+    world = generate_mt(6, seed=3, tasks_per_robot=2, max_tasks=4)
+    faults = [{"at": 0.1, "what": "restart", "targets": [3], "duration": 0.3}]
+    _, res = emulate(world, "cbba", tmp_path, faults=faults, links={"drop": 0.5})
+    assert res["status"] == "converged", res["reason"]
+    assert res["live_robots"] == list(range(6))
+    assert res["all_tasks_owned_by_live"] and res["conflict_free"]
+    assert res["total_messages_lost"] > 0
+    assert [f["action"] for f in res["faults"]] == ["restart", "restart-end", "heal-all"]
+
+
 def test_unscheduled_death_still_fails(tmp_path):
     class Killing(Emulation):
         def _evaluate(self):
