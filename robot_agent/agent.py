@@ -604,9 +604,34 @@ class RobotAgent:
             if f is not frame:
                 self.counters["messages_resent"] += 1
 
+    def _lockstep_join_point(self) -> int | None:
+        """The round a restarted lockstep robot can join at (as ``_join_point`` in sync
+        mode): the lowest of its live neighbours' newest rounds, once it holds every live
+        neighbour's message of that round (they resend it while they wait for this robot)."""
+        live = self._live_neighbours()
+        boxes = [self.arrived.get(k) for k in live]
+        if not all(boxes):
+            return None
+        r = min((max(box) for box in boxes), default=0)
+        return r if all(r in box for box in boxes) else None
+
+    def _join_lockstep(self) -> None:
+        """A restarted robot whose algorithm needs lined-up rounds (GCAA in async mode):
+        starting at round 0 would wait for round-0 messages that nobody sends any more,
+        while its neighbours wait for its current round (a deadlock)."""
+        self._wait(lambda: self._lockstep_join_point() is not None)
+        r = self._lockstep_join_point()
+        self.machine.rejoin(r)
+        for box in self.arrived.values():
+            for old in [x for x in box if x < r]:
+                del box[old]
+        log(self.robot, f"restarted: joining at round {r}")
+
     def run_async(self) -> None:
         """``swarm.async_engine`` on a wall clock: act every period on what has arrived."""
         m = self.machine
+        if self.restarted and self.lockstep:
+            self._join_lockstep()
         m.select()
         self._broadcast_async()
         self.publish_state()

@@ -86,3 +86,16 @@ def test_timeout_is_reported():
     w = generate(10, 10, seed=0)
     r = run_async(w, "acalm", seed=0, links={"drop": 1.0}, config=AsyncConfig(max_time_s=1.0))
     assert not r.converged and not r.settled
+
+
+@pytest.mark.parametrize("graph", ["complete", "ring"])
+def test_gcaa_restart_rejoins_its_neighbours_round(graph):
+    """GCAA's rounds must line up (lockstep): a restarted robot that started again at round
+    0 waited for round-0 messages nobody sent while its neighbours waited for it. It now
+    continues at its neighbours' round, and every run converges conflict-free."""
+    for seed in range(4):
+        w = generate(8, 8, seed=seed, graph=graph)
+        r = run_async(w, "gcaa", seed=seed,
+                      faults=[{"at": 0.1 + 0.05 * seed, "what": "restart", "targets": [seed], "duration": 0.3}])
+        assert r.converged and not r.problems, (seed, r.problems)
+        assert r.time_s < 5.0

@@ -230,3 +230,15 @@ def test_cli_runs_async_faulty_scenarios(tmp_path):
     assert res["live_robots"] == list(range(6)) and res["all_tasks_owned_by_live"]
     for r in res["robots"]:
         assert {"messages_sent", "messages_received", "messages_dropped", "messages_lost"} <= set(r)
+
+
+def test_async_gcaa_restart_rejoins_its_neighbours_round(tmp_path):
+    """Robot processes: a restarted GCAA robot in async mode (lockstep rounds) joins at its
+    neighbours' round instead of waiting at round 0 for messages nobody sends."""
+    world = generate(8, 8, seed=1, graph="ring")
+    faults = [{"at": 0.15, "what": "restart", "targets": [1], "duration": 0.3}]
+    _, res = emulate(world, "gcaa", tmp_path, mode="async", faults=faults)
+    assert res["status"] == "converged", res["reason"]
+    assert res["conflict_free"] and res["all_tasks_owned_by_live"]
+    log = (tmp_path / "run-gcaa" / "logs" / "robot-1.log").read_text()
+    assert "restarted: joining at round" in log

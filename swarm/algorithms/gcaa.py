@@ -121,6 +121,13 @@ class GCAA(Algorithm):
 
     empty_bid = -np.inf
 
+    def rejoin(self, state: GCAAState, round_: int) -> GCAAState:
+        """Rounds and the exchange count within an auction round stay in step: every
+        robot's phase is its round modulo D (both advance together and phase resets at D)."""
+        s = super().rejoin(state, round_)
+        s.phase = np.full_like(state.phase, round_ % s.exchanges)
+        return s
+
     def released(self, state: GCAAState) -> GCAAState:
         """Tasks fixed to a dead robot are open again (new epoch) for the next round."""
         _, state.fixed, state.fe = forget_dead(np.zeros(state.fixed.shape), state.fixed,

@@ -190,6 +190,13 @@ class Algorithm:
     def released(self, state):
         return state
 
+    def rejoin(self, state, round_: int):
+        """A restarted robot whose rounds must line up with its neighbours'
+        (``synchronous_rounds``) continues from their round ``round_`` with its fresh state."""
+        s = copy_state(state)
+        s.round = np.full_like(state.round, round_)
+        return s
+
     #: The "no bid" value of y (0 for K - d rewards; -inf where bids may be negative).
     empty_bid: float = 0.0
 
@@ -241,6 +248,10 @@ class RobotMachine:
     def revive(self, ids) -> None:
         """Robots ``ids`` are back after a restart (``Algorithm.revive``)."""
         self.state = self.algorithm.revive(self.state, list(ids))
+
+    def rejoin(self, round_: int) -> None:
+        """This robot was restarted: continue at its neighbours' round (``Algorithm.rejoin``)."""
+        self.state = self.algorithm.rejoin(self.state, round_)
 
     def convergence_key(self):
         return self.algorithm.convergence_key(self.state)[0]
