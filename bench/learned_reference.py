@@ -30,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from swarm.learn import data, ppo  # noqa: E402
+from swarm.learn import data, nets, ppo  # noqa: E402
 from swarm.learn.features import FEATURE_NAMES, reference_bids  # noqa: E402
 
 F = {name: k for k, name in enumerate(FEATURE_NAMES)}
@@ -49,7 +49,7 @@ def shaded(alpha: float, anneal: int):
     """Reference, with the greedy bid raised by alpha x (second-best - best insertion) / S."""
     def policy(x, memory):
         b = reference_bids(x, anneal)
-        early = x[..., F["round"]] < anneal / 20 - 1e-9
+        early = ~nets.is_late(x, anneal)
         win = (x[..., F["win_ref"]] > 0) & (x[..., F["in_bundle"]] == 0)
         d = np.sort(np.where(win, x[..., F["insert"]], np.inf), axis=-1)
         second = np.where(np.isfinite(d[..., 1:2]), d[..., 1:2], d[..., 0:1] + 0.5)
@@ -60,18 +60,14 @@ def shaded(alpha: float, anneal: int):
 
 
 def reranked(feature: str, weight: float, anneal: int):
-    """Reference, choosing the winnable task that minimises insertion - weight x feature."""
+    """Reference, choosing the winnable task that minimises insertion - weight x feature
+    (the choice output layer's bids, ``swarm.learn.nets``, with a hand-made score)."""
     def policy(x, memory):
-        late = x[..., F["round"]] >= anneal / 20 - 1e-9
         live = (x[..., F["win_ref"]] > 0) & (x[..., F["in_bundle"]] == 0)
         value = (np.hypot(x[..., F["q_x"]], x[..., F["q_y"]]) if feature == "centroid_distance"
                  else x[..., F[feature]])
-        score = np.where(live, weight * value - x[..., F["insert"]], -np.inf)
-        pick = np.zeros(live.shape, dtype=bool)
-        rows = np.arange(len(live))
-        pick[rows, np.argmax(score, axis=-1)] = live.any(axis=-1)
-        early = np.where(pick, 3.0 - x[..., F["insert"]], -1.0)
-        return np.where(late, reference_bids(x, anneal), early), None
+        chosen = nets.top_choice(weight * value - x[..., F["insert"]], live)
+        return nets.bids_for_choice(x, chosen, anneal), None
     return policy
 
 

@@ -194,21 +194,17 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
                 pending_forget.append((t + cfg.detect_s, who))
             elif a.kind == "restart-end":
                 who = f.robots()
-                if lockstep:
-                    # as a restarted robot process does (robot_agent's _join_lockstep):
-                    # continue at the lowest round of its live neighbours, whose messages
-                    # of that round they keep resending while they wait for it
-                    rounds = alg.round_of(state)
-                    for r in who:
-                        mates = [int(rounds[k]) for k in nbrs[r] if alive[k]]
-                        row = np.zeros(n, dtype=bool)
-                        row[r] = True
-                        fresh = alg.rejoin(alg.init(team), min(mates, default=0))
-                        state = _merge_rows(state, alg.select(fresh), row)
-                else:
-                    rows = np.zeros(n, dtype=bool)
-                    rows[who] = True
-                    state = _merge_rows(state, alg.select(alg.init(team)), rows)
+                fresh, rounds = alg.init(team), alg.round_of(state)
+                for r in who:
+                    begin = fresh
+                    if lockstep:
+                        # as a restarted robot process does (robot_agent's _join_lockstep):
+                        # continue at the lowest round of its live neighbours, whose
+                        # messages of that round they keep resending while they wait for it
+                        begin = alg.rejoin(fresh, min((int(rounds[k]) for k in nbrs[r] if alive[k]), default=0))
+                    row = np.zeros(n, dtype=bool)
+                    row[r] = True
+                    state = _merge_rows(state, alg.select(begin), row)
                 alive[who] = True
                 state = _merge_rows(state, alg.revive(state, who), alive)
                 for r in who:

@@ -76,6 +76,16 @@ class LearnedState(CBBAState):
     model: str = ""                # resolved checkpoint path (the bid function of this state)
 
 
+def learned_state(base: CBBAState, team: TeamView, hidden: int = 0, model: str = "") -> LearnedState:
+    """CBBA's initial state plus what the bid function needs (task and robot positions,
+    an (N_t, ``hidden``) recurrent memory per robot, the bid function's key)."""
+    R, T = team.size, team.n_tasks
+    return LearnedState(**vars(base), tasks=np.asarray(team.tasks, dtype=float).copy(),
+                        positions=np.asarray(team.positions, dtype=float).copy(),
+                        n_robots=int(team.n_robots), memory_h=np.zeros((R, T, hidden)),
+                        memory_c=np.zeros((R, T, hidden)), model=model)
+
+
 def observe(state: LearnedState) -> tuple[np.ndarray, np.ndarray]:
     """o_i(t) for every robot of the batch, and the in-bundle mask."""
     return phi(state.ids, state.positions, state.tasks, state.d_robot, state.d_task, state.y,
@@ -138,11 +148,7 @@ class LearnedBidder(CBBA):
         path = self._path(team.params)
         arch, p, config = load_model(path)
         H = int(config["hidden"]) if nets.RECURRENT[arch] else 0
-        R, T = team.size, team.n_tasks
-        return LearnedState(**vars(base), tasks=np.asarray(team.tasks, dtype=float).copy(),
-                            positions=np.asarray(team.positions, dtype=float).copy(),
-                            n_robots=int(team.n_robots), memory_h=np.zeros((R, T, H)),
-                            memory_c=np.zeros((R, T, H)), model=model_key(path))
+        return learned_state(base, team, H, model_key(path))
 
     def bids(self, state: LearnedState) -> tuple[np.ndarray, tuple]:
         """The deterministic bid vectors c_i(t) (R, N_t) and the next memory, robot by robot."""
@@ -196,13 +202,8 @@ class LearnedReference(LearnedBidder):
     name = "learned-reference"
 
     def init(self, team: TeamView) -> LearnedState:
-        base = CBBA.init(self, team)
-        R, T = team.size, team.n_tasks
-        return LearnedState(**vars(base), tasks=np.asarray(team.tasks, dtype=float).copy(),
-                            positions=np.asarray(team.positions, dtype=float).copy(),
-                            n_robots=int(team.n_robots), memory_h=np.zeros((R, T, 0)),
-                            memory_c=np.zeros((R, T, 0)),
-                            model=f"reference:{int(team.params.get('anneal', REF_ANNEAL))}")
+        return learned_state(CBBA.init(self, team), team,
+                             model=f"reference:{int(team.params.get('anneal', REF_ANNEAL))}")
 
     def bids(self, state: LearnedState) -> tuple[np.ndarray, tuple]:
         x, _ = observe(state)

@@ -91,6 +91,13 @@ def _lower_bound(res) -> float:
     return float(lb) if lb is not None and math.isfinite(float(lb)) else float("nan")
 
 
+def _record(k: int, sha: str, res, solve_s: float, time_limit: float | None) -> dict:
+    """The cache line of world k's optimum (the module doc lists the fields)."""
+    return {"k": k, "sha256": sha, "cost": float(res.cost), "status": res.status,
+            "paths": [list(map(int, p)) for p in res.paths], "solve_s": round(solve_s, 3),
+            "time_limit": time_limit, "lower_bound": _lower_bound(res), "gap": float(res.gap)}
+
+
 def precompute(ws: WorldSet, cache: str | Path = DEFAULT_CACHE, count: int | None = None,
                time_limit: float | None = None, progress: bool = True) -> dict[int, dict]:
     """Solve and cache the optimum of worlds 0..count-1 of ``ws`` (those not cached yet)."""
@@ -109,10 +116,7 @@ def precompute(ws: WorldSet, cache: str | Path = DEFAULT_CACHE, count: int | Non
             w = ws.world(k)
             t = time.perf_counter()
             res = optimal(w, **({} if time_limit is None else {"time_limit": time_limit}))
-            rec = {"k": k, "sha256": world_sha(w), "cost": float(res.cost), "status": res.status,
-                   "paths": [list(map(int, p)) for p in res.paths],
-                   "solve_s": round(time.perf_counter() - t, 3), "time_limit": time_limit,
-                   "lower_bound": _lower_bound(res), "gap": float(res.gap)}
+            rec = _record(k, world_sha(w), res, time.perf_counter() - t, time_limit)
             fh.write(json.dumps(rec) + "\n")
             fh.flush()
             os.fsync(fh.fileno())
@@ -146,10 +150,7 @@ def recheck(ws: WorldSet, cache: str | Path = DEFAULT_CACHE, count: int | None =
                       **({} if time_limit is None else {"time_limit": time_limit}))
         better = res.cost < old["cost"] - 1e-9 * max(1.0, abs(old["cost"]))
         if better or (res.status == "optimal" and old["status"] != "optimal"):
-            rec = {"k": k, "sha256": old["sha256"], "cost": float(res.cost), "status": res.status,
-                   "paths": [list(map(int, p)) for p in res.paths],
-                   "solve_s": round(time.perf_counter() - t, 3), "time_limit": time_limit,
-                   "lower_bound": _lower_bound(res), "gap": float(res.gap)}
+            rec = _record(k, old["sha256"], res, time.perf_counter() - t, time_limit)
             changes.append({"k": k, "old_cost": old["cost"], "old_status": old["status"],
                             "cost": rec["cost"], "status": rec["status"]})
             have[k] = rec

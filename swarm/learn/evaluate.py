@@ -217,6 +217,12 @@ def _write(rows: list[dict], algs: list[str], baselines: list[str], out: Path) -
     return summary
 
 
+def _check_baselines(baselines, algs, among: str) -> None:
+    unknown = [b for b in baselines if b not in algs]
+    if unknown:
+        raise ValueError(f"--baselines: {', '.join(unknown)} not {among} ({', '.join(algs)})")
+
+
 def merge_evaluations(dirs, out, baselines=("cbba",)) -> list[dict]:
     """One summary and one pair of plots from several evaluation folders (e.g. sizes run
     separately); a (size, world, algorithm) row present twice is an error."""
@@ -233,9 +239,7 @@ def merge_evaluations(dirs, out, baselines=("cbba",)) -> list[dict]:
             rows.append(r)
             if r["algorithm"] not in algs:
                 algs.append(r["algorithm"])
-    unknown = [b for b in baselines if b not in algs]
-    if unknown:
-        raise ValueError(f"--baselines: {', '.join(unknown)} not in the merged results ({', '.join(algs)})")
+    _check_baselines(baselines, algs, "in the merged results")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     return _write(rows, algs, list(baselines), out)
@@ -246,9 +250,7 @@ def run_evaluation(args) -> list[dict]:
         return merge_evaluations(args.merge, args.out, list(args.baselines or ["cbba"]))
     algs = args.algorithms or default_algorithms()
     baselines = list(getattr(args, "baselines", None) or ["cbba"])
-    unknown = [b for b in baselines if b not in algs]
-    if unknown:
-        raise ValueError(f"--baselines: {', '.join(unknown)} not among --algorithms ({', '.join(algs)})")
+    _check_baselines(baselines, algs, "among --algorithms")
     from .. import algorithms
     for a in algs:
         algorithms.get(a)          # an unknown name fails here, before any world is run

@@ -65,7 +65,7 @@ from pathlib import Path
 import numpy as np
 
 from ..algorithms.cbba import CBBA
-from ..algorithms.learned import LearnedState, build_bundles, observe
+from ..algorithms.learned import build_bundles, learned_state, observe
 from ..views import params_for, team_view
 from . import data, nets
 from .features import N_FEATURES, REF_ANNEAL, reference_bids
@@ -214,9 +214,7 @@ def run_episode(world, opt: dict | None, policy, args: Args, sigma: float, rng, 
     team = team_view(world, params_for(world))
     base = alg.init(team)
     R, T = team.size, team.n_tasks
-    state = LearnedState(**vars(base), tasks=np.asarray(team.tasks, dtype=float).copy(),
-                         positions=np.asarray(team.positions, dtype=float).copy(),
-                         n_robots=R, memory_h=np.zeros((R, T, 0)), memory_c=np.zeros((R, T, 0)))
+    state = learned_state(base, team)
     opt_cost = float(opt["cost"]) if opt else float("nan")
     opt_owner = np.full(T, -1)
     if opt:
@@ -411,19 +409,7 @@ def _log_prob(actor, mu, A, M):
 
 def evaluate(arch: str, params: dict, worlds, optima, args: Args) -> dict:
     """Deterministic bidder on the dev worlds: percent optimality, iterations, timeouts."""
-    pol = _policy_of(args, params)
-    pct, its, timeouts = [], [], 0
-    for k, w in enumerate(worlds):
-        ep = run_episode(w, optima.get(k), pol, args, 0.0, None, args.eval_max_iterations, record=False)
-        if ep.converged:
-            pct.append(ep.pct)
-            its.append(ep.iterations)
-        else:
-            timeouts += 1
-    return {"pct": float(np.mean(pct)) if pct else float("nan"),
-            "pct_median": float(np.median(pct)) if pct else float("nan"),
-            "iterations": float(np.mean(its)) if its else float("nan"),
-            "timeouts": timeouts, "worlds": len(worlds)}
+    return evaluate_policy(_policy_of(args, params), worlds, optima, args)
 
 
 def _score(ev: dict) -> float:
@@ -677,6 +663,8 @@ def train(args: Args) -> dict:
 
 
 def evaluate_policy(policy, worlds, optima, args: Args) -> dict:
+    """A deterministic ``policy(x, memory)`` on ``worlds``: percent optimality (converged
+    runs), iterations, timeouts."""
     pct, its, to = [], [], 0
     for k, w in enumerate(worlds):
         ep = run_episode(w, optima.get(k), policy, args, 0.0, None, args.eval_max_iterations, record=False)
@@ -685,7 +673,9 @@ def evaluate_policy(policy, worlds, optima, args: Args) -> dict:
             its.append(ep.iterations)
         else:
             to += 1
-    return {"pct": float(np.mean(pct)) if pct else float("nan"), "iterations": float(np.mean(its)) if its else float("nan"),
+    return {"pct": float(np.mean(pct)) if pct else float("nan"),
+            "pct_median": float(np.median(pct)) if pct else float("nan"),
+            "iterations": float(np.mean(its)) if its else float("nan"),
             "timeouts": to, "worlds": len(worlds)}
 
 
