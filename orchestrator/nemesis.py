@@ -16,9 +16,12 @@ on the loop that also watches the robots, so nothing races).
     link         timed link changes (``[[faults]] link = {...}`` on link keys "A->B")
     heal-all     SIGCONT to every paused robot, every link up
 
-Link state travels on ``ctl/links`` as the *complete* state (every directed link that is
-down, every link change in force), so a message is idempotent and a robot that starts
-late needs only the newest one. Robots apply it to their own receive links.
+What is down, paused or crashed is the core's ``swarm.faults.FaultState`` (reference
+counts: overlapping faults mean the same here as in the in-process engine); the nemesis
+only carries out each ``Change`` on real processes. Link state travels on ``ctl/links``
+as the *complete* state (``FaultState.link_state()``), so a message is idempotent and a
+robot that starts late needs only the newest one. Robots apply it to their own receive
+links with ``swarm.links.LinkTable.apply_state``, as the engine does.
 
 Scenario entries are translated by ``swarm.faults.from_specs`` (a crash with a
 duration is a restart after that long, ``what = "heal"`` ends the partitions in force,
@@ -28,10 +31,9 @@ in-process engine uses.
 
 from __future__ import annotations
 
-import collections
 import signal
 
-from swarm.faults import from_specs, schedule
+from swarm.faults import Action, FaultState, from_specs, schedule
 from swarm.links import cut_links
 
 
@@ -41,7 +43,8 @@ to_faults = from_specs
 
 
 class Nemesis:
-    """Plays a fault schedule on an ``orchestrator.runner.Emulation``."""
+    """Plays a fault schedule on an ``orchestrator.runner.Emulation``; the fault state
+    itself (what is down, paused, crashed) is the core's ``swarm.faults.FaultState``."""
 
     def __init__(self, emu, faults):
         self.emu = emu
@@ -49,12 +52,10 @@ class Nemesis:
         self.faults = to_faults(faults)
         self.actions = schedule(self.faults)
         self.next = 0
-        self.down: collections.Counter = collections.Counter()
-        self.retune: list[list] = []          # [key, values] in force, in order
-        self.paused: set[int] = set()
+        self.faults_state = FaultState(self.n)
         self.log: list[dict] = []
         self.last_at = self.actions[-1].at if self.actions else 0.0
-        self.state = self.link_state()        # a snapshot other threads may read
+        self.state = self.faults_state.link_state()   # a snapshot other threads may read
 
     @property
     def done(self) -> bool:
@@ -67,8 +68,7 @@ class Nemesis:
         return any(f.what in ("crash", "restart") for f in self.faults)
 
     def link_state(self) -> dict:
-        self.state = {"down": sorted([a, b] for (a, b), c in self.down.items() if c > 0),
-                      "retune": [list(r) for r in self.retune]}
+        self.state = self.faults_state.link_state()
         return self.state
 
     def step(self, t: float) -> None:
@@ -83,61 +83,47 @@ class Nemesis:
         self.emu.event(f"nemesis: {text}", level="warning" if not a.kind.endswith(("-end", "all"))
                        else "info")
 
+    def _carry_out(self, change) -> None:
+        emu = self.emu
+        for i in change.crashed:
+            emu.kill_robot(i)
+        for i in change.revived:
+            emu.respawn_robot(i)
+        for i in change.paused:
+            emu.signal_robot(i, signal.SIGSTOP)
+        for i in change.resumed:
+            emu.signal_robot(i, signal.SIGCONT)
+        if change.links:
+            emu.publish_links(self.link_state())
+
     def _do(self, a, t: float) -> None:
-        f, emu = a.fault, self.emu
-        kind = a.kind
+        f, kind = a.fault, a.kind
+        change = self.faults_state.apply(a)
+        self._carry_out(change)
         if kind in ("crash", "restart"):
-            who = f.robots()
-            for i in who:
-                emu.kill_robot(i)
-            self._note(a, t, f"{kind} robots {who} (SIGKILL)"
+            self._note(a, t, f"{kind} robots {f.robots()} (SIGKILL)"
                        + (f", back after {f.duration or 0.0:g} s" if kind == "restart" else ""))
         elif kind == "restart-end":
-            who = f.robots()
-            for i in who:
-                emu.respawn_robot(i)
-            self._note(a, t, f"restart robots {who}: respawned with fresh state")
+            self._note(a, t, f"restart robots {f.robots()}: respawned with fresh state")
         elif kind == "pause":
-            who = f.robots()
-            for i in who:
-                emu.signal_robot(i, signal.SIGSTOP)
-            self.paused.update(who)
-            self._note(a, t, f"pause robots {who} (SIGSTOP) for {f.duration:g} s")
+            self._note(a, t, f"pause robots {f.robots()} (SIGSTOP) for {f.duration:g} s")
         elif kind == "pause-end":
-            who = f.robots()
-            for i in who:
-                emu.signal_robot(i, signal.SIGCONT)
-            self.paused.difference_update(who)
-            self._note(a, t, f"resume robots {who} (SIGCONT)")
-        elif kind in ("partition", "partition-end"):
-            cut = cut_links(f.partition(), self.n)
-            for pair in cut:
-                self.down[pair] += 1 if kind == "partition" else -1
-            emu.publish_links(self.link_state())
-            self._note(a, t, (f"partition {f.targets!r}: {len(cut)} directed links down for {f.duration:g} s"
-                              if kind == "partition" else f"partition {f.targets!r} healed"))
+            still = sorted(set(f.robots()) - set(change.resumed))
+            self._note(a, t, f"resume robots {list(change.resumed)} (SIGCONT)"
+                       + (f"; {still} stay paused by another pause" if still else ""))
+        elif kind == "partition":
+            self._note(a, t, f"partition {f.targets!r}: {len(cut_links(f.partition(), self.n))} "
+                             f"directed links cut for {f.duration:g} s")
+        elif kind == "partition-end":
+            self._note(a, t, f"partition {f.targets!r} healed ({len(self.state['down'])} "
+                             "directed links still down)")
         elif kind == "link":
-            for key in f.targets:
-                self.retune.append([key, dict(f.link)])
-            emu.publish_links(self.link_state())
             self._note(a, t, f"links {list(f.targets)} changed to {dict(f.link)} for {f.duration:g} s")
         elif kind == "link-end":
-            for key in f.targets:
-                entry = [key, dict(f.link)]
-                if entry in self.retune:
-                    self.retune.remove(entry)
-            emu.publish_links(self.link_state())
-            self._note(a, t, f"links {list(f.targets)} restored")
+            self._note(a, t, f"links {list(f.targets)}: change ended")
         elif kind == "heal-all":
-            self.heal()
             self._note(a, t, "heal-all: every robot resumed, every link up")
 
     def heal(self) -> None:
         """Resume every paused robot and bring every link up (also used on stop)."""
-        for i in sorted(self.paused):
-            self.emu.signal_robot(i, signal.SIGCONT)
-        self.paused.clear()
-        if any(c > 0 for c in self.down.values()):
-            self.down.clear()
-            self.emu.publish_links(self.link_state())
-        self.down.clear()
+        self._carry_out(self.faults_state.apply(Action(0.0, "heal-all")))

@@ -63,8 +63,6 @@ the main thread.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import heapq
 import json
 import math
@@ -81,7 +79,7 @@ from zenoh.handlers import Callback
 
 from swarm import algorithms
 from swarm.algorithms.protocol import RobotMachine, View
-from swarm.links import LinkTable, parse_link_key
+from swarm.links import LinkTable
 
 from . import wire
 from .net import Keys, read_proc_status, undeclare_all
@@ -233,7 +231,6 @@ class RobotAgent:
         self._neigh_set = frozenset(self.neighbours)
         if info.get("links") is not None:
             self.links = LinkTable.from_config(info["links"], seed=int(info.get("seed", 0)))
-            self._base_specs = {k: self.links.link(k, self.robot).spec for k in self.neighbours}
             self._apply_links(info.get("link_state"))
         dead = sorted(int(k) for k in info.get("dead", ()) if int(k) != self.robot)
         if dead:
@@ -262,27 +259,17 @@ class RobotAgent:
 
     # -- link faults ----------------------------------------------------------------
     def _apply_links(self, body) -> None:
-        """The nemesis' link state: every directed link down, and timed link changes."""
+        """The nemesis' link state (``FaultState.link_state``) on this robot's receive
+        links, by the rule the in-process engine uses (``LinkTable.apply_state``)."""
         if self.links is None or not isinstance(body, dict):
             return
+        pairs = [(k, self.robot) for k in self.neighbours]
         try:
-            down = {(int(a), int(b)) for a, b in body.get("down", ())}
-            retune = [(str(key), dict(values)) for key, values in body.get("retune", ())]
-        except (TypeError, ValueError):
+            self.links.apply_state(body, pairs)
+        except (TypeError, ValueError, AttributeError) as exc:
+            log(self.robot, f"ignored a malformed ctl/links payload: {exc}")
             return
-        i = self.robot
-        for k in self.neighbours:
-            link = self.links.link(k, i)
-            link.down = (k, i) in down
-            spec = self._base_specs[k]
-            for key, values in retune:
-                try:
-                    a, b = parse_link_key(key)
-                    if (a is None or a == k) and (b is None or b == i):
-                        spec = replace(spec, **values)
-                except (TypeError, ValueError):
-                    continue
-            link.spec = spec
+        log(self.robot, "links applied " + json.dumps(self.links.describe(pairs), sort_keys=True))
 
     def _on_copy(self, k: int, payload: bytes, t_arrived: float) -> None:
         """One copy from neighbour k reached this robot: through the link model."""

@@ -36,8 +36,8 @@ import numpy as np
 
 from . import algorithms
 from .algorithms.protocol import Bids, Inbox
-from .faults import schedule
-from .links import LinkTable, cut_links
+from .faults import FaultState, schedule
+from .links import LinkTable
 from .views import params_for, team_view
 from .world import World
 
@@ -74,9 +74,12 @@ class AsyncResult:
     algorithm: str = ""
     wall_s: float = 0.0
     extra: dict = field(default_factory=dict)
+    link_timeline: list = field(default_factory=list, repr=False)
+    """(time, ``FaultState.link_state()``) at every change of the link picture."""
 
     def to_dict(self) -> dict:
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "extra"}
+        out = {f.name: getattr(self, f.name) for f in fields(self)
+               if f.name not in ("extra", "link_timeline")}
         out["paths"] = [list(p) for p in self.paths]
         out.update(self.extra)
         return out
@@ -129,6 +132,9 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
     alive = np.ones(n, dtype=bool)
     paused = np.zeros(n, dtype=bool)
     actions = schedule(faults)
+    fault_state = FaultState(n)
+    link_pairs = [(i, k) for i in range(n) for k in nbrs[i]]
+    link_timeline: list[tuple[float, dict]] = []
     last_fault = actions[-1].at if actions else 0.0
     pending_forget: list[tuple[float, list[int]]] = []
 
@@ -184,16 +190,15 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
     while t <= cfg.max_time_s:
         # 1. the nemesis: faults and heals due by now
         while act_i < len(actions) and actions[act_i].at <= t:
-            a = actions[act_i]
+            change = fault_state.apply(actions[act_i])
             act_i += 1
-            f = a.fault
-            if a.kind in ("crash", "restart"):
-                who = f.robots()
+            if change.crashed:
+                who = list(change.crashed)
                 alive[who] = False
                 settled[who] = False
                 pending_forget.append((t + cfg.detect_s, who))
-            elif a.kind == "restart-end":
-                who = f.robots()
+            if change.revived:
+                who = list(change.revived)
                 fresh, rounds = alg.init(team), alg.round_of(state)
                 for r in who:
                     begin = fresh
@@ -216,23 +221,11 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
                         arrived.pop((k, r), None)
                 if lockstep:       # its joining round's message goes out before it steps
                     broadcast(who, t)
-            elif a.kind == "pause":
-                paused[f.robots()] = True
-            elif a.kind == "pause-end":
-                paused[f.robots()] = False
-            elif a.kind == "partition":
-                links.set_down(cut_links(f.partition(), n), True)
-            elif a.kind == "partition-end":
-                links.set_down(cut_links(f.partition(), n), False)
-            elif a.kind == "link":
-                for key in f.targets:
-                    links.retune(key, f.link, n)
-            elif a.kind == "link-end":
-                for key in f.targets:
-                    links.restore(key, n)
-            elif a.kind == "heal-all":
-                paused[:] = False
-                links.set_down([(i, k) for i in range(n) for k in nbrs[i]], False)
+            paused[:] = False
+            paused[sorted(fault_state.paused)] = True
+            if change.links:
+                links.apply_state(fault_state.link_state(), link_pairs)
+                link_timeline.append((round(t, 9), fault_state.link_state()))
         due = [p for p in pending_forget if p[0] <= t]
         if due:
             pending_forget = [p for p in pending_forget if p[0] > t]
@@ -335,4 +328,4 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
                        false_settles=false_settles, messages_sent=sent,
                        messages_delivered=delivered, messages_dropped=dropped, live=live,
                        problems=problems, algorithm=algorithm,
-                       wall_s=time.perf_counter() - start)
+                       wall_s=time.perf_counter() - start, link_timeline=link_timeline)

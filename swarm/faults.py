@@ -12,14 +12,31 @@ A fault is ``{"at": seconds, "what": ..., "targets": ..., "duration": seconds | 
 
 ``schedule`` turns a list of faults into (time, action) pairs, ordered, each fault
 followed by its heal, and always ends with a ``heal-all`` after the last fault: every
-experiment ends by healing and checking (Jepsen's discipline). The in-process
-asynchronous engine and the emulator's nemesis both play the same schedule.
+experiment ends by healing and checking (Jepsen's discipline).
+
+``FaultState`` is what the schedule has done to the system at a given point: the one
+meaning of overlapping faults, which the in-process asynchronous engine and the
+emulator's nemesis both consume (neither keeps fault state of its own):
+
+- a directed link is down while *any* partition in force cuts it (reference counts), so
+  two overlapping partitions heal link by link only when both have ended;
+- a timed link change is in force from its start to *its own* end; the changes in
+  force on one link apply in the order they started, over the link's configured spec;
+- a robot is paused while any pause in force holds it;
+- ``heal-all`` ends every partition and pause still in force.
+
+Its ``link_state()`` is the complete link picture as plain data (what ``ctl/links``
+carries); ``swarm.links.LinkTable.apply_state`` turns it into link specs, in the
+engine and in every robot process alike.
 """
 
 from __future__ import annotations
 
+import collections
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping
+
+from .links import cut_links
 
 FAULT_KINDS = ("crash", "pause", "restart", "partition", "link")
 
@@ -127,3 +144,77 @@ def schedule(faults: Iterable) -> list[Action]:
 def last_fault_time(faults: Iterable) -> float:
     acts = schedule(faults)
     return acts[-1].at if acts else 0.0
+
+
+@dataclass(frozen=True)
+class Change:
+    """What one action changed, for the adapter that carries it out."""
+
+    crashed: tuple[int, ...] = ()      # robots that stop now (crash, or a restart's start)
+    revived: tuple[int, ...] = ()      # robots that come back with fresh state
+    paused: tuple[int, ...] = ()       # robots that freeze now
+    resumed: tuple[int, ...] = ()      # robots that thaw now
+    links: bool = False                # the link state changed
+
+
+class FaultState:
+    """The state a fault schedule puts ``n_robots`` robots and their links in (module doc)."""
+
+    def __init__(self, n_robots: int):
+        self.n = int(n_robots)
+        self._cuts: collections.Counter = collections.Counter()     # (a, b) -> partitions
+        self._pauses: collections.Counter = collections.Counter()   # robot -> pauses
+        self._retunes: list[tuple[Fault, str, dict]] = []          # in start order
+        self.crashed: set[int] = set()
+
+    @property
+    def paused(self) -> set[int]:
+        return {r for r, c in self._pauses.items() if c > 0}
+
+    def down(self) -> set[tuple[int, int]]:
+        """The directed links (sender, receiver) that are down."""
+        return {pair for pair, c in self._cuts.items() if c > 0}
+
+    def link_state(self) -> dict:
+        """The complete link picture as plain data: ``{"down": [[a, b], ...], "retune":
+        [["A->B", {spec fields}], ...]}`` (changes in force, in start order)."""
+        return {"down": sorted([a, b] for a, b in self.down()),
+                "retune": [[key, dict(values)] for _, key, values in self._retunes]}
+
+    def apply(self, action: Action) -> Change:
+        """Advance by one scheduled action; returns what it changed."""
+        f, kind = action.fault, action.kind
+        if kind in ("crash", "restart"):
+            who = tuple(r for r in f.robots() if r not in self.crashed)
+            self.crashed.update(who)
+            return Change(crashed=who)
+        if kind == "restart-end":
+            who = tuple(r for r in f.robots() if r in self.crashed)
+            self.crashed.difference_update(who)
+            return Change(revived=who)
+        if kind in ("pause", "pause-end"):
+            before = self.paused
+            for r in f.robots():
+                self._pauses[r] += 1 if kind == "pause" else -1
+            after = self.paused
+            return Change(paused=tuple(sorted(after - before)),
+                          resumed=tuple(sorted(before - after)))
+        if kind in ("partition", "partition-end"):
+            before = self.down()
+            for pair in cut_links(f.partition(), self.n):
+                self._cuts[pair] += 1 if kind == "partition" else -1
+            return Change(links=self.down() != before)
+        if kind == "link":
+            self._retunes.extend((f, str(key), dict(f.link)) for key in f.targets)
+            return Change(links=bool(f.targets))
+        if kind == "link-end":
+            before = len(self._retunes)
+            self._retunes = [r for r in self._retunes if r[0] is not f]
+            return Change(links=len(self._retunes) != before)
+        if kind == "heal-all":
+            resumed = tuple(sorted(self.paused))
+            had_cuts = bool(self.down())
+            self._pauses.clear()
+            self._cuts.clear()
+            return Change(resumed=resumed, links=had_cuts)
+        raise ValueError(f"unknown fault action {kind!r}")

@@ -158,7 +158,6 @@ class LinkTable:
         for key in self.overrides:
             parse_link_key(key)
         self._links: dict[tuple[int, int], Link] = {}
-        self._saved: dict[tuple[int, int], LinkSpec] = {}
 
     @classmethod
     def from_config(cls, config: Mapping | None, seed: int = 0, where: str = "links") -> "LinkTable":
@@ -189,26 +188,35 @@ class LinkTable:
     def ideal(self) -> bool:
         return self.default.ideal and all(s.ideal for s in self.overrides.values())
 
-    def _matching(self, key: str, n: int):
-        a, b = parse_link_key(key)
-        return [(i, k) for i in range(n) for k in range(n)
-                if i != k and (a is None or a == i) and (b is None or b == k)]
+    def apply_state(self, state: Mapping, pairs) -> None:
+        """Set the directed links ``pairs`` (sender, receiver) to a fault state's link
+        picture (``swarm.faults.FaultState.link_state``): down where it lists the link,
+        and the link's configured spec with every timed change in force that matches it,
+        applied in the order given. The engine and every robot process call this, so a
+        link means the same in both."""
+        down = {(int(a), int(b)) for a, b in state.get("down", ())}
+        changes = [(parse_link_key(str(key)), dict(values)) for key, values in state.get("retune", ())]
+        for a, b in pairs:
+            spec = self.spec(a, b)
+            for (s, r), values in changes:
+                if (s is None or s == a) and (r is None or r == b):
+                    spec = replace(spec, **values)
+            link = self.link(a, b)
+            link.spec = spec
+            link.down = spec.down or (a, b) in down
 
-    def retune(self, key: str, values: Mapping, n: int) -> None:
-        """A timed link fault: change ``values`` (LinkSpec fields) on the links among ``n``
-        robots that ``key`` matches, keeping each link's spec for ``restore``."""
-        for ik in self._matching(key, n):
-            link = self.link(*ik)
-            self._saved.setdefault(ik, link.spec)
-            link.spec = replace(link.spec, **values)
-
-    def restore(self, key: str, n: int) -> None:
-        """Undo ``retune`` on the links ``key`` matches (the others keep their spec). A link
-        returns to the spec it had before its first retune, so overlapping timed faults on
-        one link end together, at the first restore."""
-        for ik in self._matching(key, n):
-            if ik in self._saved:
-                self.link(*ik).spec = self._saved.pop(ik)
+    def describe(self, pairs) -> dict:
+        """The links among ``pairs`` that differ from their configured spec, as plain
+        data: ``{"down": [[a, b], ...], "changed": {"a->b": {field: value}}}``."""
+        down, changed = [], {}
+        for a, b in pairs:
+            link, base = self.link(a, b), self.spec(a, b)
+            if link.down:
+                down.append([a, b])
+            diff = {k: v for k, v in link.spec.to_dict().items() if v != getattr(base, k)}
+            if diff:
+                changed[f"{a}->{b}"] = diff
+        return {"down": sorted(down), "changed": changed}
 
     def set_down(self, pairs, down: bool = True) -> None:
         """Partition support: mark directed links (sender, receiver) down or up."""

@@ -242,3 +242,43 @@ def test_async_gcaa_restart_rejoins_its_neighbours_round(tmp_path):
     assert res["conflict_free"] and res["all_tasks_owned_by_live"]
     log = (tmp_path / "run-gcaa" / "logs" / "robot-1.log").read_text()
     assert "restarted: joining at round" in log
+
+
+def _applied_link_states(log_path: Path) -> list[dict]:
+    """The link pictures a robot process applied, in order (its 'links applied' lines)."""
+    out = []
+    for line in log_path.read_text().splitlines():
+        _, sep, body = line.partition("links applied ")
+        if sep:
+            out.append(json.loads(body))
+    return out
+
+
+def test_overlapping_partitions_mean_the_same_in_the_engine_and_in_robot_processes(tmp_path):
+    """halves from 0 to 5 s and isolate:0 from 2 to 8 s: every robot process applies the
+    same sequence of link states to its receive links as the in-process engine's links at
+    every change point (reference-counted: robot 0 stays cut off from the other half at 5 s)."""
+    from swarm.async_engine import run_async
+    from swarm.links import LinkTable
+    n = 6
+    world = generate(n, n, seed=5)
+    faults = [{"at": 0.0, "what": "partition", "targets": "halves", "duration": 5.0},
+              {"at": 2.0, "what": "partition", "targets": "isolate:0", "duration": 6.0}]
+    eng = run_async(world, "acalm", seed=1, faults=faults)
+    assert [round(t, 6) for t, _ in eng.link_timeline] == [0.05, 2.0, 5.0, 8.0]
+    emu, res = emulate(world, "acalm", tmp_path, mode="async", faults=faults, record=True,
+                       links={}, period_s=0.05)
+    assert res["status"] == "converged", res["reason"]
+    for i in range(n):
+        pairs = [(k, i) for k in world.neighbours(i)]
+        table = LinkTable.from_config({})
+        expected = [table.describe(pairs)]
+        for _, state in eng.link_timeline:
+            table.apply_state(state, pairs)
+            if table.describe(pairs) != expected[-1]:
+                expected.append(table.describe(pairs))
+        seen = _applied_link_states(emu.folder / "logs" / f"robot-{i}.log")
+        distinct = [s for j, s in enumerate(seen) if j == 0 or s != seen[j - 1]]
+        assert distinct == expected, f"robot {i}: applied {distinct}, engine {expected}"
+    at5 = next(state["down"] for t, state in eng.link_timeline if abs(t - 5.0) < 1e-6)
+    assert sorted(at5) == sorted([[0, k] for k in range(1, n)] + [[k, 0] for k in range(1, n)])

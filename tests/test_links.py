@@ -109,16 +109,65 @@ def test_partitions_cut_the_right_links():
         cut_links("isolate:9", 3)
 
 
-def test_retune_and_restore_a_timed_link_fault():
-    """A timed link fault changes only the links its key matches, stacks, and is undone
-    to each link's own spec (an override stays an override)."""
+def test_apply_state_stacks_timed_link_changes_over_each_links_own_spec():
+    """A timed link change touches only the links its key matches, changes stack in the
+    order given, and without them every link is back to its own spec (an override stays
+    an override)."""
     table = LinkTable(LinkSpec(delay_ms=5.0), {"2->0": LinkSpec(delay_ms=50.0)}, seed=1)
-    before = {(i, k): table.link(i, k).spec for i in range(3) for k in range(3) if i != k}
-    table.retune("*->0", {"drop": 1.0}, 3)
-    table.retune("2->*", {"jitter_ms": 3.0}, 3)
+    pairs = [(i, k) for i in range(3) for k in range(3) if i != k]
+    before = {ik: table.link(*ik).spec for ik in pairs}
+    table.apply_state({"down": [[1, 2]], "retune": [["*->0", {"drop": 1.0}], ["2->*", {"jitter_ms": 3.0}]]},
+                      pairs)
     assert table.link(1, 0).spec.drop == 1.0 and table.link(1, 0).spec.delay_ms == 5.0
     assert table.link(2, 0).spec == LinkSpec(delay_ms=50.0, drop=1.0, jitter_ms=3.0)
     assert table.link(0, 1).spec == before[(0, 1)]
-    table.restore("*->0", 3)
-    table.restore("2->*", 3)
-    assert {ik: table.link(*ik).spec for ik in before} == before
+    assert table.link(1, 2).down and not table.link(2, 1).down
+    assert table.describe(pairs)["down"] == [[1, 2]]
+    table.apply_state({"down": [], "retune": []}, pairs)
+    assert {ik: table.link(*ik).spec for ik in pairs} == before
+    assert not any(table.link(*ik).down for ik in pairs)
+    assert table.describe(pairs) == {"down": [], "changed": {}}
+
+
+def _state_after(faults, n, t):
+    from swarm.faults import FaultState, schedule
+    state = FaultState(n)
+    for a in schedule(faults):
+        if a.at <= t:
+            state.apply(a)
+    return state
+
+
+def test_overlapping_partitions_are_reference_counted():
+    """halves 0-5 s and isolate:0 2-8 s: at t = 5 the links between robot 0 and the other
+    half stay down (isolate:0 still holds them); the rest of the halves cut heals."""
+    faults = [{"at": 0.0, "what": "partition", "targets": "halves", "duration": 5.0},
+              {"at": 2.0, "what": "partition", "targets": "isolate:0", "duration": 6.0}]
+    n = 6
+    at5 = _state_after(faults, n, 5.0).down()
+    assert at5 == set(cut_links("isolate:0", n))
+    assert (0, 4) in at5 and (4, 0) in at5 and (1, 4) not in at5
+    assert _state_after(faults, n, 4.0).down() == set(cut_links("halves", n)) | set(cut_links("isolate:0", n))
+    assert _state_after(faults, n, 8.0).down() == set()
+
+
+def test_a_timed_link_change_ends_only_at_its_own_end():
+    faults = [{"at": 0.0, "what": "link", "targets": ["*->1"], "duration": 4.0, "link": {"drop": 0.5}},
+              {"at": 1.0, "what": "link", "targets": ["0->1"], "duration": 1.0, "link": {"delay_ms": 9.0}}]
+    assert _state_after(faults, 3, 1.5).link_state()["retune"] == [["*->1", {"drop": 0.5}], ["0->1", {"delay_ms": 9.0}]]
+    assert _state_after(faults, 3, 2.5).link_state()["retune"] == [["*->1", {"drop": 0.5}]]
+    assert _state_after(faults, 3, 4.0).link_state()["retune"] == []
+
+
+def test_overlapping_pauses_hold_until_the_last_ends():
+    from swarm.faults import FaultState, schedule
+    state = FaultState(3)
+    changes = {}
+    for a in schedule([{"at": 0.0, "what": "pause", "targets": [1], "duration": 3.0},
+                       {"at": 1.0, "what": "pause", "targets": [1, 2], "duration": 1.0}]):
+        changes[(a.at, a.kind)] = state.apply(a)
+    assert changes[(0.0, "pause")].paused == (1,)
+    assert changes[(1.0, "pause")].paused == (2,)
+    assert changes[(2.0, "pause-end")].resumed == (2,)
+    assert changes[(3.0, "pause-end")].resumed == (1,)
+    assert state.paused == set()
