@@ -69,6 +69,7 @@ from zenoh.handlers import Callback
 
 from robot_agent import wire
 from robot_agent.net import Keys, read_proc_status, undeclare_all
+from swarm.convergence import SyncConvergence
 from swarm.jsonable import json_default
 from swarm.views import params_for, robot_view
 from swarm.world import World
@@ -179,7 +180,7 @@ class Emulation:
         self.final: dict[int, wire.Frame] = {}
         self.rounds: dict[int, dict[int, tuple]] = {}
         self.history: list[list[tuple]] = []
-        self._prev_key = None
+        self.rule = SyncConvergence(world.check_paths)
         self._prev_paths = None
         self.log: list[dict] = []
         self.status = None
@@ -541,15 +542,14 @@ class Emulation:
             key = [(got[i][2] if got[i][2] is not None else got[i][0]) if i in req else None
                    for i in range(self.n)]
             del self.rounds[t]
-            prev, self._prev_key = self._prev_key, key
             self.history.append(paths)
             self.paths = paths
             if self._prev_paths != paths:
                 self.last_change_t = time.monotonic()
             self._prev_paths = paths
             quiet = self.nemesis.done and not self.rejoining
-            if key == prev and quiet and not self.world.check_paths(paths):
-                self.status, self.iterations = STATUS_CONVERGED, t - 1
+            if self.rule.confirms(key, paths, ready=quiet):
+                self.status, self.iterations = STATUS_CONVERGED, SyncConvergence.iterations(t)
                 self.t_end = time.monotonic()
                 self._record_iteration(t, paths, got)
                 self.event(f"converged: {t - 1} iterations (confirmed at iteration {t})", iteration=t)
@@ -604,7 +604,7 @@ class Emulation:
             return
         wb = np.full(self.world.n_tasks, np.nan)
         for i, p in enumerate(paths):
-            y = got[i][1]
+            y = got[i][1] if i in got else None      # a crashed robot sent no state
             if y is not None and len(y) == self.world.n_tasks:
                 for j in p:
                     wb[j] = y[j]

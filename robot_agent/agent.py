@@ -79,6 +79,7 @@ from zenoh.handlers import Callback
 
 from swarm import algorithms
 from swarm.algorithms.protocol import RobotMachine, View
+from swarm.convergence import Mailbox, Settler, settle_keys
 from swarm.links import LinkTable
 
 from . import wire
@@ -154,12 +155,8 @@ class RobotAgent:
         self.sent_frames: dict[int, bytes] = {}   # iteration (sync) / round (async) -> frame
         self.next_resend = math.inf
         self.period_s = 0.05
-        self.settle_activations = 3
-        self.settled = False
-        self.quiet = 0
-        self.arrived: dict[int, dict[int, dict]] = {}
-        self.used_round: dict[int, int] = {}
-        self.heard_since: set[int] = set()
+        self.settler = Settler()
+        self.mailbox = Mailbox()                  # async mode: frames not yet acted on
         self.lockstep = False
 
     # -- set-up ---------------------------------------------------------------------
@@ -226,7 +223,8 @@ class RobotAgent:
         self.schema = self.machine.algorithm.message_schema(len(self.view.tasks), self.view.n_robots)
         self.max_frame = int(info.get("max_frame_bytes", wire.MAX_FRAME_BYTES))
         self.period_s = float(info.get("period_s", self.period_s))
-        self.settle_activations = int(info.get("settle_activations", self.settle_activations))
+        self.settler = Settler(int(info.get("settle_activations", self.settler.activations)))
+        self.mailbox = Mailbox(self.lockstep)
         self.neighbours = tuple(self.view.neighbours)
         self._neigh_set = frozenset(self.neighbours)
         if info.get("links") is not None:
@@ -323,19 +321,17 @@ class RobotAgent:
         if not up and k not in self.dead:
             self.dead.add(k)
             self.machine.forget([k])
-            self.arrived.pop(k, None)
-            self.quiet, self.settled = 0, False
+            self.mailbox.forget(k)
+            self.settler.reset()
             log(self.robot, f"robot {k} lost (liveliness): forgotten")
         elif up and k in self.dead:
             self.dead.discard(k)
             self.machine.revive([k])
-            self.arrived.pop(k, None)
+            self.mailbox.forget(k)
             for slot in self.buffer.values():     # frames of its previous incarnation
                 slot.pop(k, None)
-            self.used_round.pop(k, None)
             self.seen_iter.pop(k, None)
-            self.heard_since.discard(k)
-            self.quiet, self.settled = 0, False
+            self.settler.forget(k)
             log(self.robot, f"robot {k} back (liveliness): revived")
 
     def _on_bid(self, k: int, payload: bytes) -> None:
@@ -368,13 +364,9 @@ class RobotAgent:
         self.counters["messages_received"] += 1
 
     def _on_bid_async(self, k: int, frame) -> None:
-        r = frame.round
-        if r > self.used_round.get(k, -1) or self.lockstep:
-            box = self.arrived.setdefault(k, {})
-            if r not in box:
-                box[r] = frame.message()
-                self.counters["messages_received"] += 1
-                return
+        if self.mailbox.put(k, frame.round, frame):
+            self.counters["messages_received"] += 1
+            return
         self.counters["messages_stale"] += 1
         self.counters["messages_dropped"] += 1
 
@@ -515,7 +507,7 @@ class RobotAgent:
         self.state_pub.put(wire.encode_state(
             run=self.run, alg=self.alg_name, sender=self.robot, iteration=self.iteration,
             round=m.round, path=path, counters=c, y=y, ckey=repr(key).encode(), final=final,
-            settled=self.settled))
+            settled=self.settler.settled))
 
     def _live_neighbours(self) -> list[int]:
         return [k for k in self.neighbours if k not in self.dead]
@@ -569,11 +561,6 @@ class RobotAgent:
             self.iteration = t + 1
             self.publish_state()
 
-    def _settle_key(self):
-        m = self.machine
-        y = getattr(m.state, "y", None)
-        return (repr(m.convergence_key()), None if y is None else np.asarray(y[0]).tobytes())
-
     def _broadcast_async(self) -> None:
         m = self.machine
         r = m.round
@@ -596,7 +583,7 @@ class RobotAgent:
         mode): the lowest of its live neighbours' newest rounds, once it holds every live
         neighbour's message of that round (they resend it while they wait for this robot)."""
         live = self._live_neighbours()
-        boxes = [self.arrived.get(k) for k in live]
+        boxes = [self.mailbox.arrived.get(k) for k in live]
         if not all(boxes):
             return None
         r = min((max(box) for box in boxes), default=0)
@@ -609,9 +596,7 @@ class RobotAgent:
         self._wait(lambda: self._lockstep_join_point() is not None)
         r = self._lockstep_join_point()
         self.machine.rejoin(r)
-        for box in self.arrived.values():
-            for old in [x for x in box if x < r]:
-                del box[old]
+        self.mailbox.drop_below(r)
         log(self.robot, f"restarted: joining at round {r}")
 
     def run_async(self) -> None:
@@ -622,7 +607,7 @@ class RobotAgent:
         m.select()
         self._broadcast_async()
         self.publish_state()
-        key_prev = self._settle_key()
+        self.settler.key = settle_keys(m.algorithm, m.state)[0]
         next_act = time.monotonic() + self.period_s
         while True:
             self._wait(lambda: time.monotonic() >= next_act, deadline=next_act)
@@ -630,43 +615,16 @@ class RobotAgent:
             next_act = max(next_act + self.period_s, now + 0.2 * self.period_s)
             self.counters["activations"] += 1
             live = self._live_neighbours()
-            take: dict[int, tuple[int, dict]] = {}
-            stepping = True
-            if self.lockstep:
-                r = m.round
-                got = {k: self.arrived.get(k, {}).get(r) for k in live}
-                if any(v is None for v in got.values()):
-                    stepping = False
-                else:
-                    take = {k: (r, msg) for k, msg in got.items()}
-            else:
-                for k in live:
-                    box = self.arrived.get(k)
-                    if box:
-                        r = max(box)
-                        if r > self.used_round.get(k, -1):
-                            take[k] = (r, box[r])
-            for k, (r, _) in take.items():
-                self.used_round[k] = r
-                self.heard_since.add(k)
-                box = self.arrived[k]
-                for old in [x for x in box if x <= r]:
-                    del box[old]
-            if stepping:
-                m.consensus({k: msg for k, (_, msg) in take.items()})
+            take = self.mailbox.take(live, m.round)
+            if take is not None:
+                for k in take:
+                    self.settler.heard(k)
+                m.consensus({k: frame.message() for k, (_, frame) in take.items()})
                 m.select()
             self.iteration += 1
             self._broadcast_async()
-            if stepping:
-                key = self._settle_key()
-                if key != key_prev:
-                    self.quiet, self.settled = 0, False
-                elif all(k in self.heard_since for k in live):
-                    self.quiet += 1
-                    self.heard_since.clear()
-                    if self.quiet >= self.settle_activations:
-                        self.settled = True
-                key_prev = key
+            if take is not None:
+                self.settler.observe(settle_keys(m.algorithm, m.state)[0], live)
             self.publish_state()
 
     def main(self) -> int:

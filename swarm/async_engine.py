@@ -16,12 +16,14 @@ seconds. Algorithms whose rounds must line up (``Algorithm.synchronous_rounds``,
 run on a local synchroniser: a robot resends its round-r message every tick and only
 moves on once it holds round r from every live neighbour.
 
-Decentralised convergence detection: a robot is *settled* once its assignment and its
-knowledge of the bids (its ``convergence_key`` and y) have stayed the same over
-``settle_activations`` consecutive activations, each of which brought a message from
-every live neighbour. It keeps broadcasting (so a healed partition or a late robot
-still hears it) but counts itself done; the run ends when every live robot is settled
-after the last scheduled fault, or at ``max_time_s`` (a timeout, reported as such).
+Decentralised convergence detection is ``swarm.convergence``'s: which arrived messages a
+robot acts on (``Mailbox``) and when it counts itself settled (``Settler``: its
+convergence key and winning bids unchanged over ``settle_activations`` activations, each
+hearing every live neighbour), the same rules a robot process applies. A settled robot
+keeps broadcasting (so a healed partition or a late robot still hears it); the run ends
+when every live robot is settled after the last scheduled fault, or at ``max_time_s``
+(a timeout, reported as such). Faults are ``swarm.faults.FaultState``'s, as in the
+emulator's nemesis.
 The engine also records, as an outside observer, whether any robot's assignment changed
 after that robot had settled (a false detection), which the tests and sweeps check.
 """
@@ -36,6 +38,7 @@ import numpy as np
 
 from . import algorithms
 from .algorithms.protocol import Bids, Inbox
+from .convergence import Mailbox, Settler, settle_keys
 from .faults import FaultState, schedule
 from .links import LinkTable
 from .views import params_for, team_view
@@ -101,13 +104,6 @@ def _merge_rows(old, new, rows: np.ndarray):
     return type(old)(**out)
 
 
-def _row_key(alg, state, y_field: bool = True):
-    keys = alg.convergence_key(state)
-    if y_field and hasattr(state, "y"):
-        return [(k, state.y[r].tobytes()) for r, k in enumerate(keys)]
-    return keys
-
-
 def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict | None = None,
               faults=(), seed: int = 0, config: AsyncConfig | None = None,
               params: dict | None = None) -> AsyncResult:
@@ -141,9 +137,7 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
     # Messages: snapshots of outgoing Bids, referenced by the copies in flight.
     snapshots: list[Bids] = []
     inflight: list[tuple[float, int, int, int, int]] = []   # (time, seq, receiver, sender, snap)
-    arrived: dict[tuple[int, int], dict[int, int]] = {}      # (receiver, sender) -> round -> snap
-    used_round = np.full((n, n), -1, dtype=np.int64)          # newest round used per link
-    heard_since = np.zeros((n, n), dtype=bool)
+    mailboxes = [Mailbox(lockstep) for _ in range(n)]        # receiver -> round -> snap
     mine: list[dict[int, int]] = [dict() for _ in range(n)]   # robot -> round -> its snapshot
     seq = 0
     sent = delivered = dropped = 0
@@ -177,9 +171,9 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
 
     state = alg.select(state)                       # round 0's Phase 1, then its messages
     broadcast(range(n), 0.0)
-    key_prev = _row_key(alg, state)
-    quiet = np.zeros(n, dtype=int)
-    settled = np.zeros(n, dtype=bool)
+    settlers = [Settler(cfg.settle_activations) for _ in range(n)]
+    for i, key in enumerate(settle_keys(alg, state)):
+        settlers[i].key = key
     false_settles = 0
     last_change_t, last_change_tick = 0.0, 0
     assignment = alg.assignment(state)
@@ -195,7 +189,8 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
             if change.crashed:
                 who = list(change.crashed)
                 alive[who] = False
-                settled[who] = False
+                for r in who:
+                    settlers[r].reset()
                 pending_forget.append((t + cfg.detect_s, who))
             if change.revived:
                 who = list(change.revived)
@@ -213,12 +208,12 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
                 alive[who] = True
                 state = _merge_rows(state, alg.revive(state, who), alive)
                 for r in who:
-                    used_round[r, :] = -1
-                    used_round[:, r] = -1
                     mine[r].clear()
+                    mailboxes[r] = Mailbox(lockstep)
+                    settlers[r] = Settler(cfg.settle_activations)
+                    settlers[r].key = settle_keys(alg, state)[r]
                     for k in range(n):
-                        arrived.pop((r, k), None)
-                        arrived.pop((k, r), None)
+                        mailboxes[k].forget(r)
                 if lockstep:       # its joining round's message goes out before it steps
                     broadcast(who, t)
             paused[:] = False
@@ -232,8 +227,8 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
             dead = sorted({r for _, who in due for r in who if not alive[r]})
             if dead:
                 state = _merge_rows(state, alg.forget(state, dead), alive)
-                quiet[:] = 0
-                settled[:] = False
+                for settler in settlers:
+                    settler.reset()
 
         # 2. copies that have arrived by now
         while inflight and inflight[0][0] <= t:
@@ -241,9 +236,7 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
             if not alive[rcv]:
                 continue
             delivered += 1
-            rnd = int(snapshots[snap].round[snd])
-            if rnd > used_round[rcv, snd] or lockstep:
-                arrived.setdefault((rcv, snd), {})[rnd] = snap
+            mailboxes[rcv].put(snd, int(snapshots[snap].round[snd]), snap)
 
         # 3. who acts, on which messages
         acting = alive & ~paused
@@ -253,28 +246,15 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
         take = []                                    # (sender, receiver, snap, round)
         stepping = acting.copy()
         for i in np.flatnonzero(acting):
-            if lockstep:
-                r = int(rounds[i])
-                got = [(k, arrived.get((i, k), {}).get(r)) for k in nbrs[i] if alive[k]]
-                if any(sp is None for _, sp in got):
-                    stepping[i] = False
-                    continue
-                for k, sp in got:
-                    take.append((k, int(i), sp, r))
-            else:
-                for k in nbrs[i]:
-                    box = arrived.get((i, k))
-                    if box:
-                        r = max(box)
-                        if r > used_round[i, k]:
-                            take.append((k, int(i), box[r], r))
+            senders = [k for k in nbrs[i] if alive[k]] if lockstep else nbrs[i]
+            got = mailboxes[i].take(senders, int(rounds[i]))
+            if got is None:
+                stepping[i] = False
+                continue
+            for k, (r, sp) in got.items():
+                take.append((k, int(i), sp, r))
+                settlers[i].heard(k)
         take.sort()
-        for k, i, sp, r in take:
-            used_round[i, k] = r
-            heard_since[i, k] = True
-            box = arrived.get((i, k), {})
-            for old in [x for x in box if x <= r]:
-                del box[old]
         if stepping.any():
             if take:
                 bids = Bids(sender=np.array([k for k, *_ in take], dtype=np.int64),
@@ -294,25 +274,18 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
 
         # 4. observe: changes, settling
         if stepping.any():
-            keys = _row_key(alg, state)
+            keys = settle_keys(alg, state)
             new_assignment = alg.assignment(state)
             for i in np.flatnonzero(stepping):
-                if keys[i] != key_prev[i]:
-                    quiet[i] = 0
-                    if new_assignment[i] != assignment[i]:
-                        if settled[i]:
-                            false_settles += 1
-                        last_change_t, last_change_tick = t, tick
-                    settled[i] = False
-                elif all(heard_since[i, k] or not alive[k] for k in nbrs[i]):
-                    quiet[i] += 1
-                    heard_since[i, :] = False
-                    if quiet[i] >= cfg.settle_activations:
-                        settled[i] = True
-            key_prev = keys
+                was_settled = settlers[i].settled
+                if settlers[i].observe(keys[i], [k for k in nbrs[i] if alive[k]]) \
+                        and new_assignment[i] != assignment[i]:
+                    if was_settled:
+                        false_settles += 1
+                    last_change_t, last_change_tick = t, tick
             assignment = new_assignment
         if t >= last_fault and act_i >= len(actions) and not pending_forget \
-                and settled[alive].all():
+                and all(settlers[i].settled for i in np.flatnonzero(alive)):
             timeout = False
             break
         tick += 1

@@ -22,6 +22,7 @@ import numpy as np
 
 from . import algorithms
 from .algorithms.protocol import MESSAGE_VERSION, RobotMachine
+from .convergence import SyncConvergence
 from .engine import run_sync
 from .views import params_for, robot_view
 from .world import World
@@ -35,7 +36,7 @@ def per_robot_trace(world: World, algorithm: str, max_iterations: int = 10_000):
     alg_cls = type(algorithms.get(algorithm))
     params = params_for(world, {"seed": 0})
     robots = [RobotMachine(alg_cls(), robot_view(world, i, params)) for i in range(world.n_robots)]
-    history, previous = [], None
+    history, rule = [], SyncConvergence(world.check_paths)
     for iteration in range(1, max_iterations + 1):
         for r in robots:
             r.select()
@@ -44,10 +45,8 @@ def per_robot_trace(world: World, algorithm: str, max_iterations: int = 10_000):
             r.consensus({k: sent[k] for k in world.neighbours(i)})
         paths = [r.assignment() for r in robots]
         history.append(paths)
-        key = [r.convergence_key() for r in robots]   # the engine's rule
-        if key == previous and not world.check_paths(paths):
-            return history, iteration - 1, True
-        previous = key
+        if rule.confirms([r.convergence_key() for r in robots], paths):
+            return history, SyncConvergence.iterations(iteration), True
     return history, max_iterations, False
 
 

@@ -5,11 +5,9 @@ neighbours, and runs ``consensus`` (Phase 2) on what it heard. The whole team is
 batch of the algorithm's state machine (see ``swarm.algorithms.protocol``), so this
 engine runs exactly the code a robot process runs.
 
-Convergence (thesis 3.5): no robot changed its assignment during an iteration (what
-``Algorithm.convergence_key`` returns: the assignment, or more internal state), and the
-assignment is conflict-free and complete. ``iterations`` counts the iterations before the
-one that confirmed it (the authors' convention). A run that reaches ``max_iterations`` is
-a timeout, reported with ``converged=False``.
+Convergence is ``swarm.convergence.SyncConvergence`` (thesis 3.5, the rule every runner
+shares). A run that reaches ``max_iterations`` is a timeout, reported with
+``converged=False``.
 """
 
 from __future__ import annotations
@@ -21,6 +19,7 @@ import numpy as np
 
 from . import algorithms
 from .algorithms.protocol import Inbox
+from .convergence import SyncConvergence
 from .views import params_for, team_view
 from .world import World
 
@@ -69,7 +68,7 @@ def run_sync(world: World, algorithm: str = "acalm", *, max_iterations: int | No
     heard = _heard_matrix(world)
     per_round = int(world.adjacency.sum())
     history = [] if record_history else None
-    previous = None
+    rule = SyncConvergence(world.check_paths)
     converged = False
     iteration = 0
     for iteration in range(1, cap + 1):
@@ -78,12 +77,10 @@ def run_sync(world: World, algorithm: str = "acalm", *, max_iterations: int | No
         paths = alg.assignment(state)
         if history is not None:
             history.append(paths)
-        key = alg.convergence_key(state)
-        if key == previous and not world.check_paths(paths):
+        if rule.confirms(alg.convergence_key(state), paths):
             converged = True
             break
-        previous = key
-    iterations = iteration - 1 if converged else cap
+    iterations = SyncConvergence.iterations(iteration) if converged else cap
     return Result(paths=paths, cost=world.team_cost(paths), iterations=iterations,
                   converged=converged, algorithm=algorithm,
                   wall_s=time.perf_counter() - start, messages=per_round * iteration,

@@ -66,6 +66,7 @@ import numpy as np
 
 from ..algorithms.cbba import CBBA
 from ..algorithms.learned import build_bundles, learned_state, observe
+from ..convergence import SyncConvergence
 from ..views import params_for, team_view
 from . import data, nets
 from .features import N_FEATURES, REF_ANNEAL, reference_bids
@@ -224,7 +225,7 @@ def run_episode(world, opt: dict | None, policy, args: Args, sigma: float, rng, 
     ep = Episode()
     memory = None
     prev_pot = np.zeros(3)
-    previous = None
+    rule = SyncConvergence(world.check_paths)
     w = np.array([args.w_distance, args.w_coverage, args.w_agreement])
     for it in range(1, cap + 1):
         x, inb = observe(state)
@@ -251,9 +252,7 @@ def run_episode(world, opt: dict | None, policy, args: Args, sigma: float, rng, 
         state = build_bundles(state, act)
         state = alg.consensus(state, _inbox(alg, state))
         paths = alg.assignment(state)
-        key = alg.convergence_key(state)
-        done = key == previous and not world.check_paths(paths)
-        previous = key
+        done = rule.confirms(alg.convergence_key(state), paths)
         if opt:
             pot = potentials(world, paths, opt_cost, opt_owner)
             r = float(w @ (pot - prev_pot))
@@ -263,7 +262,7 @@ def run_episode(world, opt: dict | None, policy, args: Args, sigma: float, rng, 
             r, comp = 0.0, np.zeros(3)
         if done:
             ep.converged = True
-            ep.iterations = it - 1
+            ep.iterations = SyncConvergence.iterations(it)
         elif it == cap:
             r -= args.timeout_penalty
             ep.iterations = cap
