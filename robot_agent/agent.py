@@ -219,7 +219,7 @@ class RobotAgent:
         self.mode = info.get("mode", "sync")
         self.alg_name = info["algorithm"]
         self.machine = RobotMachine(algorithms.get(self.alg_name), self.view)
-        self.lockstep = bool(getattr(self.machine.algorithm, "synchronous_rounds", False))
+        self.lockstep = self.machine.algorithm.synchronous_rounds
         self.schema = self.machine.algorithm.message_schema(len(self.view.tasks), self.view.n_robots)
         self.max_frame = int(info.get("max_frame_bytes", wire.MAX_FRAME_BYTES))
         self.period_s = float(info.get("period_s", self.period_s))

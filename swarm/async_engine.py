@@ -123,7 +123,7 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
     schema = alg.message_schema(world.n_tasks, n)
     nbrs = [world.neighbours(i) for i in range(n)]
     out_links = [[(k, links.link(i, k)) for k in nbrs[i]] for i in range(n)]
-    lockstep = bool(getattr(alg, "synchronous_rounds", False))
+    lockstep = alg.synchronous_rounds
 
     alive = np.ones(n, dtype=bool)
     paused = np.zeros(n, dtype=bool)

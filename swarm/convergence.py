@@ -51,7 +51,7 @@ def settle_keys(algorithm, state) -> list:
     """Per batch row, what must stay unchanged for a robot to settle: its convergence
     key and, where the algorithm has them, its winning bids."""
     keys = algorithm.convergence_key(state)
-    y = getattr(state, "y", None)
+    y = algorithm.winning_bids(state)
     if y is None:
         return [(k, None) for k in keys]
     return [(k, np.asarray(y[r]).tobytes()) for r, k in enumerate(keys)]

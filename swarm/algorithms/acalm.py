@@ -56,7 +56,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .consensus import bid_schema, neighbourhood_best
+from .consensus import DeadBids, bid_schema, neighbourhood_best
 from .protocol import NO_ROBOT, Algorithm, Bids, Inbox, TeamView, copy_state
 from .cbaa import reward_matrix
 
@@ -120,7 +120,7 @@ def _lose_current(s: ACALMState, rows: np.ndarray) -> None:
     s.s[rows[~prop]] += 1
 
 
-class ACALM(Algorithm):
+class ACALM(DeadBids, Algorithm):
     name = "acalm"
     variants = ("st",)
 
@@ -193,8 +193,9 @@ class ACALM(Algorithm):
     def released(self, state: ACALMState) -> ACALMState:
         """After a crash, robots without a task walk their preference vector again from the
         top (keeping their propagated losses), so the dead robot's task is re-auctioned."""
-        state.s[~state.holding] = 0
-        return state
+        s = copy_state(state)
+        s.s[~s.holding] = 0
+        return s
 
     def assignment(self, state: ACALMState) -> list[tuple[int, ...]]:
         out = []

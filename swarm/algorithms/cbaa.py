@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .consensus import bid_schema, neighbourhood_best
+from .consensus import DeadBids, bid_schema, neighbourhood_best
 from .protocol import NO_ROBOT, Algorithm, Bids, Inbox, TeamView, copy_state
 
 
@@ -42,7 +42,7 @@ def reward_matrix(team: TeamView) -> np.ndarray:
     return float(team.params["K"]) - team.robot_task_distances()
 
 
-class CBAA(Algorithm):
+class CBAA(DeadBids, Algorithm):
     name = "cbaa"
     variants = ("st",)
 
@@ -85,11 +85,12 @@ class CBAA(Algorithm):
         return s
 
     def released(self, state: CBAAState) -> CBAAState:
-        # A robot whose own bid was dropped (it cannot be dead itself) keeps nothing stale.
-        held = np.flatnonzero(state.task >= 0)
-        lost = held[state.z[held, state.task[held]] != state.ids[held]]
-        state.task[lost] = -1
-        return state
+        """A robot whose own bid was dropped (it cannot be dead itself) keeps nothing stale."""
+        s = copy_state(state)
+        held = np.flatnonzero(s.task >= 0)
+        lost = held[s.z[held, s.task[held]] != s.ids[held]]
+        s.task[lost] = -1
+        return s
 
     def assignment(self, state: CBAAState) -> list[tuple[int, ...]]:
         return [(int(t),) if t >= 0 else () for t in state.task]

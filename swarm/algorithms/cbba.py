@@ -48,6 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .bundle_consensus import bundle_consensus, release
+from .consensus import DeadBids
 from .protocol import NO_ROBOT, Algorithm, Bids, Inbox, TeamView, copy_state
 
 
@@ -98,7 +99,7 @@ def insertion_costs(d_robot: np.ndarray, d_task: np.ndarray, path: np.ndarray,
     return np.take_along_axis(delta, best[:, None, :], axis=1)[:, 0], best
 
 
-class CBBA(Algorithm):
+class CBBA(DeadBids, Algorithm):
     name = "cbba"
     variants = ("mt", "st")
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .protocol import NO_ROBOT, Inbox
+from .protocol import NO_ROBOT, Inbox, copy_state
 
 
 def bid_schema(n_tasks: int) -> dict:
@@ -100,3 +100,28 @@ def forget_dead(y: np.ndarray, z: np.ndarray, dead: np.ndarray, empty: float = 0
     if e is None:
         return y, z
     return y, z, e + gone
+
+
+class DeadBids:
+    """The fault hooks of algorithms whose state keeps winning bids ``y``, winners ``z``,
+    a ``dead`` (R, N_r) mask of the robots each row knows to have crashed and, where
+    they have them, release epochs ``e``. Mixed in before ``Algorithm``."""
+
+    def forget(self, state, dead_ids):
+        """Every bid the dead robots held is dropped (their tasks auctioned again), then
+        the algorithm's ``released`` reacts."""
+        s = copy_state(state)
+        s.dead[:, list(dead_ids)] = True
+        if getattr(s, "e", None) is not None:
+            s.y, s.z, s.e = forget_dead(s.y, s.z, s.dead, self.empty_bid, s.e)
+        else:
+            s.y, s.z = forget_dead(s.y, s.z, s.dead, self.empty_bid)
+        return self.released(s)
+
+    def winning_bids(self, state) -> np.ndarray:
+        return state.y
+
+    def revive(self, state, ids):
+        s = copy_state(state)
+        s.dead[:, list(ids)] = False
+        return s

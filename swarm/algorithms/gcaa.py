@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cbaa import reward_matrix
-from .consensus import forget_dead, neighbourhood_best
+from .consensus import DeadBids, forget_dead, neighbourhood_best
 from .protocol import NO_ROBOT, Algorithm, Bids, Inbox, TeamView, copy_state
 
 
@@ -43,7 +43,7 @@ class GCAAState:
     exchanges: int       # D
 
 
-class GCAA(Algorithm):
+class GCAA(DeadBids, Algorithm):
     name = "gcaa"
     variants = ("st",)
     #: Its auction rounds must line up: under asynchronous links it runs on the engine's
@@ -130,9 +130,9 @@ class GCAA(Algorithm):
 
     def released(self, state: GCAAState) -> GCAAState:
         """Tasks fixed to a dead robot are open again (new epoch) for the next round."""
-        _, state.fixed, state.fe = forget_dead(np.zeros(state.fixed.shape), state.fixed,
-                                               state.dead, 0.0, state.fe)
-        return state
+        s = copy_state(state)
+        _, s.fixed, s.fe = forget_dead(np.zeros(s.fixed.shape), s.fixed, s.dead, 0.0, s.fe)
+        return s
 
     def assignment(self, state: GCAAState) -> list[tuple[int, ...]]:
         return [(int(t),) if t >= 0 else () for t in state.task]

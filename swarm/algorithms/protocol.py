@@ -167,27 +167,24 @@ class Algorithm:
     def round_of(self, state) -> np.ndarray:
         return state.round
 
+    #: Rounds must line up across robots (GCAA's phases): the asynchronous runners then
+    #: step a robot only once it holds its current round from every live neighbour.
+    synchronous_rounds: bool = False
+
+    # -- fault hooks: what a robot does when it learns of a crash or a restart; like
+    # every step they return a new state and leave their input untouched.
     def forget(self, state, dead_ids):
-        """Survivors learn that ``dead_ids`` crashed (liveliness lost): every bid those
-        robots held is dropped, so their tasks are released and auctioned again.
-        Algorithms whose state has ``y``, ``z`` and a ``dead`` (R, N_r) mask get this for
-        free; ``released`` lets them react (e.g. idle robots start bidding again)."""
-        from .consensus import forget_dead
-        s = copy_state(state)
-        s.dead[:, list(dead_ids)] = True
-        if getattr(s, "e", None) is not None:
-            s.y, s.z, s.e = forget_dead(s.y, s.z, s.dead, self.empty_bid, s.e)
-        else:
-            s.y, s.z = forget_dead(s.y, s.z, s.dead, self.empty_bid)
-        return self.released(s)
+        """Survivors learn that ``dead_ids`` crashed (liveliness lost), so that the tasks
+        those robots held are auctioned again. ``swarm.algorithms.consensus.DeadBids``
+        implements it for algorithms that keep winning bids and winners."""
+        raise NotImplementedError(f"{self.name}: forget (what survivors do on a crash)")
 
     def revive(self, state, ids):
         """Robots ``ids`` are alive again (a restart): accept their bids from now on."""
-        s = copy_state(state)
-        s.dead[:, list(ids)] = False
-        return s
+        raise NotImplementedError(f"{self.name}: revive (what robots do on a restart)")
 
     def released(self, state):
+        """A reaction to bids dropped by ``forget`` (e.g. idle robots bid again)."""
         return state
 
     def rejoin(self, state, round_: int):
@@ -199,6 +196,11 @@ class Algorithm:
 
     #: The "no bid" value of y (0 for K - d rewards; -inf where bids may be negative).
     empty_bid: float = 0.0
+
+    def winning_bids(self, state) -> np.ndarray | None:
+        """(R, N_t) the winning bids each row knows, where the algorithm keeps them
+        (asynchronous settling compares them); None otherwise."""
+        return None
 
     def convergence_key(self, state) -> list:
         """Per robot, what the convergence test compares between iterations (thesis 3.5:
