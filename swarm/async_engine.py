@@ -37,7 +37,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from . import algorithms
-from .algorithms.protocol import Bids, Inbox
+from .algorithms.protocol import Bids, Inbox, merge_rows
 from .convergence import Mailbox, Settler, settle_keys
 from .faults import FaultState, schedule
 from .links import LinkTable
@@ -86,22 +86,6 @@ class AsyncResult:
         out["paths"] = [list(p) for p in self.paths]
         out.update(self.extra)
         return out
-
-
-def _merge_rows(old, new, rows: np.ndarray):
-    """``new`` for the batch rows in ``rows`` (bool mask), ``old`` elsewhere."""
-    if rows.all():
-        return new
-    R = len(rows)
-    out = {}
-    for f in fields(old):
-        a, b = getattr(old, f.name), getattr(new, f.name)
-        if isinstance(a, np.ndarray) and a.ndim >= 1 and a.shape[0] == R:
-            mask = rows.reshape((R,) + (1,) * (a.ndim - 1))
-            out[f.name] = np.where(mask, b, a)
-        else:
-            out[f.name] = b
-    return type(old)(**out)
 
 
 def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict | None = None,
@@ -204,9 +188,9 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
                         begin = alg.rejoin(fresh, min((int(rounds[k]) for k in nbrs[r] if alive[k]), default=0))
                     row = np.zeros(n, dtype=bool)
                     row[r] = True
-                    state = _merge_rows(state, alg.select(begin), row)
+                    state = merge_rows(state, alg.select(begin), row)
                 alive[who] = True
-                state = _merge_rows(state, alg.revive(state, who), alive)
+                state = merge_rows(state, alg.revive(state, who), alive)
                 for r in who:
                     mine[r].clear()
                     mailboxes[r] = Mailbox(lockstep)
@@ -226,7 +210,7 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
             pending_forget = [p for p in pending_forget if p[0] > t]
             dead = sorted({r for _, who in due for r in who if not alive[r]})
             if dead:
-                state = _merge_rows(state, alg.forget(state, dead), alive)
+                state = merge_rows(state, alg.forget(state, dead), alive)
                 for settler in settlers:
                     settler.reset()
 
@@ -267,8 +251,8 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
                 bids = Bids(sender=np.zeros(0, np.int64), round=np.zeros(0, np.int64),
                             fields={nm: np.zeros((0,) + shp, dtype=dt) for nm, (dt, shp) in schema.items()})
                 heard = np.zeros((n, 0), dtype=bool)
-            state = _merge_rows(state, alg.consensus(state, Inbox(bids, heard)), stepping)
-            state = _merge_rows(state, alg.select(state), stepping)
+            state = merge_rows(state, alg.consensus(state, Inbox(bids, heard)), stepping)
+            state = merge_rows(state, alg.select(state), stepping)
         if acting.any():
             broadcast(np.flatnonzero(acting), t)
 

@@ -6,7 +6,10 @@ Like PettingZoo's API tests, it checks the protocol, not the algorithm's quality
   messages along the comm graph) give the same *whole trace* as the batched engine:
   the same assignment after every iteration and the same iteration count;
 - runs are deterministic over whole traces;
-- protocol steps are pure (the input state is left untouched);
+- protocol steps and fault hooks (``forget``, ``revive``, ``released``, ``rejoin``) are
+  pure (the input state is left untouched);
+- under a crash and a restart the per-robot machines (each told of the crash and the
+  restart through its hooks) give the same whole trace as the batched form;
 - messages are plain, versioned, JSON-serialisable values;
 - the final assignment is feasible, and its cost is the cost recomputed from its paths.
 
@@ -21,10 +24,10 @@ import json
 import numpy as np
 
 from . import algorithms
-from .algorithms.protocol import MESSAGE_VERSION, RobotMachine
+from .algorithms.protocol import MESSAGE_VERSION, Inbox, RobotMachine, merge_rows
 from .convergence import SyncConvergence
 from .engine import run_sync
-from .views import params_for, robot_view
+from .views import params_for, robot_view, team_view
 from .world import World
 
 
@@ -69,8 +72,6 @@ def check_deterministic(world: World, algorithm: str) -> None:
 
 def check_pure_steps(world: World, algorithm: str, rounds: int = 3) -> None:
     """select/consensus never mutate their input state."""
-    from .algorithms.protocol import Inbox
-    from .views import team_view
     alg = algorithms.get(algorithm)
     state = alg.init(team_view(world))
     heard = None if world.is_complete_graph else world.adjacency.astype(bool)
@@ -81,6 +82,114 @@ def check_pure_steps(world: World, algorithm: str, rounds: int = 3) -> None:
         before = copy.deepcopy(selected)
         state = alg.consensus(selected, Inbox(alg.outgoing(selected), heard))
         _assert_same_state(before, selected, f"{algorithm}.consensus mutated its input")
+
+
+def check_pure_fault_hooks(world: World, algorithm: str, rounds: int = 2) -> None:
+    """forget, revive, released and rejoin never mutate their input state."""
+    alg = algorithms.get(algorithm)
+    state = alg.init(team_view(world))
+    heard = None if world.is_complete_graph else world.adjacency.astype(bool)
+    for _ in range(rounds):
+        state = alg.select(state)
+        state = alg.consensus(state, Inbox(alg.outgoing(state), heard))
+    victim = [world.n_robots - 1]
+    hooks = {"forget": lambda s: alg.forget(s, victim), "revive": lambda s: alg.revive(s, victim),
+             "released": alg.released, "rejoin": lambda s: alg.rejoin(s, rounds)}
+    for name, hook in hooks.items():
+        before = copy.deepcopy(state)
+        hook(state)
+        _assert_same_state(before, state, f"{algorithm}.{name} mutated its input")
+
+
+#: The crash-and-restart schedule of the fault conformance check: iteration -> (what, robot).
+FAULT_SCHEDULE = {2: "crash", 4: "restart"}
+
+
+def _victim(world: World) -> int:
+    return world.n_robots - 1
+
+
+def batched_fault_trace(world: World, algorithm: str, max_iterations: int = 2000):
+    """The whole team as one batch, with the last robot crashing at iteration 2 (the
+    survivors ``forget`` it, its messages stop) and restarting with a fresh state at
+    iteration 4 (``rejoin`` at the team's round where rounds line up; the others
+    ``revive`` it). Returns (history, iterations, converged)."""
+    alg = algorithms.get(algorithm)
+    team = team_view(world, params_for(world, {"seed": 0}))
+    state = alg.init(team)
+    n, v = world.n_robots, _victim(world)
+    alive = np.ones(n, dtype=bool)
+    adjacency = world.adjacency.astype(bool)
+    history, rule = [], SyncConvergence(world.check_paths)
+    for iteration in range(1, max_iterations + 1):
+        what = FAULT_SCHEDULE.get(iteration)
+        if what == "crash":
+            alive[v] = False
+            state = merge_rows(state, alg.forget(state, [v]), alive)
+        elif what == "restart":
+            fresh = alg.init(team)
+            if alg.synchronous_rounds:
+                fresh = alg.rejoin(fresh, int(alg.round_of(state)[alive].max()))
+            row = np.arange(n) == v
+            state = merge_rows(state, fresh, row)
+            state = merge_rows(state, alg.revive(state, [v]), alive)
+            alive[v] = True
+        stepped = merge_rows(state, alg.select(state), alive)
+        heard = adjacency & alive[None, :]
+        stepped = alg.consensus(stepped, Inbox(alg.outgoing(stepped), heard))
+        state = merge_rows(state, stepped, alive)
+        paths = [p if alive[i] else () for i, p in enumerate(alg.assignment(state))]
+        history.append(paths)
+        keys = [k if alive[i] else None for i, k in enumerate(alg.convergence_key(state))]
+        if rule.confirms(keys, paths, ready=iteration > max(FAULT_SCHEDULE)):
+            return history, SyncConvergence.iterations(iteration), True
+    return history, max_iterations, False
+
+
+def per_robot_fault_trace(world: World, algorithm: str, max_iterations: int = 2000):
+    """``batched_fault_trace``'s schedule on one ``RobotMachine`` per robot, each told of
+    the crash and the restart through its own hooks, passing plain messages."""
+    alg_cls = type(algorithms.get(algorithm))
+    params = params_for(world, {"seed": 0})
+    n, v = world.n_robots, _victim(world)
+    robots = [RobotMachine(alg_cls(), robot_view(world, i, params)) for i in range(n)]
+    alive = set(range(n))
+    history, rule = [], SyncConvergence(world.check_paths)
+    for iteration in range(1, max_iterations + 1):
+        what = FAULT_SCHEDULE.get(iteration)
+        if what == "crash":
+            alive.discard(v)
+            for i in alive:
+                robots[i].forget([v])
+        elif what == "restart":
+            robots[v] = RobotMachine(alg_cls(), robot_view(world, v, params))
+            if robots[v].algorithm.synchronous_rounds:
+                robots[v].rejoin(max(robots[i].round for i in alive))
+            for i in alive:
+                robots[i].revive([v])
+            alive.add(v)
+        for i in alive:
+            robots[i].select()
+        sent = {i: json.loads(json.dumps(robots[i].outgoing(run="conformance"))) for i in alive}
+        for i in alive:
+            robots[i].consensus({k: sent[k] for k in world.neighbours(i) if k in alive})
+        paths = [robots[i].assignment() if i in alive else () for i in range(n)]
+        history.append(paths)
+        keys = [robots[i].convergence_key() if i in alive else None for i in range(n)]
+        if rule.confirms(keys, paths, ready=iteration > max(FAULT_SCHEDULE)):
+            return history, SyncConvergence.iterations(iteration), True
+    return history, max_iterations, False
+
+
+def check_matches_under_faults(world: World, algorithm: str) -> None:
+    batched = batched_fault_trace(world, algorithm)
+    per_robot = per_robot_fault_trace(world, algorithm)
+    where = f"{algorithm} on {world.n_robots}x{world.n_tasks} ({world.meta}) with a crash and a restart"
+    assert per_robot[1:] == batched[1:], \
+        f"{where}: per-robot (iterations, converged) {per_robot[1:]} != batched {batched[1:]}"
+    assert batched[2], f"{where}: no convergence after the restart"
+    for t, (a, b) in enumerate(zip(per_robot[0], batched[0])):
+        assert a == b, f"{where}: assignments differ at iteration {t + 1}: {a} != {b}"
 
 
 def _assert_same_state(a, b, message: str) -> None:
@@ -110,8 +219,8 @@ def check_result(world: World, algorithm: str) -> None:
     assert abs(r.cost - world.team_cost(r.paths)) < 1e-9
 
 
-ALL_CHECKS = (check_matches_engine, check_deterministic, check_pure_steps, check_messages,
-              check_result)
+ALL_CHECKS = (check_matches_engine, check_deterministic, check_pure_steps, check_pure_fault_hooks,
+              check_matches_under_faults, check_messages, check_result)
 
 
 def conformance_worlds(variant: str, seeds=range(3)) -> list[World]:

@@ -18,7 +18,7 @@ and the whole-team engine compute the same thing, bit for bit.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -267,3 +267,20 @@ def copy_state(state):
     """A shallow copy whose arrays are fresh (algorithms never mutate their input)."""
     return replace(state, **{k: (v.copy() if isinstance(v, np.ndarray) else v)
                              for k, v in vars(state).items()})
+
+
+def merge_rows(old, new, rows: np.ndarray):
+    """``new`` for the batch rows in ``rows`` (bool mask), ``old`` elsewhere: how a
+    runner steps, or applies a hook to, only some robots of a batch."""
+    if rows.all():
+        return new
+    R = len(rows)
+    out = {}
+    for f in fields(old):
+        a, b = getattr(old, f.name), getattr(new, f.name)
+        if isinstance(a, np.ndarray) and a.ndim >= 1 and a.shape[0] == R:
+            mask = rows.reshape((R,) + (1,) * (a.ndim - 1))
+            out[f.name] = np.where(mask, b, a)
+        else:
+            out[f.name] = b
+    return type(old)(**out)
