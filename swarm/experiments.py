@@ -28,11 +28,13 @@ import os
 import random
 import time
 import tomllib
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from .processes import worker_pool
 
 RESULT_COLUMNS = (
     "sweep", "variant", "size", "n_tasks", "world", "seed", "algorithm", "cost",
@@ -522,7 +524,7 @@ def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log) -> dic
                     record(_run_chunk(sweep, str(out), [item]), fh)
             else:
                 chunks = _chunks(todo)
-                with ProcessPoolExecutor(max_workers=workers) as pool:
+                with worker_pool(workers) as pool:
                     futures = [pool.submit(_run_chunk, sweep, str(out), c) for c in chunks]
                     try:
                         for fut in as_completed(futures):

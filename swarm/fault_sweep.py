@@ -17,8 +17,9 @@ import os
 import statistics
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+
+from .processes import worker_pool
 
 
 FIELDS = ("algorithm", "drop", "delay_ms", "crash", "run", "seed", "converged", "time_s",
@@ -116,7 +117,7 @@ def cmd_faults(args) -> int:
     start = time.perf_counter()
     rows = []
     workers = args.workers or os.cpu_count() or 1
-    with ProcessPoolExecutor(max_workers=workers) as pool, \
+    with worker_pool(workers) as pool, \
             open(out / "faults.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=FIELDS)
         writer.writeheader()

@@ -32,11 +32,11 @@ import csv
 import json
 import math
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
+from ..processes import worker_pool
 from . import data
 
 SHIPPED = ("learned-nam", "learned-lstm", "learned-st", "learned-hybrid")
@@ -274,7 +274,7 @@ def run_evaluation(args) -> list[dict]:
     rows = []
     from tqdm import tqdm
     workers = int(getattr(args, "workers", 2) or 2)
-    with ProcessPoolExecutor(max_workers=workers) as ex:
+    with worker_pool(workers) as ex:
         for res in tqdm(ex.map(_run_chunk, jobs), total=len(jobs), desc="evaluate", disable=args.quiet,
                         file=sys.stderr):
             rows.extend(res)

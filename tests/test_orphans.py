@@ -1,0 +1,88 @@
+"""Children die with their parent: a sweep's pool workers end when the sweep is killed
+with SIGKILL, its folder lock goes with them, and the sweep resumes at once."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.multiprocess
+
+SWEEP = """
+[sweep]
+name = "orphans"
+variant = "st"
+sizes = [60]
+worlds = 40
+seed = 7
+algorithms = ["cbaa", "acalm"]
+reference = "acalm"
+
+[world]
+side = 15.0
+
+[network]
+graph = "complete"
+"""
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid and fields[0] != "Z":
+                out.append(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return (Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]) != "Z"
+    except OSError:
+        return False
+
+
+def test_die_with_parent_is_taken_on_linux():
+    if not sys.platform.startswith("linux"):
+        pytest.skip("PR_SET_PDEATHSIG is Linux's")
+    code = "from swarm.processes import die_with_parent; import sys; sys.exit(0 if die_with_parent() else 1)"
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_sigkill_of_a_sweep_ends_its_workers_and_frees_the_folder(tmp_path):
+    toml = tmp_path / "orphans.toml"
+    toml.write_text(SWEEP)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "swarm.cli", "sweep", str(toml), "--out", str(out),
+           "--workers", "2", "-q"]
+    parent = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        workers = []
+        while time.monotonic() < deadline and len(workers) < 2:
+            time.sleep(0.2)
+            workers = _children(parent.pid)
+            assert parent.poll() is None, "the sweep ended before it could be killed"
+        assert len(workers) >= 2, f"no pool workers seen: {workers}"
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait()
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and any(_alive(w) for w in workers):
+            time.sleep(0.05)
+        assert not [w for w in workers if _alive(w)], "pool workers outlived their parent"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
+    resumed = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    assert resumed.returncode == 0, resumed.stderr
