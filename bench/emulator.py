@@ -1,15 +1,20 @@
 """Benchmark the multi-process emulator: N robot processes over Zenoh, end to end.
 
     .venv/bin/python bench/emulator.py [--sizes 5 15 30 60 120] [--algorithm acalm]
+    .venv/bin/python bench/emulator.py --sizes 250 --graph disk --comm-range 3.5
+    .venv/bin/python bench/emulator.py --sizes 500 --graph disk --comm-range 2.5
+    .venv/bin/python bench/emulator.py --sizes 120 --load 4      # four CPU hogs beside it
 
 For each N it runs ``swarm run`` (as a subprocess, so start-up is included) on an
-ST-SR-IA world with N robots and N tasks on the complete graph (``--scenario``, default
-scenarios/st_120.toml with the counts overridden), reads the run's results.json and
-prints: time from ``swarm run`` to its summary, time to ready, time to converge, wall
-per iteration, messages delivered per second, peak RSS per robot (VmHWM, reported by
-each robot in its final state) and of the orchestrator, the in-process engine's time
-on the same world, and whether both agree. It also measures a bare robot process
-(connected, waiting for its view) once.
+ST-SR-IA world with N robots and N tasks in the 15 x 15 square on the complete graph or
+a unit-disk graph (``--scenario``, default scenarios/st_120.toml with the counts
+overridden), reads the run's results.json and prints: time from ``swarm run`` to its
+summary, time to ready, time to converge, wall per iteration, messages delivered per
+second, the robots' total CPU time, peak RSS per robot (VmHWM, reported by each robot
+in its final state) and of the orchestrator, the in-process engine's time on the same
+world, and whether both agree. ``--load K`` runs K busy-looping processes beside every
+run (a busy machine: a slow robot must not be taken for a dead one). It also measures a
+bare robot process (connected, waiting for its view) once.
 """
 
 from __future__ import annotations
@@ -52,16 +57,35 @@ def bare_robot_rss_kb() -> int:
         router.close()
 
 
-def run_one(n: int, algorithm: str, scenario: str, seed: int, record: bool, out: Path) -> dict:
+def cpu_hogs(count: int) -> list[subprocess.Popen]:
+    """``count`` processes that spin on a core each until killed."""
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True)
+            for _ in range(count)]
+
+
+def stop(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        p.kill()
+        p.wait()
+
+
+def run_one(n: int, algorithm: str, scenario: str, seed: int, record: bool, out: Path,
+            graph: str = "complete", comm_range: float | None = None, load: int = 0) -> dict:
     cmd = [sys.executable, "-m", "swarm.cli", "run", scenario, "--out", str(out), "--quiet",
            "--set", f"world.robots={n}", "--set", f"world.tasks={n}",
            "--set", f"algorithm.name=\"{algorithm}\"", "--set", f"run.seed={seed}",
-           "--set", "network.graph=\"complete\""]
+           "--set", f"network.graph=\"{graph}\""]
+    if comm_range is not None:
+        cmd += ["--set", f"network.comm_range={comm_range}"]
     if not record:
         cmd.append("--no-record")
-    t = time.monotonic()
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
-    e2e = time.monotonic() - t
+    hogs = cpu_hogs(load)
+    try:
+        t = time.monotonic()
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+        e2e = time.monotonic() - t
+    finally:
+        stop(hogs)
     try:
         res = json.loads((out / "results.json").read_text())
     except (OSError, ValueError):
@@ -78,6 +102,9 @@ def main(argv=None) -> int:
     ap.add_argument("--algorithm", default="acalm")
     ap.add_argument("--scenario", default=str(ROOT / "scenarios" / "st_120.toml"))
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--graph", default="complete", choices=("complete", "disk"))
+    ap.add_argument("--comm-range", type=float, default=None, help="disk graph radius")
+    ap.add_argument("--load", type=int, default=0, help="CPU-hog processes beside each run")
     ap.add_argument("--no-record", action="store_true", help="runs without the .rrd recording")
     ap.add_argument("--json", default=None, help="also write all rows to this JSON file")
     args = ap.parse_args(argv)
@@ -87,12 +114,12 @@ def main(argv=None) -> int:
     rows = []
     hdr = (f"{'N':>4} {'status':>9} {'its':>4} {'match':>5} {'e2e s':>7} {'ready s':>8} "
            f"{'conv s':>7} {'s/iter':>7} {'msg/s':>8} {'robot MB':>9} {'orch MB':>8} "
-           f"{'engine s':>9} {'ready cpu':>9}")
+           f"{'engine s':>9} {'ready cpu':>9} {'robot cpu':>9}")
     print(hdr, flush=True)
     with tempfile.TemporaryDirectory(prefix="bench-emu-") as tmp:
         for n in args.sizes:
             res = run_one(n, args.algorithm, args.scenario, args.seed, not args.no_record,
-                          Path(tmp) / f"n{n}")
+                          Path(tmp) / f"n{n}", args.graph, args.comm_range, args.load)
             recv = sum(r["messages_received"] for r in res["robots"])
             conv = res.get("converge_s") or float("nan")
             rss = res.get("robot_peak_rss_kb") or {}
@@ -106,6 +133,7 @@ def main(argv=None) -> int:
                    "orchestrator_peak_rss_mb": res["orchestrator"]["vmhwm_kb"] / 1024,
                    "engine_s": (res.get("engine") or {}).get("wall_s"),
                    "robot_cpu_ready_s": res.get("robot_cpu_ready_s_mean"),
+                   "robot_cpu_total_s": sum(r.get("cpu_s", 0.0) for r in res["robots"]),
                    "wall_s": res["wall_s"]}
             rows.append(row)
             f = lambda v, s="{:.2f}": "-" if v is None else s.format(v)
@@ -113,9 +141,11 @@ def main(argv=None) -> int:
                   f"{row['e2e_s']:>7.2f} {f(row['ready_s']):>8} {f(conv):>7} "
                   f"{f(row['wall_per_iteration_s'], '{:.3f}'):>7} {f(row['messages_per_s'], '{:.0f}'):>8} "
                   f"{row['robot_peak_rss_mb_max']:>9.1f} {row['orchestrator_peak_rss_mb']:>8.1f} "
-                  f"{f(row['engine_s'], '{:.3f}'):>9} {f(row['robot_cpu_ready_s'], '{:.3f}'):>9}",
+                  f"{f(row['engine_s'], '{:.3f}'):>9} {f(row['robot_cpu_ready_s'], '{:.3f}'):>9} "
+                  f"{row['robot_cpu_total_s']:>9.1f}",
                   flush=True)
-    print(f"cores: {os.cpu_count()}; robot MB = max peak RSS (VmHWM) over the robots; "
+    print(f"cores: {os.cpu_count()}; graph {args.graph}; CPU hogs {args.load}; robot MB = max "
+          f"peak RSS (VmHWM) over the robots; robot cpu = total CPU s of every robot; "
           f"e2e = `swarm run` start to summary")
     if args.json:
         Path(args.json).write_text(json.dumps({"bare_robot_rss_kb": bare, "rows": rows}, indent=2))
