@@ -8,29 +8,12 @@ bad scenario or argument (one line ``swarm: error: ...``), 130 interrupted.
 from __future__ import annotations
 
 import signal
-import sys
 import time
 
-
-class _UsageError(Exception):
-    pass
-
-
-def _user_error(text: str):
-    return _UsageError(text)
+from swarm.errors import UserError
 
 
 def cmd_run(args) -> int:
-    """Report user errors here (one line, exit 2): ``swarm.cli`` may run as ``__main__``,
-    where its own UserError class is another object than an imported one."""
-    try:
-        return _cmd_run(args)
-    except _UsageError as exc:
-        print(f"swarm: error: {exc}", file=sys.stderr)
-        return 2
-
-
-def _cmd_run(args) -> int:
     t0 = time.monotonic()
     from .scenario import ScenarioError, build_world, dump_toml, load_scenario, parse_override, resolved_dict
     try:
@@ -38,18 +21,18 @@ def _cmd_run(args) -> int:
         sc = load_scenario(args.scenario, overrides or None)
         world = build_world(sc, args.world)
     except ScenarioError as exc:
-        raise _user_error(str(exc)) from None
+        raise UserError(str(exc)) from None
     source = args.scenario
     from swarm import algorithms
     alg = algorithms.get(sc.algorithm.name)
     if world.variant not in alg.variants:
-        raise _user_error(f"{source}: [algorithm] name {sc.algorithm.name!r} solves "
+        raise UserError(f"{source}: [algorithm] name {sc.algorithm.name!r} solves "
                           f"{'/'.join(alg.variants)} worlds, not {world.variant!r}")
     from .runner import Emulation, RunSpec, parse_spawn, summary
     try:
         spawn = parse_spawn(args.spawn, world.n_robots)
     except ValueError as exc:
-        raise _user_error(str(exc)) from None
+        raise UserError(str(exc)) from None
     params = dict(sc.algorithm.params)
     params.setdefault("seed", sc.run.seed)     # as `swarm solve --seed`
     folder = sc.run_folder(args.out)

@@ -18,15 +18,14 @@ from importlib.metadata import entry_points
 
 
 from . import algorithms
+from .errors import UserError
 from .jsonable import json_default
 from .world import World, generate, generate_mt
 
 #: Core modules that add subcommands (each has ``register(subparsers)``).
 CORE_COMMAND_MODULES = ("swarm.experiments", "swarm.fault_sweep", "swarm.learn.commands")
 
-
-class UserError(Exception):
-    """A problem with the user's input: reported on one line, exit status 2."""
+__all__ = ["UserError", "build_parser", "main"]
 
 
 def _load_world(path: str) -> World:

@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import UserError
+
 RESULT_COLUMNS = (
     "sweep", "variant", "size", "n_tasks", "world", "seed", "algorithm", "cost",
     "optimal_cost", "percent_optimality", "iterations", "iterations_per_robot", "converged",
@@ -57,7 +59,6 @@ _SECTIONS = {
 
 
 def _user_error(msg: str) -> Exception:
-    from .cli import UserError
     return UserError(msg)
 
 

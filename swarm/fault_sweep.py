@@ -20,6 +20,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from .errors import UserError
 
 FIELDS = ("algorithm", "drop", "delay_ms", "crash", "run", "seed", "converged", "time_s",
           "iterations", "messages_per_robot", "false_settles", "cost", "optimal_cost",
@@ -105,7 +106,6 @@ def cmd_faults(args) -> int:
     from . import algorithms
     for a in args.algorithms:
         if a not in algorithms.names():
-            from .cli import UserError
             raise UserError(f"unknown algorithm {a!r}; expected one of {', '.join(algorithms.names())}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -25,6 +25,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from . import stats  # noqa: E402
+from .errors import UserError  # noqa: E402
 
 COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2")
 LABELS = {"cbaa": "CBAA", "gcaa": "GCAA", "acalm": "ACALM", "cbba": "CBBA",
@@ -282,7 +283,6 @@ def write_report(table: Path, out: Path, *, sweep_dir: Path | None = None, refer
     from .experiments import read_results
     rows, dropped = read_results(table)
     if not rows:
-        from .cli import UserError
         raise UserError(f"{table}: the results table has no rows")
     out.mkdir(parents=True, exist_ok=True)
     meta = {}

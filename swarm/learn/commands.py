@@ -11,6 +11,8 @@ import ast
 import dataclasses
 import inspect
 
+from ..errors import UserError
+
 
 def _field_docs(cls) -> dict[str, str]:
     """The docstring under each dataclass field (CleanRL/tyro style)."""
@@ -35,7 +37,6 @@ def _bool(text: str) -> bool:
 
 
 def cmd_train(args) -> int:
-    from ..cli import UserError
     from .ppo import args_from_namespace, check_args, train
     targs = args_from_namespace(args)
     try:
@@ -51,7 +52,6 @@ def cmd_train(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from ..cli import UserError
     from .evaluate import run_evaluation
     try:
         run_evaluation(args)
