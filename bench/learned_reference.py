@@ -5,7 +5,7 @@
     .venv/bin/python bench/learned_reference.py perturb                # one-feature rule changes
 
 ``anneal``: percent optimality and iterations of the reference bidder
-(``swarm.learn.features.reference_bids``) for several settling iterations: the trade-off
+(``swarm.algorithms.learned_features.reference_bids``) for several settling iterations: the trade-off
 behind ``swarm train --anneal`` (fewer iterations for an earlier DMG cap).
 
 ``perturb``: the reference with one hand-made change at a time (bid shading by the regret
@@ -30,8 +30,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from swarm.learn import data, nets, ppo  # noqa: E402
-from swarm.learn.features import FEATURE_NAMES, reference_bids  # noqa: E402
+from swarm.algorithms import learned_nets as nets  # noqa: E402
+from swarm.algorithms.learned_features import FEATURE_NAMES, reference_bids  # noqa: E402
+from swarm.learn import data, ppo  # noqa: E402
 
 F = {name: k for k, name in enumerate(FEATURE_NAMES)}
 
@@ -61,7 +62,7 @@ def shaded(alpha: float, anneal: int):
 
 def reranked(feature: str, weight: float, anneal: int):
     """Reference, choosing the winnable task that minimises insertion - weight x feature
-    (the choice output layer's bids, ``swarm.learn.nets``, with a hand-made score)."""
+    (the choice output layer's bids, ``swarm.algorithms.learned_nets``, with a hand-made score)."""
     def policy(x, memory):
         live = (x[..., F["win_ref"]] > 0) & (x[..., F["in_bundle"]] == 0)
         value = (np.hypot(x[..., F["q_x"]], x[..., F["q_y"]]) if feature == "centroid_distance"

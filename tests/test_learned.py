@@ -14,9 +14,9 @@ from swarm.algorithms import get
 from swarm.algorithms.cbba import CBBA, insertion_costs
 from swarm.algorithms.learned import CHECKPOINT_DIR, LearnedLSTM, build_bundles, observe
 from swarm.algorithms.protocol import RobotMachine
+from swarm.algorithms import learned_nets as nets
+from swarm.algorithms.learned_features import FEATURE_NAMES, N_FEATURES, reference_bids
 from swarm.engine import run_sync
-from swarm.learn import nets
-from swarm.learn.features import FEATURE_NAMES, N_FEATURES, reference_bids
 from swarm.views import params_for, robot_view, team_view
 from swarm.world import World, generate_mt
 

@@ -6,7 +6,7 @@ import importlib
 
 from .protocol import Algorithm, Bids, Inbox, RobotMachine, TeamView, View
 
-#: name -> "module:Class"; modules are imported on first use (learned bidders need torch).
+#: name -> "module:Class"; modules are imported on first use (a robot loads only its own).
 _REGISTRY = {
     "cbaa": "swarm.algorithms.cbaa:CBAA",
     "gcaa": "swarm.algorithms.gcaa:GCAA",

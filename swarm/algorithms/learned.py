@@ -2,7 +2,7 @@
 
 Phase 1 (``select``) is Algorithm 1 of chapter V ("Learned Bundle Construction"):
 
-1. o_i(t) = phi(y_i, z_i, b_i, p_i, Q) (``swarm.learn.features``: one row of features per task);
+1. o_i(t) = phi(y_i, z_i, b_i, p_i, Q) (``swarm.algorithms.learned_features``: one row of features per task);
 2. c_i(t) = pi_theta(o_i(t)), computed ONCE per iteration; tasks already in b_i get -inf;
 3. h_ij = 1(c_ij > y_ij) (strict, as in CBBA);
 4. while |b_i| < L_t and some h_ij = 1: J = argmax_j c_ij h_ij (ties to the lower task index),
@@ -16,13 +16,13 @@ from ``swarm.algorithms.cbba.CBBA`` (``bundle_consensus``). There is NO diminish
 gain cap on the learned bids (thesis 5.2.3), so CBBA's convergence guarantee does not hold:
 a run can reach the engine's iteration cap, which the engine reports as a timeout.
 
-The bid function itself (``swarm.learn.nets.forward``) is a residual bidder: a hand-built
+The bid function itself (``swarm.algorithms.learned_nets.forward``) is a residual bidder: a hand-built
 greedy-insertion reference bid plus a learned correction for the first ``anneal`` iterations (a checkpoint setting), and the
 reference's bid capped at the bundle's last bid from then on. That cap lives in the policy's
 output layer, not in Phase 2.
 
 Execution is deterministic (the policy's mean bid, no sampling) and runs in NumPy: the
-shipped checkpoints are ``.npz`` weights and ``swarm.learn.nets`` holds the one definition of
+shipped checkpoints are ``.npz`` weights and ``swarm.algorithms.learned_nets`` holds the one definition of
 each architecture's math, shared with the PyTorch training code. This module never imports
 torch (a robot process running a learned bidder stays at NumPy's footprint; see
 ``swarm/learn/checkpoints/README.md`` for the measurements behind that choice).
@@ -42,9 +42,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..learn import nets
-from ..learn.features import REF_ANNEAL, in_bundle_mask, phi, reference_bids
+from . import learned_nets as nets
 from .cbba import CBBA, CBBAState, insertion_costs
+from .learned_features import REF_ANNEAL, in_bundle_mask, phi, reference_bids
 from .protocol import TeamView, copy_state
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "learn" / "checkpoints"
@@ -195,7 +195,7 @@ class LearnedHybrid(LearnedBidder):
 
 class LearnedReference(LearnedBidder):
     """The learned bidders' starting point with no network (g_theta = 0): the hand-built
-    reference bid of ``swarm.learn.features.reference_bids``. A baseline, so that what the
+    reference bid of ``swarm.algorithms.learned_features.reference_bids``. A baseline, so that what the
     training adds can be measured on the same worlds (``swarm evaluate``);
     ``params["anneal"]`` sets its settling iteration (default ``REF_ANNEAL``)."""
 

@@ -5,7 +5,7 @@ processes that each: import what they need, load the checkpoint, build one robot
 ``RobotMachine`` on a 5-robot/20-task world and run ``select`` 20 times (20 auction
 iterations). Reported per path: wall time from interpreter start to the first bid
 vector (start-up), peak RSS (``ru_maxrss``), and the time per bid computation.
-The PyTorch path runs the same math (``swarm.learn.nets.forward``) with torch tensors in
+The PyTorch path runs the same math (``swarm.algorithms.learned_nets.forward``) with torch tensors in
 one thread, as a robot process would if it executed the torch actor. ``bid_ms`` is one
 forward pass of the actor (the observation is built by the same NumPy code in both).
 """
@@ -32,7 +32,7 @@ if mode == "numpy":
     m.select()
     t1 = time.perf_counter()
     from swarm.algorithms.learned import observe
-    from swarm.learn import nets
+    from swarm.algorithms import learned_nets as nets
     arch, p, cfg = load_model(path)
     x, _ = observe(m.state)
     mem = (m.state.memory_h, m.state.memory_c)
@@ -44,7 +44,7 @@ if mode == "numpy":
 else:
     import torch
     torch.set_num_threads(1)
-    from swarm.learn import nets
+    from swarm.algorithms import learned_nets as nets
     from swarm.learn.models import TORCH
     from swarm.algorithms.learned import LearnedLSTM, observe
     from swarm.algorithms.protocol import TeamView

@@ -1,7 +1,7 @@
 """PyTorch actors and critic for training (thesis 5.3-5.5). Imported only by training code.
 
 The actors hold their weights in a ``ParameterDict`` whose names and shapes are those of
-``swarm.learn.nets.param_shapes`` and run ``swarm.learn.nets.forward`` with torch
+``swarm.algorithms.learned_nets.param_shapes`` and run ``swarm.algorithms.learned_nets.forward`` with torch
 primitives (``TORCH``): the very function the NumPy execution path runs. Each actor adds a
 state-independent log standard deviation for PPO's Gaussian over bids (training only;
 execution bids the mean).
@@ -19,8 +19,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from . import nets
-from .features import N_FEATURES, REF_ANNEAL
+from ..algorithms import learned_nets as nets
+from ..algorithms.learned_features import N_FEATURES, REF_ANNEAL
 
 
 class TorchOps:
@@ -106,7 +106,7 @@ class Actor(nn.Module):
         return nets.forward(self.arch, self.p, x, mask, memory, TORCH, **self.head())
 
     def scores(self, x, mask, memory=()):
-        """The choice policy's (scores, live, memory) (``swarm.learn.nets.choice_scores``)."""
+        """The choice policy's (scores, live, memory) (``swarm.algorithms.learned_nets.choice_scores``)."""
         return nets.choice_scores(self.arch, self.p, x, mask, memory, TORCH, self.tau)
 
     def head(self) -> dict:

@@ -30,8 +30,8 @@ robots, C(t), A(t), D(t), the conflict rate and the iteration, which no robot kn
 All robots of a world share the team reward and the advantage (one value per world-step);
 each robot-step is one PPO sample whose action is its whole bid vector.
 
-Starting point. The actors are residual bidders (``swarm.learn.nets.forward``): the reference
-bid ``swarm.learn.features.reference_bids`` (sequential greedy insertion, no DMG cap for the
+Starting point. The actors are residual bidders (``swarm.algorithms.learned_nets.forward``): the reference
+bid ``swarm.algorithms.learned_features.reference_bids`` (sequential greedy insertion, no DMG cap for the
 first ``anneal`` iterations, capped afterwards) plus a learned correction whose last layer starts at
 zero, so PPO starts from the reference bidder. ``bc_rounds`` > 0 adds DAgger-style behaviour
 cloning towards the reference before PPO (off by default: it is redundant for residual
@@ -42,7 +42,7 @@ Output layer (``policy``). ``bid`` (the default, the shipped checkpoints): the n
 corrects the reference's bid vector and PPO explores with Gaussian noise on the bids. Because
 the reference bids -1 on every task but its greedy choice, that noise changes the bid of the
 chosen task, never which task is chosen. ``choice``: the network corrects the insertion cost
-by which the robot ranks the tasks it could win (``swarm.learn.nets.choice_scores``), PPO
+by which the robot ranks the tasks it could win (``swarm.algorithms.learned_nets.choice_scores``), PPO
 samples the task to add from a softmax over them (one categorical decision per robot and
 iteration) and the bid is the reference's, so exploration does change the allocation. On
 this budget neither beat the reference on the dev worlds (swarm/learn/checkpoints/README.md).
@@ -64,11 +64,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..algorithms import learned_nets as nets
 from ..algorithms.cbba import CBBA
 from ..algorithms.learned import build_bundles, learned_state, observe
+from ..algorithms.learned_features import N_FEATURES, REF_ANNEAL, reference_bids
 from ..views import params_for, team_view
-from . import data, nets
-from .features import N_FEATURES, REF_ANNEAL, reference_bids
+from . import data
 
 
 @dataclass
@@ -132,7 +133,7 @@ class Args:
     policy: str = "bid"
     """output layer: bid (the network corrects the bid vector; Gaussian exploration on bids) |
     choice (the network scores which live task to add; categorical exploration, the bid is
-    the reference's; swarm.learn.nets.choice_scores)"""
+    the reference's; swarm.algorithms.learned_nets.choice_scores)"""
     advantage: str = "gae"
     """gae (the critic's GAE, CTDE) | greedy (self-critical: an episode's return minus the
     return of the deterministic policy on the same world, for every step; the critic is

@@ -43,9 +43,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..algorithms.cbba import insertion_costs
-from ..algorithms.protocol import NO_ROBOT
-from .nets import K_REF
+from .cbba import insertion_costs
+from .learned_nets import K_REF
+from .protocol import NO_ROBOT
 
 N_FEATURES = 22
 #: The reference bidder stops raising bids above its DMG cap after this many iterations
@@ -135,7 +135,7 @@ def reference_bids(x: np.ndarray, anneal: int = REF_ANNEAL) -> np.ndarray:
     bid is the true marginal (no DMG cap, better allocations), afterwards it is capped at
     the bundle's last bid (CBBA's DMG cap), which lets the auction settle. On the training
     worlds it gives about 88 % optimality without timeouts (CBBA: about 85.6 %).
-    The math is ``swarm.learn.nets.reference`` (one definition for NumPy and PyTorch).
+    The math is ``swarm.algorithms.learned_nets.reference`` (one definition for NumPy and PyTorch).
     """
-    from . import nets
+    from . import learned_nets as nets
     return nets.reference(np.asarray(x, dtype=float), nets.NP, anneal)

@@ -3,7 +3,7 @@
 Every architecture is a pure function ``forward(p, x, mask, memory, ops) -> (bids, memory)``:
 
 - ``p``: a mapping name -> array (NumPy arrays at execution, torch Parameters in training);
-- ``x``: (..., N_t, F) observations (``swarm.learn.features.phi``), ``mask`` (..., N_t) 1.0
+- ``x``: (..., N_t, F) observations (``swarm.algorithms.learned_features.phi``), ``mask`` (..., N_t) 1.0
   for real tasks, 0.0 for padding (training pads task sets of different sizes);
 - ``memory``: the recurrent state carried between auction iterations, a tuple of arrays
   of shape (..., N_t, H) (empty tuple for memoryless bidders);
@@ -16,7 +16,7 @@ The same function runs in a robot process (NumPy, float64) and in PPO (torch, fl
 
 Every actor is a *residual bidder* (``forward``): bid = reference(o) + 0.5 g_theta(o), where
 reference(o) is the hand-built sequential greedy-insertion bid of
-``swarm.learn.features.reference_bids`` (a fixed function of the observation) and g_theta the
+``swarm.algorithms.learned_features.reference_bids`` (a fixed function of the observation) and g_theta the
 architecture below, whose last layer starts at zero; from auction iteration ``anneal`` on (a checkpoint setting, 10 for the first checkpoints) the bid is
 the reference's own bid capped at the last bid of the robot's bundle (the settling rule,
 which restores CBBA's diminishing marginal gain for the bids published from then on).
@@ -226,7 +226,7 @@ def is_late(x, anneal: int):
 
 
 def reference(x, ops=NP, anneal: int = LEGACY_ANNEAL):
-    """``swarm.learn.features.reference_bids`` in shared math (no gradient flows through it)."""
+    """``swarm.algorithms.learned_features.reference_bids`` in shared math (no gradient flows through it)."""
     late = is_late(x, anneal)
     ref = K_REF - x[..., 1]                       # bid K_REF - Delta D / S
     capped = ops.minimum(ref, x[..., 17])
