@@ -18,7 +18,7 @@ __version__ = "0.1.0"
 _LAZY = {
     "World": "swarm.world", "generate": "swarm.world", "generate_st": "swarm.world",
     "generate_mt": "swarm.world", "Result": "swarm.engine", "run_sync": "swarm.engine",
-    "OptimalResult": "swarm.optimal",
+    "OptimalResult": "swarm.milp",
 }
 
 

@@ -8,82 +8,16 @@ installed, CBC otherwise, and cross-checked against SciPy's Hungarian method
 
 from __future__ import annotations
 
-import os
 import sys
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 import pulp
 from scipy.optimize import linear_sum_assignment
 
+from .milp import OptimalResult, new_variable, pulp_solver, solver_name
+from .optimal_mt import solve_mt
 from .world import World
-
-
-@dataclass
-class OptimalResult:
-    """An optimum: the API's fields (paths, cost) plus how it was obtained."""
-
-    paths: list[tuple[int, ...]]
-    cost: float
-    status: str             # "optimal", or "time_limit" / "infeasible" / ... (never hidden)
-    solver: str
-    solve_s: float
-    gap: float = 0.0
-    objective: float = float("nan")
-    extra: dict = field(default_factory=dict)
-
-    @property
-    def optimal(self) -> bool:
-        return self.status == "optimal"
-
-    def to_dict(self) -> dict:
-        out = {"paths": [list(p) for p in self.paths], "cost": self.cost, "status": self.status,
-               "solver": self.solver, "solve_s": self.solve_s, "gap": self.gap,
-               "objective": self.objective}
-        out.update(self.extra)
-        return out
-
-
-_banner_silenced = False
-
-
-def _silence_highs_banner() -> None:
-    """highspy prints a banner on stdout the first time a solver is built in a process;
-    build that first one with stdout pointed at /dev/null so ``--json`` output stays JSON."""
-    global _banner_silenced
-    if _banner_silenced:
-        return
-    _banner_silenced = True
-    try:
-        import highspy
-    except ImportError:
-        return
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), 1)
-            highspy.Highs()
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-
-
-def pulp_solver(time_limit: float | None = None, threads: int | None = None):
-    """HiGHS through PuLP when available (fast), CBC otherwise."""
-    _silence_highs_banner()
-    try:
-        solver = pulp.HiGHS(msg=False, timeLimit=time_limit, threads=threads)
-        if solver.available():
-            return solver
-    except (AttributeError, pulp.PulpSolverError):
-        pass
-    return pulp.PULP_CBC_CMD(msg=False, timeLimit=time_limit, threads=threads)
-
-
-def solver_name(solver) -> str:
-    return "highs" if isinstance(solver, getattr(pulp, "HiGHS", ())) else "cbc"
 
 
 def hungarian(world: World) -> tuple[list[tuple[int, ...]], float]:
@@ -93,14 +27,6 @@ def hungarian(world: World) -> tuple[list[tuple[int, ...]], float]:
     for i, j in zip(rows, cols):
         paths[int(i)] = (int(j),)
     return paths, world.team_cost(paths)
-
-
-def new_variable(prob: pulp.LpProblem, name: str, *, low=None, up=None, cat: str = "Continuous"):
-    """A variable attached to ``prob`` (PuLP >= 3.3 API; the older constructor otherwise)."""
-    add = getattr(prob, "add_variable", None)
-    if add is not None:
-        return add(name, low, up, cat=cat)
-    return pulp.LpVariable(name, low, up, cat=cat)
 
 
 def solve_st(world: World, *, time_limit: float | None = None, cross_check: bool = True) -> OptimalResult:
@@ -158,7 +84,6 @@ def optimal(world: World, **kwargs) -> OptimalResult:
     """The exact optimum of a world (ST or MT), with ``.paths`` and ``.cost``."""
     if world.variant == "st":
         return solve_st(world, **kwargs)
-    from .optimal_mt import solve_mt
     return solve_mt(world, **kwargs)
 
 

@@ -66,7 +66,7 @@ import pulp
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
-from .optimal import OptimalResult, pulp_solver, solver_name
+from .milp import OptimalResult, pulp_solver, solver_name
 from .world import World
 
 Paths = list[tuple[int, ...]]
