@@ -69,6 +69,7 @@ from zenoh.handlers import Callback
 
 from robot_agent import wire
 from robot_agent.net import Keys, read_proc_status, undeclare_all
+from swarm.files import write_json_atomic
 from swarm.jsonable import json_default
 from swarm.views import params_for, robot_view
 from swarm.world import World
@@ -145,9 +146,7 @@ def robot_agent_command() -> list[str]:
 
 
 def write_json(path: Path, obj) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=json_default, allow_nan=True) + "\n")
-    os.replace(tmp, path)
+    write_json_atomic(path, obj, indent=2, default=json_default, allow_nan=True)
 
 
 def _proc_state(pid: int) -> str:

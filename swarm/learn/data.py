@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..files import write_atomic
+
 #: Seeds of the shipped sets (train and validation never overlap).
 TRAIN_SEED = 1000
 VALID_SEED = 2000
@@ -159,10 +161,8 @@ def recheck(ws: WorldSet, cache: str | Path = DEFAULT_CACHE, count: int | None =
     if bar is not None:
         bar.close()
     if changes:
-        path = Path(cache) / f"{ws.name}.jsonl"
-        tmp = path.with_suffix(".jsonl.tmp")
-        tmp.write_text("".join(json.dumps(have[k]) + "\n" for k in sorted(have)))
-        os.replace(tmp, path)
+        write_atomic(Path(cache) / f"{ws.name}.jsonl",
+                     "".join(json.dumps(have[k]) + "\n" for k in sorted(have)))
     return changes
 
 

@@ -54,9 +54,9 @@ Outputs under ``runs/<name>/``: ``checkpoint.pt`` (everything needed to resume),
 
 from __future__ import annotations
 
+import io
 import json
 import math
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass, fields, replace
@@ -68,6 +68,7 @@ from ..algorithms import learned_nets as nets
 from ..algorithms.cbba import CBBA
 from ..algorithms.learned import build_bundles, learned_state, observe
 from ..algorithms.learned_features import N_FEATURES, REF_ANNEAL, reference_bids
+from ..files import write_atomic
 from ..views import params_for, team_view
 from . import data
 
@@ -500,11 +501,11 @@ def train(args: Args) -> dict:
 
     def save():
         history["elapsed_s"] = elapsed0 + time.perf_counter() - started
-        tmp = out / "checkpoint.pt.tmp"
+        buf = io.BytesIO()
         torch.save({"actor": actor.state_dict(), "critic": critic.state_dict(), "opt": opt.state_dict(),
                     "history": history, "rng": rng.bit_generator.state,
-                    "torch_rng": torch.get_rng_state()}, tmp)
-        os.replace(tmp, ckpt)
+                    "torch_rng": torch.get_rng_state()}, buf)
+        write_atomic(ckpt, buf.getvalue())
         actor.save_npz(out / "last.npz")
         (out / "history.json").write_text(json.dumps(history, indent=1))
         plot_curve(history, out / "curve.png", f"{args.arch} actor ({args.name})")
