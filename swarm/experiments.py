@@ -18,10 +18,7 @@ The sweep file format is documented in ``scenarios/experiments/README.md``.
 
 from __future__ import annotations
 
-import csv
 import fcntl
-import hashlib
-import io
 import json
 import math
 import os
@@ -35,16 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import UserError
-
-RESULT_COLUMNS = (
-    "sweep", "variant", "size", "n_tasks", "world", "seed", "algorithm", "cost",
-    "optimal_cost", "percent_optimality", "iterations", "iterations_per_robot", "converged",
-    "time_s", "optimal_s", "optimal_status",
-)
-
-_INT_COLS = ("size", "n_tasks", "world", "seed", "iterations")
-_FLOAT_COLS = ("cost", "optimal_cost", "percent_optimality", "iterations_per_robot",
-               "time_s", "optimal_s")
+from .files import write_json_atomic
+from .results import RESULT_COLUMNS, format_rows, optimum_path, read_results, world_hash
 
 DEFAULT_MAX_ITERATIONS = 10_000
 
@@ -293,21 +282,10 @@ def make_world(sweep: Sweep, size: int, k: int):
     return world, seed
 
 
-def world_hash(world) -> str:
-    return hashlib.sha256(world.to_json().encode()).hexdigest()
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def cached_optimum(out: Path, sweep: Sweep, size: int, k: int, world) -> tuple[dict, bool]:
     """The optimum of a world, from ``optimum/<size>/<k>.json`` when its world hash matches,
     else solved (``swarm.optimal``) and stored. Returns (record, from_cache)."""
-    path = out / "optimum" / str(size) / f"{k}.json"
+    path = optimum_path(out, size, k)
     key = world_hash(world)
     try:
         rec = json.loads(path.read_text())
@@ -321,7 +299,7 @@ def cached_optimum(out: Path, sweep: Sweep, size: int, k: int, world) -> tuple[d
     rec = {"world_sha256": key, "time_limit": sweep.optimal_time_limit, "cost": res.cost,
            "status": res.status, "solver": res.solver, "solve_s": res.solve_s, "gap": res.gap,
            "paths": [list(p) for p in res.paths]}
-    _atomic_write(path, json.dumps(rec) + "\n")
+    write_json_atomic(path, rec)
     return rec, False
 
 
@@ -348,87 +326,6 @@ def run_world(sweep: Sweep, out: Path, size: int, k: int, algs: list[str]) -> tu
 
 def _run_chunk(sweep: Sweep, out: str, items: list[tuple[int, int, list[str]]]):
     return [(size, k, *run_world(sweep, Path(out), size, k, algs)) for size, k, algs in items]
-
-
-# ------------------------------------------------------------------------------------
-# the results table
-# ------------------------------------------------------------------------------------
-
-def _fmt(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return repr(v)
-    return str(v)
-
-
-def format_rows(rows: list[dict]) -> str:
-    buf = io.StringIO()
-    wr = csv.writer(buf, lineterminator="\n")
-    for r in rows:
-        wr.writerow([_fmt(r[c]) for c in RESULT_COLUMNS])
-    return buf.getvalue()
-
-
-def parse_row(fields: list[str]) -> dict:
-    """One CSV record as typed values; ValueError if it is malformed."""
-    if len(fields) != len(RESULT_COLUMNS):
-        raise ValueError(f"expected {len(RESULT_COLUMNS)} fields, got {len(fields)}")
-    row: dict = dict(zip(RESULT_COLUMNS, fields))
-    for c in _INT_COLS:
-        row[c] = int(row[c])
-    for c in _FLOAT_COLS:
-        row[c] = float(row[c])
-    if row["converged"] not in ("true", "false"):
-        raise ValueError(f"converged: {row['converged']!r}")
-    row["converged"] = row["converged"] == "true"
-    if not row["algorithm"] or not row["optimal_status"]:
-        raise ValueError("empty algorithm or optimal_status")
-    return row
-
-
-def read_results(path: str | Path, *, repair: bool = False) -> tuple[list[dict], int]:
-    """Read a results table. Returns (rows, dropped): rows are typed and unique by
-    (size, world, algorithm) (the first one wins); a malformed or truncated line (an
-    interrupted write leaves the last line without its newline) is dropped. With
-    ``repair``, the file is rewritten atomically when anything was dropped, so that the
-    next append starts on a clean line."""
-    path = Path(path)
-    text = path.read_text()
-    if not text:
-        return [], 0
-    lines = text.split("\n")
-    complete, tail = lines[:-1], lines[-1]    # tail is "" when the file ends with "\n"
-    dropped = 1 if tail else 0
-    if not complete:
-        header = None
-    else:
-        header = next(csv.reader([complete[0]]))
-    if header is None or tuple(header) != RESULT_COLUMNS:
-        if header is None and repair:
-            path.write_text("")
-            return [], dropped
-        raise _user_error(f"{path}: not a results table of this version (header "
-                          f"{header!r}; expected {','.join(RESULT_COLUMNS)})")
-    rows, seen = [], set()
-    for line in complete[1:]:
-        if not line:
-            dropped += 1
-            continue
-        try:
-            row = parse_row(next(csv.reader([line])))
-        except (ValueError, StopIteration, csv.Error):
-            dropped += 1
-            continue
-        key = (row["size"], row["world"], row["algorithm"])
-        if key in seen:
-            dropped += 1
-            continue
-        seen.add(key)
-        rows.append(row)
-    if repair and dropped:
-        _atomic_write(path, ",".join(RESULT_COLUMNS) + "\n" + format_rows(rows))
-    return rows, dropped
 
 
 # ------------------------------------------------------------------------------------
@@ -466,14 +363,14 @@ def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log) -> dic
             raise _user_error(
                 f"{out}: holds results of a different sweep (generator, network, seed or "
                 f"limits differ from {sweep.source}); choose another --out or remove the folder")
-    _atomic_write(meta_path, json.dumps({"sweep": sweep.to_dict(), "fingerprint": sweep.fingerprint()},
-                                        indent=1) + "\n")
+    write_json_atomic(meta_path, {"sweep": sweep.to_dict(), "fingerprint": sweep.fingerprint()},
+                      indent=1)
     # the sample world for the report's route plots
     sample, sample_seed = make_world(sweep, sweep.sample_size, 0)
     sample_data = sample.to_dict()
     sample_data["meta"] = dict(sample_data.get("meta", {}), sweep=sweep.name,
                                size=sweep.sample_size, world=0, seed=sample_seed)
-    _atomic_write(out / "sample_world.json", json.dumps(sample_data) + "\n")
+    write_json_atomic(out / "sample_world.json", sample_data)
 
     table = out / "results.csv"
     done: dict[tuple[int, int], set[str]] = {}

@@ -26,6 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from . import stats  # noqa: E402
 from .errors import UserError  # noqa: E402
+from .results import optimum_path, read_results, world_hash  # noqa: E402
 
 COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2")
 LABELS = {"cbaa": "CBAA", "gcaa": "GCAA", "acalm": "ACALM", "cbba": "CBBA",
@@ -280,7 +281,6 @@ def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 def write_report(table: Path, out: Path, *, sweep_dir: Path | None = None, reference: str | None = None,
                  routes: bool = True) -> list[Path]:
-    from .experiments import read_results
     rows, dropped = read_results(table)
     if not rows:
         raise UserError(f"{table}: the results table has no rows")
@@ -412,9 +412,8 @@ def _routes(sample_path: Path, algs: list[str], meta: dict, out: Path, notes: li
 
 def _cached_sample_optimum(sweep_dir: Path, world):
     """The sample world's optimum from the sweep's cache, when it is that same world."""
-    from .experiments import world_hash
     m = world.meta
-    path = sweep_dir / "optimum" / str(m.get("size")) / f"{m.get('world')}.json"
+    path = optimum_path(sweep_dir, m.get("size"), m.get("world"))
     try:
         rec = json.loads(path.read_text())
     except (OSError, ValueError):
