@@ -728,7 +728,7 @@ class Emulation:
 
     # -- results ------------------------------------------------------------------------
     def results(self, compare: bool = True) -> dict:
-        from swarm import percent_optimality
+        from swarm.metrics import percent_optimality
         spec, w = self.spec, self.world
         paths = [list(p) for p in self.paths] if self.paths else []
         if not paths and self.latest:

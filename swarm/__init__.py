@@ -18,7 +18,7 @@ __version__ = "0.1.0"
 _LAZY = {
     "World": "swarm.world", "generate": "swarm.world", "generate_st": "swarm.world",
     "generate_mt": "swarm.world", "Result": "swarm.engine", "run_sync": "swarm.engine",
-    "OptimalResult": "swarm.milp",
+    "OptimalResult": "swarm.milp", "percent_optimality": "swarm.metrics",
 }
 
 
@@ -41,13 +41,6 @@ def solve(world, algorithm: str = "acalm", seed: int = 0, max_iterations: int | 
     params = dict(kwargs.pop("params", None) or {})
     params.setdefault("seed", int(seed))
     return run_sync(world, algorithm, max_iterations=max_iterations, params=params, **kwargs)
-
-
-def percent_optimality(cost: float, optimal_cost: float) -> float:
-    """100 x optimal team cost / algorithm team cost (<= 100; 100 when both are 0)."""
-    if cost == 0.0:
-        return 100.0 if optimal_cost == 0.0 else float("nan")
-    return 100.0 * optimal_cost / cost
 
 
 __all__ = ["World", "Result", "OptimalResult", "solve", "optimal", "generate", "generate_st",

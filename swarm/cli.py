@@ -20,6 +20,7 @@ from importlib.metadata import entry_points
 from . import algorithms
 from .errors import UserError
 from .jsonable import json_default
+from .metrics import percent_optimality
 from .world import World, generate, generate_mt
 
 #: Core modules that add subcommands (each has ``register(subparsers)``).
@@ -94,7 +95,7 @@ def cmd_generate(args) -> int:
 
 def cmd_demo(args) -> int:
     """Solve one generated world with every algorithm and compare with the optimum."""
-    from . import optimal, percent_optimality, solve
+    from . import optimal, solve
     world = generate(args.robots, args.robots, side=15.0, variant="st", seed=args.seed)
     opt = optimal(world)
     rows = []

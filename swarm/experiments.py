@@ -33,6 +33,7 @@ import numpy as np
 
 from .errors import UserError
 from .files import write_json_atomic
+from .metrics import percent_optimality
 from .results import RESULT_COLUMNS, format_rows, optimum_path, read_results, world_hash
 
 DEFAULT_MAX_ITERATIONS = 10_000
@@ -305,14 +306,14 @@ def cached_optimum(out: Path, sweep: Sweep, size: int, k: int, world) -> tuple[d
 
 def run_world(sweep: Sweep, out: Path, size: int, k: int, algs: list[str]) -> tuple[list[dict], bool]:
     """The unit of work: one world's optimum and every algorithm in ``algs``."""
-    from . import percent_optimality, solve
+    from . import solve
     world, seed = make_world(sweep, size, k)
     opt, cached = cached_optimum(out, sweep, size, k, world)
     opt_cost = float(opt["cost"]) if opt["cost"] is not None else float("nan")
     rows = []
     for a in algs:
         r = solve(world, a, seed=seed, max_iterations=sweep.max_iterations)
-        pct = percent_optimality(r.cost, opt_cost) if math.isfinite(opt_cost) else float("nan")
+        pct = percent_optimality(r.cost, opt_cost)
         rows.append({
             "sweep": sweep.name, "variant": sweep.variant, "size": size,
             "n_tasks": world.n_tasks, "world": k, "seed": seed, "algorithm": a,

@@ -21,6 +21,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from .errors import UserError
+from .metrics import percent_optimality
 
 FIELDS = ("algorithm", "drop", "delay_ms", "crash", "run", "seed", "converged", "time_s",
           "iterations", "messages_per_robot", "false_settles", "cost", "optimal_cost",
@@ -39,7 +40,7 @@ def _world(variant: str, robots: int, seed, crash: bool = False):
 
 def one_run(job: dict) -> dict:
     """One fault experiment (a unit of work for the worker pool)."""
-    from . import optimal, percent_optimality
+    from . import optimal
     from .async_engine import AsyncConfig, run_async
     from .world import World
     world = _world(job["variant"], job["robots"], [job["seed"], job["run"]], job["crash"])

@@ -26,6 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from . import stats  # noqa: E402
 from .errors import UserError  # noqa: E402
+from .metrics import percent_optimality  # noqa: E402
 from .results import optimum_path, read_results, world_hash  # noqa: E402
 
 COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2")
@@ -403,7 +404,7 @@ def _routes(sample_path: Path, algs: list[str], meta: dict, out: Path, notes: li
             notes.append(f"{a}: not registered here, its routes are not drawn")
             continue
         r = solve(world, a, seed=seed, max_iterations=meta.get("max_iterations"))
-        pct = 100.0 * opt_cost / r.cost if r.cost else float("nan")
+        pct = percent_optimality(r.cost, opt_cost)
         status = "" if r.converged else ", TIMEOUT"
         files += route_figure(world, r.paths, f"{label(a)} routes, cost {r.cost:.2f} ({pct:.1f} % "
                               f"optimal, {r.iterations} it.{status}) - {where}", out, f"route_{a}")

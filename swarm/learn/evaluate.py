@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..metrics import percent_optimality
 from . import data
 
 SHIPPED = ("learned-nam", "learned-lstm", "learned-st", "learned-hybrid")
@@ -63,13 +64,13 @@ def _run_chunk(job) -> list[dict]:
             params = {"checkpoint": ckpts[a]} if a in ckpts else None
             r = run_sync(w, a, max_iterations=cap, params=params)
             feasible = not w.check_paths(r.paths)
-            pct = 100.0 * oc / r.cost if (feasible and r.cost > 0) else (0.0 if not feasible else 100.0)
+            pct = percent_optimality(r.cost, oc) if feasible else 0.0
             rows.append({"size": n, "world": k, "algorithm": a, "tasks": w.n_tasks, "cost": r.cost,
                          "iterations": r.iterations, "converged": bool(r.converged),
                          "feasible": feasible, "optimal_cost": oc,
                          "percent_optimality": pct if math.isfinite(oc) else float("nan"),
                          "lower_bound": lb,
-                         "percent_of_bound": (100.0 * lb / r.cost if feasible and r.cost > 0 else 0.0)
+                         "percent_of_bound": (percent_optimality(r.cost, lb) if feasible else 0.0)
                          if math.isfinite(lb) and lb > 0 else float("nan"),
                          "wall_s": r.wall_s})
     return rows

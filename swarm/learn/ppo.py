@@ -69,6 +69,7 @@ from ..algorithms.cbba import CBBA
 from ..algorithms.learned import build_bundles, learned_state, observe
 from ..algorithms.learned_features import N_FEATURES, REF_ANNEAL, reference_bids
 from ..files import write_atomic
+from ..metrics import percent_optimality
 from ..views import params_for, team_view
 from . import data
 
@@ -276,7 +277,7 @@ def run_episode(world, opt: dict | None, policy, args: Args, sigma: float, rng, 
             break
     ep.cost = world.team_cost(paths)
     if opt and ep.converged:
-        ep.pct = 100.0 * opt_cost / ep.cost if ep.cost > 0 else 100.0
+        ep.pct = percent_optimality(ep.cost, opt_cost)
     return ep
 
 
@@ -687,7 +688,7 @@ def evaluate_cbba(worlds, optima) -> dict:
     for k, w in enumerate(worlds):
         r = run_sync(w, "cbba")
         if k in optima:
-            pct.append(100.0 * optima[k]["cost"] / r.cost)
+            pct.append(percent_optimality(r.cost, optima[k]["cost"]))
         its.append(r.iterations)
     return {"pct": float(np.mean(pct)) if pct else float("nan"), "iterations": float(np.mean(its))}
 
