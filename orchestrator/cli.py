@@ -24,10 +24,10 @@ def cmd_run(args) -> int:
         raise UserError(str(exc)) from None
     source = args.scenario
     from swarm import algorithms
-    alg = algorithms.get(sc.algorithm.name)
-    if world.variant not in alg.variants:
-        raise UserError(f"{source}: [algorithm] name {sc.algorithm.name!r} solves "
-                          f"{'/'.join(alg.variants)} worlds, not {world.variant!r}")
+    try:
+        algorithms.get(sc.algorithm.name, world.variant)
+    except algorithms.VariantError as exc:
+        raise UserError(f"{source}: [algorithm] name: {exc}") from None
     from .runner import Emulation, RunSpec, parse_spawn, summary
     try:
         spawn = parse_spawn(args.spawn, world.n_robots)

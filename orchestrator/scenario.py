@@ -387,10 +387,9 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
         if isinstance(v, dict):
             c.fail(f"[algorithm] {k}", "expected a value (number, string, boolean or list), got a table")
     algorithm = AlgorithmSpec(name=alg_name, params=params)
-    variants = _algorithm_variants(alg_name)
-    if variants is not None and world.variant not in variants:
-        c.fail("[algorithm] name", f"{alg_name!r} solves {' and '.join(repr(v) for v in variants)} "
-                                   f"worlds, not [world] variant {world.variant!r}")
+    mismatch = _variant_mismatch(alg_name, world.variant)
+    if mismatch:
+        c.fail("[algorithm] name", mismatch)
 
     # [network]
     t = c.table(data, "network", ("graph", "comm_range", "p"))
@@ -433,15 +432,18 @@ def _algorithm_names() -> list[str]:
     return names()
 
 
-def _algorithm_variants(name: str) -> tuple[str, ...] | None:
-    """The variants an algorithm solves; None where it cannot be imported here (e.g. a
-    learned bidder without torch): the run itself will then say what is missing."""
+def _variant_mismatch(name: str, variant: str) -> str | None:
+    """Why the algorithm cannot solve this world variant; None when it can, or where it
+    cannot be imported here: the run itself will then say what is missing."""
     from swarm import algorithms
 
     try:
-        return tuple(getattr(algorithms.get(name), "variants", VARIANTS))
+        algorithms.get(name, variant)
+    except algorithms.VariantError as exc:
+        return str(exc)
     except Exception:
-        return None
+        pass
+    return None
 
 
 def _parse_world(c: _Checker, data: dict, base_dir: Path | None) -> WorldSpec:

@@ -164,12 +164,11 @@ def parse_sweep(data: dict, source: str = "sweep") -> Sweep:
         if a not in known:
             raise err("[sweep] algorithms", f"unknown algorithm {a!r}; expected one of {', '.join(known)}")
         try:
-            alg_variants = algorithms.get(a).variants
+            algorithms.get(a, variant)
+        except algorithms.VariantError as exc:
+            raise err("[sweep] algorithms", str(exc)) from None
         except (ImportError, OSError, RuntimeError) as exc:   # registered, not usable here
             raise err("[sweep] algorithms", f"algorithm {a!r} is not available ({exc})") from None
-        if variant not in alg_variants:
-            raise err("[sweep] algorithms", f"algorithm {a!r} solves {'/'.join(alg_variants)} "
-                      f"worlds, not {variant!r}")
     reference = s.get("reference", algs[0])
     if reference not in algs:
         raise err("[sweep] reference", f"must be one of the sweep's algorithms {algs}, got {reference!r}")

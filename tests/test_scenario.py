@@ -190,7 +190,7 @@ def test_links_faults_and_overrides(tmp_path):
     ('[world]\nrobots = 3\n[algorithm]\nname = "auction"\n', "[algorithm] name", "'acalm'"),
     (MINIMAL + '[network]\ngraph = "star"\n', "[network] graph", "'disk'"),
     ('[world]\nvariant = "mt"\nrobots = 3\n[algorithm]\nname = "acalm"\n', "[algorithm] name",
-     "solves 'st' worlds, not [world] variant 'mt'"),
+     "solves st worlds, not 'mt'"),
     ("[world]\nrobots = 3\n", "[algorithm] name", "missing"),
     ('[algorithm]\nname = "acalm"\n', "[world] robots", "missing"),
     ('[world]\nrobots = 3\nfile = "nope.json"\n[algorithm]\nname = "acalm"\n', "[world] file", "no such world file"),

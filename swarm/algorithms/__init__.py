@@ -28,14 +28,27 @@ def names() -> list[str]:
     return list(_REGISTRY)
 
 
-def get(name: str) -> Algorithm:
-    """A fresh algorithm instance by name; a clear ValueError for unknown names."""
+class VariantError(ValueError):
+    """An algorithm asked to solve a world variant (ST or MT) that it does not solve."""
+
+
+def get(name: str, variant: str | None = None) -> Algorithm:
+    """A fresh algorithm instance by name; a clear ValueError for unknown names.
+
+    With ``variant`` ("st" or "mt", a world's ``variant``), a ``VariantError`` unless the
+    algorithm solves worlds of that variant: every engine and front end checks a world
+    against its algorithm here, with one message.
+    """
     try:
         target = _REGISTRY[name]
     except KeyError:
         raise ValueError(f"unknown algorithm {name!r}; expected one of {', '.join(names())}") from None
     module, cls = target.split(":")
-    return getattr(importlib.import_module(module), cls)()
+    alg = getattr(importlib.import_module(module), cls)()
+    if variant is not None and variant not in alg.variants:
+        raise VariantError(f"algorithm {name!r} solves {'/'.join(alg.variants)} worlds, not {variant!r}")
+    return alg
 
 
-__all__ = ["Algorithm", "Bids", "Inbox", "RobotMachine", "TeamView", "View", "get", "names", "register"]
+__all__ = ["Algorithm", "Bids", "Inbox", "RobotMachine", "TeamView", "VariantError", "View", "get",
+           "names", "register"]
