@@ -69,6 +69,7 @@ from zenoh.handlers import Callback
 
 from robot_agent import wire
 from robot_agent.net import Keys, read_proc_status, undeclare_all
+from swarm.engine import DEFAULT_MAX_ITERATIONS
 from swarm.files import write_json_atomic
 from swarm.jsonable import json_default
 from swarm.views import params_for, robot_view
@@ -93,7 +94,7 @@ class RunSpec:
     params: dict = field(default_factory=dict)
     mode: str = "sync"
     seed: int = 0
-    max_iterations: int = 10_000
+    max_iterations: int = DEFAULT_MAX_ITERATIONS
     timeout_s: float = 120.0
     ready_timeout_s: float | None = None       # None: 30 s + 0.5 s per robot
     window: int = 5

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from swarm import graphs, links
+from swarm.engine import DEFAULT_MAX_ITERATIONS
 from swarm.world import MT_DEFAULT_MAX_TASKS, MT_SIDES, MT_TASKS_PER_ROBOT, ST_SIDE, World
 
 MODES = ("sync", "async")
@@ -47,7 +48,7 @@ class RunSpec:
     name: str
     seed: int = 0
     mode: str = "sync"
-    max_iterations: int = 10000
+    max_iterations: int = DEFAULT_MAX_ITERATIONS
     timeout_s: float = 120.0
     period_ms: float = 50.0       # async activation period (and sync retransmission period)
     optimal_time_limit_s: float = 60.0   # the MILP optimum of the summary (never reported as optimal unproven)
@@ -364,7 +365,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
         name=name,
         seed=c.integer("[run] seed", t.get("seed", 0), lo=0),
         mode=c.choice("[run] mode", t.get("mode", "sync"), MODES),
-        max_iterations=c.integer("[run] max_iterations", t.get("max_iterations", 10000), lo=1),
+        max_iterations=c.integer("[run] max_iterations", t.get("max_iterations", DEFAULT_MAX_ITERATIONS), lo=1),
         timeout_s=c.number("[run] timeout_s", t.get("timeout_s", 120.0), lo=0.0),
         period_ms=c.number("[run] period_ms", t.get("period_ms", 50.0), lo=1.0, hi=60_000.0),
         optimal_time_limit_s=c.number("[run] optimal_time_limit_s", t.get("optimal_time_limit_s", 60.0),

@@ -22,12 +22,12 @@ import numpy as np
 
 from . import algorithms
 from .algorithms.protocol import MESSAGE_VERSION, RobotMachine
-from .engine import run_sync
+from .engine import DEFAULT_MAX_ITERATIONS, run_sync
 from .views import params_for, robot_view
 from .world import World
 
 
-def per_robot_trace(world: World, algorithm: str, max_iterations: int = 10_000):
+def per_robot_trace(world: World, algorithm: str, max_iterations: int = DEFAULT_MAX_ITERATIONS):
     """Run one RobotMachine per robot, passing plain messages along the comm graph.
 
     Returns (history of assignments, iterations, converged) with the engine's convention.

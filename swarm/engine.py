@@ -24,6 +24,8 @@ from .algorithms.protocol import Inbox
 from .views import params_for, team_view
 from .world import World
 
+#: The iteration cap of a run when none is given: the engines, sweeps, scenarios and the
+#: emulator all default to it, so a run means the same everywhere.
 DEFAULT_MAX_ITERATIONS = 10_000
 
 

@@ -31,12 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .engine import DEFAULT_MAX_ITERATIONS
 from .errors import UserError
 from .files import write_json_atomic
 from .metrics import percent_optimality
 from .results import RESULT_COLUMNS, format_rows, optimum_path, read_results, world_hash
-
-DEFAULT_MAX_ITERATIONS = 10_000
 
 # Which keys each section accepts (strict validation).
 _SECTIONS = {
