@@ -70,6 +70,8 @@ from zenoh.handlers import Callback
 from robot_agent import wire
 from robot_agent.net import Keys, read_proc_status, undeclare_all
 from swarm.convergence import SyncConvergence
+from swarm.engine import DEFAULT_MAX_ITERATIONS
+from swarm.files import write_json_atomic
 from swarm.jsonable import json_default
 from swarm.views import params_for, robot_view
 from swarm.world import World
@@ -93,7 +95,7 @@ class RunSpec:
     params: dict = field(default_factory=dict)
     mode: str = "sync"
     seed: int = 0
-    max_iterations: int = 10_000
+    max_iterations: int = DEFAULT_MAX_ITERATIONS
     timeout_s: float = 120.0
     ready_timeout_s: float | None = None       # None: 30 s + 0.5 s per robot
     window: int = 5
@@ -146,9 +148,7 @@ def robot_agent_command() -> list[str]:
 
 
 def write_json(path: Path, obj) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=json_default, allow_nan=True) + "\n")
-    os.replace(tmp, path)
+    write_json_atomic(path, obj, indent=2, default=json_default, allow_nan=True)
 
 
 def _proc_state(pid: int) -> str:
@@ -729,7 +729,7 @@ class Emulation:
 
     # -- results ------------------------------------------------------------------------
     def results(self, compare: bool = True) -> dict:
-        from swarm import percent_optimality
+        from swarm.metrics import percent_optimality
         spec, w = self.spec, self.world
         paths = [list(p) for p in self.paths] if self.paths else []
         if not paths and self.latest:

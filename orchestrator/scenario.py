@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from swarm import graphs, links
+from swarm.engine import DEFAULT_MAX_ITERATIONS
 from swarm.world import MT_DEFAULT_MAX_TASKS, MT_SIDES, MT_TASKS_PER_ROBOT, ST_SIDE, World
 
 MODES = ("sync", "async")
@@ -47,7 +48,7 @@ class RunSpec:
     name: str
     seed: int = 0
     mode: str = "sync"
-    max_iterations: int = 10000
+    max_iterations: int = DEFAULT_MAX_ITERATIONS
     timeout_s: float = 120.0
     period_ms: float = 50.0       # async activation period (and sync retransmission period)
     optimal_time_limit_s: float = 60.0   # the MILP optimum of the summary (never reported as optimal unproven)
@@ -364,7 +365,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
         name=name,
         seed=c.integer("[run] seed", t.get("seed", 0), lo=0),
         mode=c.choice("[run] mode", t.get("mode", "sync"), MODES),
-        max_iterations=c.integer("[run] max_iterations", t.get("max_iterations", 10000), lo=1),
+        max_iterations=c.integer("[run] max_iterations", t.get("max_iterations", DEFAULT_MAX_ITERATIONS), lo=1),
         timeout_s=c.number("[run] timeout_s", t.get("timeout_s", 120.0), lo=0.0),
         period_ms=c.number("[run] period_ms", t.get("period_ms", 50.0), lo=1.0, hi=60_000.0),
         optimal_time_limit_s=c.number("[run] optimal_time_limit_s", t.get("optimal_time_limit_s", 60.0),
@@ -387,10 +388,9 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
         if isinstance(v, dict):
             c.fail(f"[algorithm] {k}", "expected a value (number, string, boolean or list), got a table")
     algorithm = AlgorithmSpec(name=alg_name, params=params)
-    variants = _algorithm_variants(alg_name)
-    if variants is not None and world.variant not in variants:
-        c.fail("[algorithm] name", f"{alg_name!r} solves {' and '.join(repr(v) for v in variants)} "
-                                   f"worlds, not [world] variant {world.variant!r}")
+    mismatch = _variant_mismatch(alg_name, world.variant)
+    if mismatch:
+        c.fail("[algorithm] name", mismatch)
 
     # [network]
     t = c.table(data, "network", ("graph", "comm_range", "p"))
@@ -433,15 +433,18 @@ def _algorithm_names() -> list[str]:
     return names()
 
 
-def _algorithm_variants(name: str) -> tuple[str, ...] | None:
-    """The variants an algorithm solves; None where it cannot be imported here (e.g. a
-    learned bidder without torch): the run itself will then say what is missing."""
+def _variant_mismatch(name: str, variant: str) -> str | None:
+    """Why the algorithm cannot solve this world variant; None when it can, or where it
+    cannot be imported here: the run itself will then say what is missing."""
     from swarm import algorithms
 
     try:
-        return tuple(getattr(algorithms.get(name), "variants", VARIANTS))
+        algorithms.get(name, variant)
+    except algorithms.VariantError as exc:
+        return str(exc)
     except Exception:
-        return None
+        pass
+    return None
 
 
 def _parse_world(c: _Checker, data: dict, base_dir: Path | None) -> WorldSpec:

@@ -26,12 +26,12 @@ import numpy as np
 from . import algorithms
 from .algorithms.protocol import MESSAGE_VERSION, Inbox, RobotMachine, merge_rows
 from .convergence import SyncConvergence
-from .engine import run_sync
+from .engine import DEFAULT_MAX_ITERATIONS, run_sync
 from .views import params_for, robot_view, team_view
 from .world import World
 
 
-def per_robot_trace(world: World, algorithm: str, max_iterations: int = 10_000):
+def per_robot_trace(world: World, algorithm: str, max_iterations: int = DEFAULT_MAX_ITERATIONS):
     """Run one RobotMachine per robot, passing plain messages along the comm graph.
 
     Returns (history of assignments, iterations, converged) with the engine's convention.

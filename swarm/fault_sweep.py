@@ -19,8 +19,9 @@ import sys
 import time
 from pathlib import Path
 
+from .errors import UserError
+from .metrics import percent_optimality
 from .processes import worker_pool
-
 
 FIELDS = ("algorithm", "drop", "delay_ms", "crash", "run", "seed", "converged", "time_s",
           "iterations", "messages_per_robot", "false_settles", "cost", "optimal_cost",
@@ -39,7 +40,7 @@ def _world(variant: str, robots: int, seed, crash: bool = False):
 
 def one_run(job: dict) -> dict:
     """One fault experiment (a unit of work for the worker pool)."""
-    from . import optimal, percent_optimality
+    from . import optimal
     from .async_engine import AsyncConfig, run_async
     from .world import World
     world = _world(job["variant"], job["robots"], [job["seed"], job["run"]], job["crash"])
@@ -106,7 +107,6 @@ def cmd_faults(args) -> int:
     from . import algorithms
     for a in args.algorithms:
         if a not in algorithms.names():
-            from .cli import UserError
             raise UserError(f"unknown algorithm {a!r}; expected one of {', '.join(algorithms.names())}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

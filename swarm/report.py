@@ -25,6 +25,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from . import stats  # noqa: E402
+from .errors import UserError  # noqa: E402
+from .metrics import percent_optimality  # noqa: E402
+from .results import optimum_path, read_results, world_hash  # noqa: E402
 
 COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2")
 LABELS = {"cbaa": "CBAA", "gcaa": "GCAA", "acalm": "ACALM", "cbba": "CBBA",
@@ -279,10 +282,8 @@ def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 def write_report(table: Path, out: Path, *, sweep_dir: Path | None = None, reference: str | None = None,
                  routes: bool = True) -> list[Path]:
-    from .experiments import read_results
     rows, dropped = read_results(table)
     if not rows:
-        from .cli import UserError
         raise UserError(f"{table}: the results table has no rows")
     out.mkdir(parents=True, exist_ok=True)
     meta = {}
@@ -403,7 +404,7 @@ def _routes(sample_path: Path, algs: list[str], meta: dict, out: Path, notes: li
             notes.append(f"{a}: not registered here, its routes are not drawn")
             continue
         r = solve(world, a, seed=seed, max_iterations=meta.get("max_iterations"))
-        pct = 100.0 * opt_cost / r.cost if r.cost else float("nan")
+        pct = percent_optimality(r.cost, opt_cost)
         status = "" if r.converged else ", TIMEOUT"
         files += route_figure(world, r.paths, f"{label(a)} routes, cost {r.cost:.2f} ({pct:.1f} % "
                               f"optimal, {r.iterations} it.{status}) - {where}", out, f"route_{a}")
@@ -412,9 +413,8 @@ def _routes(sample_path: Path, algs: list[str], meta: dict, out: Path, notes: li
 
 def _cached_sample_optimum(sweep_dir: Path, world):
     """The sample world's optimum from the sweep's cache, when it is that same world."""
-    from .experiments import world_hash
     m = world.meta
-    path = sweep_dir / "optimum" / str(m.get("size")) / f"{m.get('world')}.json"
+    path = optimum_path(sweep_dir, m.get("size"), m.get("world"))
     try:
         rec = json.loads(path.read_text())
     except (OSError, ValueError):
