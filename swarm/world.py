@@ -273,12 +273,14 @@ def _pick(value, rng: np.random.Generator, integer: bool = False):
 
 def generate(n_robots: int, n_tasks: int | None = None, *, side=ST_SIDE, variant: str = "st",
              max_tasks: int | None = None, seed=0, graph: str = "complete",
-             comm_range: float | None = None) -> World:
+             comm_range: float | None = None, p: float = 0.2,
+             robot_positions=None, task_positions=None) -> World:
     """A world with robots and tasks drawn uniformly in a [0, side]^2 square.
 
     ``side`` may be a (low, high) range (drawn once per world). ``graph`` names a
     ``swarm.graphs`` builder; "disk" without ``comm_range`` uses the smallest range
-    that keeps the robots connected.
+    that keeps the robots connected, ``p`` is the "random" graph's edge probability.
+    Explicit ``robot_positions`` / ``task_positions`` replace the draws they cover.
     """
     rng = _rng(seed)
     if n_tasks is None:
@@ -286,11 +288,16 @@ def generate(n_robots: int, n_tasks: int | None = None, *, side=ST_SIDE, variant
     side_v = _pick(side, rng)
     if max_tasks is None:
         max_tasks = 1 if variant == "st" else MT_DEFAULT_MAX_TASKS
-    robots = rng.uniform(0.0, side_v, size=(n_robots, 2))
-    tasks = rng.uniform(0.0, side_v, size=(n_tasks, 2))
+    robots = (np.asarray(robot_positions, dtype=float) if robot_positions is not None
+              else rng.uniform(0.0, side_v, size=(n_robots, 2)))
+    tasks = (np.asarray(task_positions, dtype=float) if task_positions is not None
+             else rng.uniform(0.0, side_v, size=(n_tasks, 2)))
     comm = None
     if graph != "complete":
-        comm = graphs.build(graph, n_robots, positions=robots, comm_range=comm_range, rng=rng)
+        comm = graphs.build(graph, n_robots, positions=robots, comm_range=comm_range, p=p, rng=rng)
+        if not graphs.is_connected(comm):
+            raise ValueError(f"comm_range: {comm_range} leaves the robots disconnected (omit it to "
+                             f"use the smallest connected range, {graphs.min_connected_range(robots):.3f})")
     meta = {"side": side_v, "graph": graph}
     if not isinstance(seed, np.random.Generator):
         meta["seed"] = seed
@@ -303,13 +310,15 @@ def generate_st(n: int, seed=0, *, side=ST_SIDE, graph: str = "complete") -> Wor
 
 
 def generate_mt(n_robots: int, seed=0, *, tasks_per_robot=MT_TASKS_PER_ROBOT, side=MT_SIDES,
-                max_tasks: int = MT_DEFAULT_MAX_TASKS, graph: str = "complete") -> World:
+                max_tasks: int = MT_DEFAULT_MAX_TASKS, graph: str = "complete",
+                comm_range: float | None = None, p: float = 0.2, robot_positions=None) -> World:
     """The thesis' MT-SR-IA worlds (5.6.1): 2 to 4 tasks per robot, sides 25 to 55."""
     rng = _rng(seed)
     per = _pick(tasks_per_robot, rng, integer=True)
     per = min(per, max_tasks)
     world = generate(n_robots, per * n_robots, side=side, variant="mt", max_tasks=max_tasks,
-                     seed=rng, graph=graph)
+                     seed=rng, graph=graph, comm_range=comm_range, p=p,
+                     robot_positions=robot_positions)
     meta = dict(world.meta, tasks_per_robot=per)
     if not isinstance(seed, np.random.Generator):
         meta["seed"] = seed
