@@ -135,6 +135,7 @@ class LearnedBidder(CBBA):
 
     name = "learned"
     variants = ("mt",)
+    parameters = CBBA.parameters + ("checkpoint",)
     default_checkpoint = ""
 
     def __init__(self, checkpoint: str | Path | None = None):
@@ -200,6 +201,7 @@ class LearnedReference(LearnedBidder):
     ``params["anneal"]`` sets its settling iteration (default ``REF_ANNEAL``)."""
 
     name = "learned-reference"
+    parameters = LearnedBidder.parameters + ("anneal",)
 
     def init(self, team: TeamView) -> LearnedState:
         return learned_state(CBBA.init(self, team), team,

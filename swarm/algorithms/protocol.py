@@ -145,6 +145,9 @@ class Algorithm:
 
     name: str = ""
     variants: tuple[str, ...] = ("st",)
+    #: The ``View.params`` keys it takes, which a scenario's ``[algorithm]`` may set (K and
+    #: diameter default to ``swarm.views.params_for``'s, seed to the run's).
+    parameters: tuple[str, ...] = ("K", "diameter", "seed")
 
     def init(self, team: TeamView):
         raise NotImplementedError
