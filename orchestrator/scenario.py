@@ -9,6 +9,9 @@ A scenario describes one emulator run: the run itself (``[run]``), the world
 Validation is strict: an unknown section or key, a wrong type or an out-of-range value
 raises ``ScenarioError`` whose message names the file, the key and what was expected,
 e.g. ``scenarios/x.toml: [world] unknown key 'robot' (expected one of: variant, ...)``.
+The sections a sweep file shares (``[world]``, ``[algorithm]``, ``[network]``,
+``[links]``, ``[[faults]]``) are validated by ``swarm.config``; ``[run]`` and ``[record]``
+are the scenario's own.
 
 Only the standard library and ``swarm`` are imported here: no zenoh, no rerun.
 """
@@ -25,18 +28,16 @@ from typing import Any
 
 import numpy as np
 
-from swarm import graphs, links
-from swarm.world import MT_DEFAULT_MAX_TASKS, MT_SIDES, MT_TASKS_PER_ROBOT, ST_SIDE, World
+from swarm import config
+from swarm.config import (AlgorithmSpec, Checker, ConfigError, FaultSpec, LinksConfig, NetworkSpec,
+                          WorldSpec)
+from swarm.world import World
 
 MODES = ("sync", "async")
-VARIANTS = ("st", "mt")
-FAULT_KINDS = ("crash", "pause", "restart", "partition", "heal", "link")
-LINK_KEYS = ("drop", "delay_ms", "jitter_ms", "duplicate", "reorder_window", "delay_kind", "rate_per_s")
-DELAY_KINDS = ("constant", "uniform", "exponential")   # as swarm.links
 SECTIONS = ("run", "world", "algorithm", "network", "links", "faults", "record")
 
 
-class ScenarioError(ValueError):
+class ScenarioError(ConfigError):
     """A scenario that cannot be used; the message names the file and the key."""
 
 
@@ -44,6 +45,8 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True)
 class RunSpec:
+    """The ``[run]`` table: how a scenario's run goes."""
+
     name: str
     seed: int = 0
     mode: str = "sync"
@@ -51,153 +54,6 @@ class RunSpec:
     timeout_s: float = 120.0
     period_ms: float = 50.0       # async activation period (and sync retransmission period)
     optimal_time_limit_s: float = 60.0   # the MILP optimum of the summary (never reported as optimal unproven)
-
-
-@dataclass(frozen=True)
-class WorldSpec:
-    """How to obtain the world.
-
-    ``tasks=None`` means N_t = N_r for "st" and the thesis' 2-4 tasks per robot (drawn from
-    the seed) for "mt". ``side=None`` means 15 for "st" and a side drawn in [25, 55] for
-    "mt". ``max_tasks=None`` means 1 for "st" and 4 for "mt". ``file`` is an absolute path
-    (resolved against the scenario file's folder at load time).
-    """
-
-    variant: str = "st"
-    robots: int | None = None
-    tasks: int | None = None
-    side: float | tuple[float, float] | None = None
-    max_tasks: int | None = None
-    robot_positions: tuple[tuple[float, float], ...] | None = None
-    task_positions: tuple[tuple[float, float], ...] | None = None
-    file: str | None = None
-
-    @property
-    def effective_max_tasks(self) -> int:
-        if self.max_tasks is not None:
-            return self.max_tasks
-        return 1 if self.variant == "st" else MT_DEFAULT_MAX_TASKS
-
-    @property
-    def effective_side(self) -> float | tuple[float, float]:
-        if self.side is not None:
-            return self.side
-        return ST_SIDE if self.variant == "st" else tuple(MT_SIDES)
-
-
-@dataclass(frozen=True)
-class AlgorithmSpec:
-    name: str
-    params: dict = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class NetworkSpec:
-    graph: str = "complete"
-    comm_range: float | None = None   # "disk": None = the smallest range that stays connected
-    p: float = 0.2                    # "random": extra-edge probability
-
-
-#: One link's parameters: the core's link model itself (``swarm.links.LinkSpec``), so the
-#: scenario and the robots' link emulation cannot drift apart.
-LinkParams = links.LinkSpec
-
-
-@dataclass(frozen=True)
-class LinkSpec(LinkParams):
-    """Default link faults for every directed link, plus per-link overrides.
-
-    ``overrides`` maps "A->B" (A, B robot ids or "*") to a dict of the link keys it
-    changes, e.g. ``{"3->5": {"drop": 0.5}, "*->7": {"delay_ms": 40.0}}``.
-    """
-
-    overrides: dict = field(default_factory=dict)
-
-    @property
-    def default(self) -> LinkParams:
-        return LinkParams(**{k: getattr(self, k) for k in LINK_KEYS})
-
-    def for_link(self, src: int, dst: int) -> LinkParams:
-        """The parameters of the directed link src -> dst, as ``swarm.links.LinkTable``
-        resolves them: the most specific override wins ("A->B", then "*->B", then
-        "A->*"), its keys laid over the ``[links]`` defaults."""
-        values = {k: getattr(self, k) for k in LINK_KEYS}
-        for key in (f"{src}->{dst}", f"*->{dst}", f"{src}->*"):
-            if key in self.overrides:
-                values.update(self.overrides[key])
-                break
-        return LinkParams(**values)
-
-    @property
-    def ideal(self) -> bool:
-        """No fault on any link (the default and every override are ideal)."""
-        return self.default.ideal and all(
-            LinkParams(**{**{k: getattr(self, k) for k in LINK_KEYS}, **ov}).ideal
-            for ov in self.overrides.values())
-
-    def config(self) -> dict:
-        """The ``[links]`` table as ``swarm.links.LinkTable.from_config`` takes it."""
-        out: dict[str, Any] = {k: getattr(self, k) for k in LINK_KEYS}
-        if self.overrides:
-            out["overrides"] = {k: dict(v) for k, v in self.overrides.items()}
-        return out
-
-    def link_table(self, seed: int = 0):
-        """A ``swarm.links.LinkTable`` for these links, seeded (per link) by ``seed``."""
-        from swarm.links import LinkTable
-
-        return LinkTable.from_config(self.config(), seed=seed)
-
-
-@dataclass(frozen=True)
-class FaultSpec:
-    """One entry of the ``[[faults]]`` schedule.
-
-    ``at`` is in seconds of wall time after the start signal (not iterations: in
-    asynchronous mode robots have no common iteration). ``targets``:
-      crash / pause / restart: a tuple of robot ids;
-      partition: a tuple of groups (tuples of robot ids), or a named shape: "halves",
-        "bridge" (halves joined by one link, n/2-1 <-> n/2) or "isolate:<id>" (kept as a
-        string; see ``groups()`` and ``cut_links()``);
-      heal: empty (heal every partition);
-      link: a tuple of link keys "A->B" (default ("*->*",)), changed to ``link`` params.
-    ``duration`` (seconds, optional): crash -> restart, pause -> resume, partition ->
-    heal, link -> restore after that long; None = until the end (or a later fault).
-    """
-
-    at: float
-    what: str
-    targets: Any = ()
-    duration: float | None = None
-    link: dict | None = None
-
-    def groups(self, n_robots: int) -> list[list[int]]:
-        """A partition's groups, every robot in exactly one (the rest form a last group)."""
-        if self.what != "partition":
-            raise ValueError("groups() is for partition faults")
-        if self.targets in ("halves", "bridge"):
-            half = n_robots // 2
-            groups = [list(range(half)), list(range(half, n_robots))]
-        elif isinstance(self.targets, str) and self.targets.startswith("isolate:"):
-            i = int(self.targets.split(":", 1)[1])
-            groups = [[i], [k for k in range(n_robots) if k != i]]
-        else:
-            groups = [list(g) for g in self.targets]
-            seen = {i for g in groups for i in g}
-            rest = [k for k in range(n_robots) if k not in seen]
-            if rest:
-                groups.append(rest)
-        return [g for g in groups if g]
-
-    def cut_links(self, n_robots: int) -> list[tuple[int, int]]:
-        """The directed (sender, receiver) links this partition cuts, by
-        ``swarm.links.cut_links`` (so "bridge" keeps its one link between the halves)."""
-        from swarm.links import cut_links
-
-        if self.what != "partition":
-            raise ValueError("cut_links() is for partition faults")
-        targets = self.targets if isinstance(self.targets, str) else [list(g) for g in self.targets]
-        return cut_links(targets, n_robots)
 
 
 @dataclass(frozen=True)
@@ -219,7 +75,7 @@ class Scenario:
     world: WorldSpec
     algorithm: AlgorithmSpec
     network: NetworkSpec
-    links: LinkSpec
+    links: LinksConfig
     faults: list = field(default_factory=list)
     record: RecordSpec = field(default_factory=RecordSpec)
 
@@ -245,95 +101,6 @@ class Scenario:
         return p if p.is_absolute() else Path(run_folder) / p
 
 
-# -- validation helpers -----------------------------------------------------------------
-
-class _Checker:
-    def __init__(self, source: str):
-        self.source = source
-
-    def fail(self, where: str, msg: str):
-        raise ScenarioError(f"{self.source}: {where}: {msg}" if where else f"{self.source}: {msg}")
-
-    def table(self, data: dict, section: str, allowed: tuple[str, ...] | None, label: str | None = None):
-        label = label or f"[{section}]"
-        value = data.get(section, {})
-        if not isinstance(value, dict):
-            self.fail(label, f"expected a table, got {_show(value)}")
-        if allowed is not None:
-            unknown = [k for k in value if k not in allowed]
-            if unknown:
-                raise ScenarioError(
-                    f"{self.source}: {label} unknown key {unknown[0]!r} "
-                    f"(expected one of: {', '.join(allowed)})")
-        return value
-
-    def integer(self, where, v, *, lo=None, hi=None):
-        if isinstance(v, bool) or not isinstance(v, int):
-            self.fail(where, f"expected an integer, got {_show(v)}")
-        self._range(where, v, lo, hi)
-        return int(v)
-
-    def number(self, where, v, *, lo=None, hi=None):
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            self.fail(where, f"expected a number, got {_show(v)}")
-        v = float(v)
-        if not math.isfinite(v):
-            self.fail(where, f"expected a finite number, got {v}")
-        self._range(where, v, lo, hi)
-        return v
-
-    def string(self, where, v):
-        if not isinstance(v, str):
-            self.fail(where, f"expected a string, got {_show(v)}")
-        return v
-
-    def boolean(self, where, v):
-        if not isinstance(v, bool):
-            self.fail(where, f"expected true or false, got {_show(v)}")
-        return v
-
-    def choice(self, where, v, choices):
-        if not isinstance(v, str) or v not in choices:
-            opts = " or ".join(repr(c) for c in choices) if len(choices) <= 2 else \
-                "one of " + ", ".join(repr(c) for c in choices)
-            self.fail(where, f"expected {opts}, got {_show(v)}")
-        return v
-
-    def _range(self, where, v, lo, hi):
-        if lo is not None and v < lo:
-            self.fail(where, f"expected a value >= {lo}, got {v}")
-        if hi is not None and v > hi:
-            self.fail(where, f"expected a value <= {hi}, got {v}")
-
-    def points(self, where, v):
-        if not isinstance(v, list) or not v:
-            self.fail(where, f"expected a non-empty list of [x, y] pairs, got {_show(v)}")
-        out = []
-        for k, p in enumerate(v):
-            if (not isinstance(p, list) or len(p) != 2
-                    or any(isinstance(c, bool) or not isinstance(c, (int, float)) for c in p)):
-                self.fail(f"{where}[{k}]", f"expected an [x, y] pair of numbers, got {_show(p)}")
-            if not all(math.isfinite(float(c)) for c in p):
-                self.fail(f"{where}[{k}]", f"expected finite coordinates, got {p}")
-            out.append((float(p[0]), float(p[1])))
-        return tuple(out)
-
-
-def _show(v) -> str:
-    if isinstance(v, str):
-        return repr(v)
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, dict):
-        return "a table"
-    if isinstance(v, list):
-        return f"a list {v!r}" if len(repr(v)) < 60 else "a list"
-    return repr(v)
-
-
-_LINK_KEY = re.compile(r"^\s*(\*|\d+)\s*->\s*(\*|\d+)\s*$")
-
-
 # -- parsing ----------------------------------------------------------------------------
 
 def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path | None = None,
@@ -342,17 +109,26 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
 
     ``base_dir`` resolves a relative ``[world] file`` (default: the current directory).
     """
-    c = _Checker(source)
+    c = Checker(source, ScenarioError)
     if not isinstance(data, dict):
-        c.fail("", f"expected a table at top level, got {_show(data)}")
+        c.fail("", f"expected a table at top level, got {config.show(data)}")
     unknown = [k for k in data if k not in SECTIONS]
     if unknown:
         k = unknown[0]
         kind = "section" if isinstance(data[k], (dict, list)) else "top-level key"
         raise ScenarioError(f"{source}: unknown {kind} {k!r} "
                             f"(expected sections: {', '.join(f'[{s}]' for s in SECTIONS)})")
+    run = _parse_run(c, data, path)
+    world = config.parse_world(c, data, base_dir=base_dir)
+    return Scenario(path=path, run=run, world=world,
+                    algorithm=config.parse_algorithm(c, data, world.variant),
+                    network=config.parse_network(c, data),
+                    links=config.parse_links(c, data, world.robots),
+                    faults=config.parse_faults(c, data, world.robots),
+                    record=_parse_record(c, data))
 
-    # [run]
+
+def _parse_run(c: Checker, data: dict, path: Path | None) -> RunSpec:
     t = c.table(data, "run", ("name", "seed", "mode", "max_iterations", "timeout_s", "period_ms",
                               "optimal_time_limit_s"))
     default_name = path.stem if path is not None else "scenario"
@@ -373,313 +149,20 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
     for key in ("timeout_s", "optimal_time_limit_s"):
         if getattr(run, key) <= 0:
             c.fail(f"[run] {key}", f"expected a value > 0, got {getattr(run, key)}")
+    return run
 
-    world = _parse_world(c, data, base_dir)
-    n_robots = _known_robot_count(world)
 
-    # [algorithm]
-    t = c.table(data, "algorithm", None)
-    if "name" not in t:
-        c.fail("[algorithm] name", "missing (expected one of: " + ", ".join(_algorithm_names()) + ")")
-    alg_name = c.choice("[algorithm] name", t["name"], tuple(_algorithm_names()))
-    params = {k: v for k, v in t.items() if k != "name"}
-    for k, v in params.items():
-        if isinstance(v, dict):
-            c.fail(f"[algorithm] {k}", "expected a value (number, string, boolean or list), got a table")
-    algorithm = AlgorithmSpec(name=alg_name, params=params)
-    variants = _algorithm_variants(alg_name)
-    if variants is not None and world.variant not in variants:
-        c.fail("[algorithm] name", f"{alg_name!r} solves {' and '.join(repr(v) for v in variants)} "
-                                   f"worlds, not [world] variant {world.variant!r}")
-
-    # [network]
-    t = c.table(data, "network", ("graph", "comm_range", "p"))
-    graph = c.choice("[network] graph", t.get("graph", "complete"), tuple(graphs.GRAPH_KINDS))
-    comm_range = t.get("comm_range")
-    if comm_range is not None:
-        comm_range = c.number("[network] comm_range", comm_range)
-        if comm_range <= 0:
-            c.fail("[network] comm_range", f"expected a value > 0, got {comm_range}")
-        if graph != "disk":
-            c.fail("[network] comm_range", f"only applies to graph = 'disk', not {graph!r}")
-    p = c.number("[network] p", t.get("p", 0.2), lo=0.0, hi=1.0)
-    if "p" in t and graph != "random":
-        c.fail("[network] p", f"only applies to graph = 'random', not {graph!r}")
-    network = NetworkSpec(graph=graph, comm_range=comm_range, p=p)
-
-    links = _parse_links(c, data, n_robots)
-    faults = _parse_faults(c, data, n_robots)
-
-    # [record]
+def _parse_record(c: Checker, data: dict) -> RecordSpec:
     t = c.table(data, "record", ("rrd", "out", "serve"))
-    rrd = t.get("rrd")
-    if rrd is not None:
-        rrd = c.string("[record] rrd", rrd)
-        if not rrd.strip():
-            c.fail("[record] rrd", "expected a file path, got an empty string")
-    out = t.get("out")
-    if out is not None:
-        out = c.string("[record] out", out)
-        if not out.strip():
-            c.fail("[record] out", "expected a folder path, got an empty string")
-    record = RecordSpec(rrd=rrd, out=out, serve=c.boolean("[record] serve", t.get("serve", False)))
-
-    return Scenario(path=path, run=run, world=world, algorithm=algorithm, network=network,
-                    links=links, faults=faults, record=record)
-
-
-def _algorithm_names() -> list[str]:
-    from swarm.algorithms import names
-    return names()
-
-
-def _algorithm_variants(name: str) -> tuple[str, ...] | None:
-    """The variants an algorithm solves; None where it cannot be imported here (e.g. a
-    learned bidder without torch): the run itself will then say what is missing."""
-    from swarm import algorithms
-
-    try:
-        return tuple(getattr(algorithms.get(name), "variants", VARIANTS))
-    except Exception:
-        return None
-
-
-def _parse_world(c: _Checker, data: dict, base_dir: Path | None) -> WorldSpec:
-    keys = ("variant", "robots", "tasks", "side", "max_tasks", "robot_positions", "task_positions", "file")
-    t = c.table(data, "world", keys)
-    variant = c.choice("[world] variant", t.get("variant", "st"), VARIANTS)
-
-    file = t.get("file")
-    if file is not None:
-        file = c.string("[world] file", file)
-        clash = [k for k in ("side", "robot_positions", "task_positions") if k in t]
-        if clash:
-            c.fail(f"[world] {clash[0]}", "cannot be combined with [world] file (the file holds the world)")
-        fp = Path(file).expanduser()
-        if not fp.is_absolute():
-            fp = (base_dir or Path.cwd()) / fp
-        if not fp.is_file():
-            c.fail("[world] file", f"no such world file {str(fp)!r}")
-        file = str(fp.resolve())
-
-    robot_positions = t.get("robot_positions")
-    if robot_positions is not None:
-        robot_positions = c.points("[world] robot_positions", robot_positions)
-    task_positions = t.get("task_positions")
-    if task_positions is not None:
-        task_positions = c.points("[world] task_positions", task_positions)
-
-    robots = t.get("robots")
-    if robots is not None:
-        robots = c.integer("[world] robots", robots, lo=1)
-        if robot_positions is not None and len(robot_positions) != robots:
-            c.fail("[world] robots", f"is {robots} but robot_positions lists {len(robot_positions)}")
-    elif robot_positions is not None:
-        robots = len(robot_positions)
-    elif file is None:
-        c.fail("[world] robots", "missing (expected a positive integer, or robot_positions, or file)")
-
-    tasks = t.get("tasks")
-    if tasks is not None:
-        tasks = c.integer("[world] tasks", tasks, lo=1)
-        if task_positions is not None and len(task_positions) != tasks:
-            c.fail("[world] tasks", f"is {tasks} but task_positions lists {len(task_positions)}")
-    elif task_positions is not None:
-        tasks = len(task_positions)
-
-    max_tasks = t.get("max_tasks")
-    if max_tasks is not None:
-        max_tasks = c.integer("[world] max_tasks", max_tasks, lo=1)
-        if variant == "st" and max_tasks != 1:
-            c.fail("[world] max_tasks", f"expected 1 for variant 'st' (one task per robot), got {max_tasks}")
-
-    side = t.get("side")
-    if side is not None:
-        if isinstance(side, list):
-            if len(side) != 2:
-                c.fail("[world] side", f"expected a number or a [low, high] pair, got {_show(side)}")
-            lo = c.number("[world] side[0]", side[0])
-            hi = c.number("[world] side[1]", side[1])
-            if not 0 < lo <= hi:
-                c.fail("[world] side", f"expected 0 < low <= high, got {side}")
-            side = (lo, hi)
-        else:
-            side = c.number("[world] side", side)
-            if side <= 0:
-                c.fail("[world] side", f"expected a value > 0, got {side}")
-
-    spec = WorldSpec(variant=variant, robots=robots, tasks=tasks, side=side, max_tasks=max_tasks,
-                     robot_positions=robot_positions, task_positions=task_positions, file=file)
-    if file is None:
-        n_t = tasks if tasks is not None else (robots if variant == "st" else None)
-        if n_t is not None and robots * spec.effective_max_tasks < n_t:
-            c.fail("[world] tasks", f"{n_t} tasks cannot be covered by {robots} robots x "
-                                    f"max_tasks {spec.effective_max_tasks}")
-    return spec
-
-
-def _known_robot_count(world: WorldSpec) -> int | None:
-    if world.robots is not None:
-        return world.robots
-    return None
-
-
-def _robot_id(c: _Checker, where: str, v, n_robots: int | None) -> int:
-    i = c.integer(where, v, lo=0)
-    if n_robots is not None and i >= n_robots:
-        c.fail(where, f"expected a robot id in 0..{n_robots - 1}, got {i}")
-    return i
-
-
-def _link_key(c: _Checker, where: str, key, n_robots: int | None, allow_all: bool = True) -> str:
-    m = _LINK_KEY.match(key) if isinstance(key, str) else None
-    if m is None:
-        c.fail(where, f"expected a link key 'A->B' (A, B robot ids or '*'), got {key!r}")
-    ends = []
-    for part in m.groups():
-        if part != "*":
-            _robot_id(c, f"{where} ({key!r})", int(part), n_robots)
-        ends.append(part if part == "*" else str(int(part)))
-    if ends[0] == ends[1] != "*":
-        c.fail(where, f"a link joins two different robots, got {key!r}")
-    if ends == ["*", "*"] and allow_all is False:
-        c.fail(where, "'*->*' is every link: put those values in [links] itself")
-    return f"{ends[0]}->{ends[1]}"
-
-
-def _link_values(c: _Checker, label: str, t: dict, *, defaults: bool) -> dict:
-    out = {}
-    for k in LINK_KEYS:
-        if k not in t:
-            if defaults:
-                out[k] = getattr(LinkParams, k)
-            continue
-        where = f"{label} {k}"
-        if k in ("drop", "duplicate"):
-            out[k] = c.number(where, t[k], lo=0.0, hi=1.0)
-        elif k == "reorder_window":
-            out[k] = c.integer(where, t[k], lo=0)
-        elif k == "delay_kind":
-            out[k] = c.choice(where, t[k], DELAY_KINDS)
-        else:
-            out[k] = c.number(where, t[k], lo=0.0)
-    return out
-
-
-def _parse_links(c: _Checker, data: dict, n_robots: int | None) -> LinkSpec:
-    t = c.table(data, "links", LINK_KEYS + ("overrides",))
-    values = _link_values(c, "[links]", t, defaults=True)
-    raw = t.get("overrides", {})
-    if not isinstance(raw, dict):
-        c.fail("[links] overrides", f"expected a table of 'A->B' = {{ ... }} entries, got {_show(raw)}")
-    overrides = {}
-    for key, ov in raw.items():
-        norm = _link_key(c, "[links.overrides]", key, n_robots, allow_all=False)
-        label = f"[links.overrides] {key!r}"
-        if not isinstance(ov, dict):
-            c.fail(label, f"expected a table of link keys ({', '.join(LINK_KEYS)}), got {_show(ov)}")
-        bad = [k for k in ov if k not in LINK_KEYS]
-        if bad:
-            raise ScenarioError(f"{c.source}: {label} unknown key {bad[0]!r} "
-                                f"(expected one of: {', '.join(LINK_KEYS)})")
-        if norm in overrides:
-            c.fail(label, f"duplicates link {norm!r}")
-        overrides[norm] = _link_values(c, label, ov, defaults=False)
-    return LinkSpec(**values, overrides=overrides)
-
-
-def _parse_faults(c: _Checker, data: dict, n_robots: int | None) -> list[FaultSpec]:
-    raw = data.get("faults", [])
-    if not isinstance(raw, list):
-        c.fail("[[faults]]", f"expected an array of tables ([[faults]] entries), got {_show(raw)}")
-    allowed = ("at", "what", "targets", "duration", "link")
-    out = []
-    for k, f in enumerate(raw):
-        label = f"[[faults]] #{k + 1}"
-        if not isinstance(f, dict):
-            c.fail(label, f"expected a table, got {_show(f)}")
-        bad = [key for key in f if key not in allowed]
-        if bad:
-            raise ScenarioError(f"{c.source}: {label} unknown key {bad[0]!r} "
-                                f"(expected one of: {', '.join(allowed)})")
-        for key in ("at", "what"):
-            if key not in f:
-                c.fail(f"{label} {key}", "missing")
-        at = c.number(f"{label} at", f["at"], lo=0.0)
-        what = c.choice(f"{label} what", f["what"], FAULT_KINDS)
-        duration = f.get("duration")
-        if duration is not None:
-            duration = c.number(f"{label} duration", duration)
-            if duration <= 0:
-                c.fail(f"{label} duration", f"expected a value > 0 (seconds), got {duration}")
-            if what in ("restart", "heal"):
-                c.fail(f"{label} duration", f"does not apply to {what!r}")
-        link = None
-        if "link" in f:
-            if what != "link":
-                c.fail(f"{label} link", f"only applies to what = 'link', not {what!r}")
-            lt = f["link"]
-            if not isinstance(lt, dict):
-                c.fail(f"{label} link", f"expected a table of link keys ({', '.join(LINK_KEYS)}), got {_show(lt)}")
-            bad = [key for key in lt if key not in LINK_KEYS]
-            if bad:
-                raise ScenarioError(f"{c.source}: {label} link: unknown key {bad[0]!r} "
-                                    f"(expected one of: {', '.join(LINK_KEYS)})")
-            link = _link_values(c, f"{label} link", lt, defaults=False)
-        elif what == "link":
-            c.fail(f"{label} link", "missing (expected a table such as { drop = 0.5 })")
-        targets = _parse_targets(c, f"{label} targets", what, f.get("targets"), n_robots)
-        out.append(FaultSpec(at=at, what=what, targets=targets, duration=duration, link=link))
-    return sorted(out, key=lambda fs: fs.at)
-
-
-def _parse_targets(c: _Checker, where: str, what: str, v, n_robots: int | None):
-    if what in ("crash", "pause", "restart"):
-        if v is None:
-            c.fail(where, f"missing (expected a robot id or a list of robot ids to {what})")
-        ids = v if isinstance(v, list) else [v]
-        if not ids:
-            c.fail(where, "expected at least one robot id")
-        out = tuple(_robot_id(c, f"{where}[{k}]", i, n_robots) for k, i in enumerate(ids))
-        if len(set(out)) != len(out):
-            c.fail(where, f"lists a robot twice: {list(out)}")
-        return out
-    if what == "heal":
-        if v not in (None, [], "all"):
-            c.fail(where, f"expected nothing (heal heals every partition), got {_show(v)}")
-        return ()
-    if what == "link":
-        if v is None:
-            return ("*->*",)
-        keys = v if isinstance(v, list) else [v]
-        if not keys:
-            c.fail(where, "expected at least one link key 'A->B'")
-        return tuple(_link_key(c, f"{where}[{k}]", key, n_robots) for k, key in enumerate(keys))
-    # partition
-    expected = "a list of groups of robot ids, 'halves', 'bridge' or 'isolate:<id>'"
-    if v is None:
-        c.fail(where, f"missing (expected {expected})")
-    if isinstance(v, str):
-        if v in ("halves", "bridge"):
-            return v
-        m = re.fullmatch(r"isolate:(\d+)", v)
-        if m is None:
-            c.fail(where, f"expected {expected}, got {v!r}")
-        i = _robot_id(c, where, int(m.group(1)), n_robots)
-        return f"isolate:{i}"
-    if not isinstance(v, list) or not v or not all(isinstance(g, list) for g in v):
-        c.fail(where, f"expected {expected}, got {_show(v)}")
-    groups, seen = [], set()
-    for gk, g in enumerate(v):
-        if not g:
-            c.fail(f"{where}[{gk}]", "expected a non-empty group of robot ids")
-        ids = tuple(_robot_id(c, f"{where}[{gk}][{k}]", i, n_robots) for k, i in enumerate(g))
-        dup = seen.intersection(ids)
-        if dup or len(set(ids)) != len(ids):
-            c.fail(where, f"robot {sorted(dup or ids)[0]} appears in more than one place; groups must be disjoint")
-        seen.update(ids)
-        groups.append(ids)
-    return tuple(groups)
+    paths = {}
+    for key, what in (("rrd", "a file path"), ("out", "a folder path")):
+        v = t.get(key)
+        if v is not None:
+            v = c.string(f"[record] {key}", v)
+            if not v.strip():
+                c.fail(f"[record] {key}", f"expected {what}, got an empty string")
+        paths[key] = v
+    return RecordSpec(**paths, serve=c.boolean("[record] serve", t.get("serve", False)))
 
 
 # -- loading ---------------------------------------------------------------------------
@@ -743,11 +226,8 @@ def build_world(sc: Scenario, world_file: str | Path | None = None) -> World:
 
     ``world_file`` (the CLI's ``--world``) replaces the scenario's world entirely, comm
     graph included (its ``comm: null`` is the complete graph, as for ``swarm solve``);
-    so does ``[world] file``. Otherwise the world is drawn with
-    ``numpy.random.default_rng(seed)`` exactly as ``swarm.world.generate`` (ST, or MT
-    with ``tasks`` given) or ``generate_mt`` (MT with 2-4 tasks per robot) draw it, so a
-    scenario and the in-process generators agree. Explicit positions replace the draws
-    they cover; missing ones are drawn uniformly in the ``side`` square.
+    so does ``[world] file``. Otherwise ``swarm.config.draw_world`` draws it from the
+    seed, as a sweep draws its worlds.
     """
     source = str(sc.path) if sc.path is not None else "<scenario>"
     ws = sc.world
@@ -760,47 +240,12 @@ def build_world(sc: Scenario, world_file: str | Path | None = None) -> World:
         if world_file is None:
             _check_counts(source, ws, world)
         return world
-
-    rng = np.random.default_rng(sc.run.seed)
-    max_tasks = ws.effective_max_tasks
-    meta: dict = {"seed": sc.run.seed, "graph": sc.network.graph, "scenario": sc.run.name}
-    explicit = ws.robot_positions is not None or ws.task_positions is not None
-    n_r = ws.robots
-    n_t = ws.tasks
-    if n_t is None and ws.variant == "mt" and ws.task_positions is None:
-        lo, hi = MT_TASKS_PER_ROBOT
-        per = min(int(rng.integers(lo, hi + 1)), max_tasks)
-        n_t = per * n_r
-        meta["tasks_per_robot"] = per
-    elif n_t is None:
-        n_t = n_r
-    side = ws.effective_side
-    side_v = float(rng.uniform(*side)) if isinstance(side, tuple) else float(side)
-    meta["side"] = side_v
-    if explicit:
-        robots = (np.asarray(ws.robot_positions, dtype=float) if ws.robot_positions is not None
-                  else rng.uniform(0.0, side_v, size=(n_r, 2)))
-        tasks = (np.asarray(ws.task_positions, dtype=float) if ws.task_positions is not None
-                 else rng.uniform(0.0, side_v, size=(n_t, 2)))
-    else:
-        robots = rng.uniform(0.0, side_v, size=(n_r, 2))
-        tasks = rng.uniform(0.0, side_v, size=(n_t, 2))
-    comm = None
-    net = sc.network
-    if net.graph != "complete":
-        try:
-            comm = graphs.build(net.graph, n_r, positions=robots, comm_range=net.comm_range,
-                                p=net.p, rng=rng)
-        except ValueError as exc:
-            raise ScenarioError(f"{source}: [network] graph: {exc}") from None
-        if not graphs.is_connected(comm):
-            raise ScenarioError(f"{source}: [network] comm_range: {net.comm_range} leaves the robots "
-                                f"disconnected (omit it to use the smallest connected range, "
-                                f"{graphs.min_connected_range(robots):.3f})")
     try:
-        return World(robots, tasks, ws.variant, max_tasks, comm, meta)
+        world = config.draw_world(ws, sc.network, sc.run.seed)
     except ValueError as exc:
-        raise ScenarioError(f"{source}: [world]: {exc}") from None
+        raise ScenarioError(f"{source}: {exc}") from None
+    return World(world.robots, world.tasks, world.variant, world.max_tasks, world.comm,
+                 {**world.meta, "scenario": sc.run.name})
 
 
 def _check_counts(source: str, ws: WorldSpec, world: World) -> None:
@@ -834,6 +279,9 @@ def resolved_dict(sc: Scenario) -> dict:
         tasks = robots
     world["robots"] = robots
     world["tasks"] = tasks
+    if ws.tasks_per_robot is not None:
+        per = ws.tasks_per_robot
+        world["tasks_per_robot"] = list(per) if isinstance(per, tuple) else per
     if ws.file is None:
         side = ws.effective_side
         world["side"] = list(side) if isinstance(side, tuple) else side
@@ -979,7 +427,7 @@ def _is_table_array(v) -> bool:
 
 
 __all__ = [
-    "AlgorithmSpec", "FaultSpec", "LinkParams", "LinkSpec", "NetworkSpec", "RecordSpec", "RunSpec",
+    "AlgorithmSpec", "FaultSpec", "LinksConfig", "NetworkSpec", "RecordSpec", "RunSpec",
     "Scenario", "ScenarioError", "WorldSpec", "build_world", "dump_toml", "load_scenario",
     "parse_override", "resolved_dict", "scenario_from_dict",
 ]
