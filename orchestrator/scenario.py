@@ -110,14 +110,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
     ``base_dir`` resolves a relative ``[world] file`` (default: the current directory).
     """
     c = Checker(source, ScenarioError)
-    if not isinstance(data, dict):
-        c.fail("", f"expected a table at top level, got {config.show(data)}")
-    unknown = [k for k in data if k not in SECTIONS]
-    if unknown:
-        k = unknown[0]
-        kind = "section" if isinstance(data[k], (dict, list)) else "top-level key"
-        raise ScenarioError(f"{source}: unknown {kind} {k!r} "
-                            f"(expected sections: {', '.join(f'[{s}]' for s in SECTIONS)})")
+    c.sections(data, SECTIONS)
     run = _parse_run(c, data, path)
     world = config.parse_world(c, data, base_dir=base_dir)
     return Scenario(path=path, run=run, world=world,

@@ -71,6 +71,16 @@ class Checker:
             self.keys(label, value, allowed)
         return value
 
+    def sections(self, data: dict, allowed: tuple[str, ...]) -> None:
+        """The file's top level holds only the ``allowed`` sections."""
+        if not isinstance(data, dict):
+            self.fail("", f"expected a table at top level, got {show(data)}")
+        bad = [k for k in data if k not in allowed]
+        if bad:
+            kind = "section" if isinstance(data[bad[0]], (dict, list)) else "top-level key"
+            raise self.error(f"{self.source}: unknown {kind} {bad[0]!r} "
+                             f"(expected sections: {', '.join(f'[{s}]' for s in allowed)})")
+
     def keys(self, label: str, table: dict, allowed) -> None:
         bad = [k for k in table if k not in allowed]
         if bad:
@@ -288,12 +298,12 @@ def _with_tasks_per_robot(c: Checker, spec: WorldSpec, v) -> WorldSpec:
     return replace(spec, tasks_per_robot=per)
 
 
-def check_capacity(c: Checker, spec: WorldSpec, robots: int, note: str = "") -> None:
+def check_capacity(c: Checker, spec: WorldSpec, robots: int) -> None:
     """``robots`` robots with ``max_tasks`` each can hold every task of the world."""
     n_t = spec.tasks if spec.tasks is not None else (robots if spec.variant == "st" else None)
     if n_t is not None and robots * spec.effective_max_tasks < n_t:
         c.fail("[world] tasks", f"{n_t} tasks cannot be covered by {robots} robots x "
-                                f"max_tasks {spec.effective_max_tasks}{note}")
+                                f"max_tasks {spec.effective_max_tasks}")
 
 
 # -- [algorithm] ---------------------------------------------------------------------------

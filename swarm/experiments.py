@@ -29,10 +29,14 @@ import random
 import time
 import tomllib
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
+
+from . import config
+from .config import show
+from .world import VARIANTS
 
 RESULT_COLUMNS = (
     "sweep", "variant", "size", "n_tasks", "world", "seed", "algorithm", "cost",
@@ -46,14 +50,12 @@ _FLOAT_COLS = ("cost", "optimal_cost", "percent_optimality", "iterations_per_rob
 
 DEFAULT_MAX_ITERATIONS = 10_000
 
-# Which keys each section accepts (strict validation).
-_SECTIONS = {
-    "sweep": {"name", "variant", "sizes", "worlds", "seed", "algorithms", "reference",
-              "max_iterations", "sample_size", "optimal_time_limit"},
-    "world": {"side", "tasks", "tasks_per_robot", "max_tasks"},
-    "network": {"graph", "comm_range"},
-    "links": {"drop"},
-}
+SECTIONS = ("sweep", "world", "network", "links", "faults")
+SWEEP_KEYS = ("name", "variant", "sizes", "worlds", "seed", "algorithms", "reference",
+              "max_iterations", "sample_size", "optimal_time_limit")
+#: A sweep draws every world: its robot counts come from ``[sweep] sizes``.
+WORLD_KEYS = tuple(k for k in config.WORLD_KEYS
+                   if k not in ("robots", "robot_positions", "task_positions", "file"))
 
 
 def _user_error(msg: str) -> Exception:
@@ -67,7 +69,7 @@ def _user_error(msg: str) -> Exception:
 
 @dataclass
 class Sweep:
-    """A validated sweep file."""
+    """A validated sweep file; ``world.robots`` is None (each size gives it)."""
 
     name: str
     variant: str
@@ -79,29 +81,47 @@ class Sweep:
     max_iterations: int = DEFAULT_MAX_ITERATIONS
     sample_size: int = 0
     optimal_time_limit: float | None = None
-    world: dict = field(default_factory=dict)      # normalised generator parameters
-    network: dict = field(default_factory=dict)    # graph, comm_range
-    links: dict = field(default_factory=dict)      # drop (0 only, for now)
+    world: config.WorldSpec = field(default_factory=config.WorldSpec)
+    network: config.NetworkSpec = field(default_factory=config.NetworkSpec)
+    links: config.LinksConfig = field(default_factory=config.LinksConfig)
+    faults: list = field(default_factory=list)    # config.FaultSpec entries
     source: str = ""
 
     def fingerprint(self) -> dict:
         """What every finished row depends on; a resume with a different one is refused.
         (sizes, worlds, algorithms and reference may change: rows are keyed.)"""
-        return {"variant": self.variant, "seed": self.seed, "world": self.world,
-                "network": self.network, "links": self.links,
+        return {"variant": self.variant, "seed": self.seed, "world": _world_dict(self.world),
+                "network": _network_dict(self.network), "links": {"drop": self.links.drop},
                 "max_iterations": self.max_iterations,
                 "optimal_time_limit": self.optimal_time_limit}
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out.update(world=_world_dict(self.world), network=_network_dict(self.network),
+                   links=self.links.config(), faults=[asdict(f) for f in self.faults])
+        return out
 
 
-def _is_int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
+def _world_dict(ws: config.WorldSpec) -> dict:
+    """The generator's parameters as plain JSON (the fingerprint's and sweep.json's)."""
+    side = ws.effective_side
+    out: dict = {"side": list(side) if isinstance(side, tuple) else side}
+    if ws.variant == "st" or ws.tasks is not None:
+        out["tasks"] = ws.tasks     # None: N_t = N_r
+    else:
+        per = ws.effective_tasks_per_robot
+        out["tasks_per_robot"] = list(per) if isinstance(per, tuple) else per
+    if ws.variant == "mt":
+        out["max_tasks"] = ws.effective_max_tasks
+    return out
 
 
-def _is_num(v) -> bool:
-    return (isinstance(v, (int, float)) and not isinstance(v, bool)) and math.isfinite(v)
+def _network_dict(net: config.NetworkSpec) -> dict:
+    """``p`` only where set: a file that does not set it keeps the fingerprint it had."""
+    out = {"graph": net.graph, "comm_range": net.comm_range}
+    if net.p != config.NetworkSpec.p:
+        out["p"] = net.p
+    return out
 
 
 def load_sweep(path: str | Path) -> Sweep:
@@ -120,147 +140,100 @@ def load_sweep(path: str | Path) -> Sweep:
 
 
 def parse_sweep(data: dict, source: str = "sweep") -> Sweep:
-    from . import algorithms
-    from .graphs import GRAPH_KINDS
+    """Validate a parsed sweep file: ``[sweep]`` here, the shared sections by ``swarm.config``."""
+    from .cli import UserError
 
-    def err(key: str, msg: str):
-        return _user_error(f"{source}: {key}: {msg}")
-
-    unknown = sorted(set(data) - set(_SECTIONS))
-    if unknown:
-        raise err(f"[{unknown[0]}]", f"unknown section; expected one of "
-                  f"{', '.join('[' + s + ']' for s in _SECTIONS)}")
-    for sec in _SECTIONS:
-        if sec in data and not isinstance(data[sec], dict):
-            raise err(f"[{sec}]", "expected a table")
-        bad = sorted(set(data.get(sec, {})) - _SECTIONS[sec])
-        if bad:
-            raise err(f"[{sec}] {bad[0]}", f"unknown key; expected one of "
-                      f"{', '.join(sorted(_SECTIONS[sec]))}")
+    c = config.Checker(source, UserError)
+    c.sections(data, SECTIONS)
     if "sweep" not in data:
-        raise err("[sweep]", "missing section")
-    s, w, n, l = (data.get(k, {}) for k in ("sweep", "world", "network", "links"))
-
-    def need(key):
-        if key not in s:
-            raise err(f"[sweep] {key}", "missing (required)")
-        return s[key]
-
-    name = need("name")
-    if not isinstance(name, str) or not name or any(c in name for c in "/\\") or name in (".", ".."):
-        raise err("[sweep] name", f"expected a non-empty name without slashes, got {name!r}")
-    variant = need("variant")
-    if variant not in ("st", "mt"):
-        raise err("[sweep] variant", f"expected \"st\" or \"mt\", got {variant!r}")
-    sizes = need("sizes")
-    if (not isinstance(sizes, list) or not sizes or not all(_is_int(x) and x >= 1 for x in sizes)):
-        raise err("[sweep] sizes", f"expected a non-empty list of robot counts >= 1, got {sizes!r}")
-    if len(set(sizes)) != len(sizes):
-        raise err("[sweep] sizes", f"duplicate sizes in {sizes}")
-    worlds = need("worlds")
-    if not _is_int(worlds) or worlds < 1:
-        raise err("[sweep] worlds", f"expected an integer >= 1 (worlds per size), got {worlds!r}")
-    seed = s.get("seed", 0)
-    if not _is_int(seed) or seed < 0:
-        raise err("[sweep] seed", f"expected an integer >= 0, got {seed!r}")
-    algs = need("algorithms")
-    if not isinstance(algs, list) or not algs or not all(isinstance(a, str) for a in algs):
-        raise err("[sweep] algorithms", f"expected a non-empty list of names, got {algs!r}")
-    if len(set(algs)) != len(algs):
-        raise err("[sweep] algorithms", f"duplicate names in {algs}")
-    known = algorithms.names()
-    for a in algs:
-        if a not in known:
-            raise err("[sweep] algorithms", f"unknown algorithm {a!r}; expected one of {', '.join(known)}")
-        try:
-            alg_variants = algorithms.get(a).variants
-        except (ImportError, OSError, RuntimeError) as exc:   # registered, not usable here
-            raise err("[sweep] algorithms", f"algorithm {a!r} is not available ({exc})") from None
-        if variant not in alg_variants:
-            raise err("[sweep] algorithms", f"algorithm {a!r} solves {'/'.join(alg_variants)} "
-                      f"worlds, not {variant!r}")
+        c.fail("[sweep]", "missing section")
+    s = c.table(data, "sweep", SWEEP_KEYS)
+    variant = _variant(c, data)
+    sizes = _sizes(c, s)
+    world = config.parse_world(c, data, keys=WORLD_KEYS, variant=variant)
+    for n in sizes:
+        config.check_capacity(c, world, n)
+    algs = _algorithms(c, s, variant)
     reference = s.get("reference", algs[0])
     if reference not in algs:
-        raise err("[sweep] reference", f"must be one of the sweep's algorithms {algs}, got {reference!r}")
-    max_it = s.get("max_iterations", DEFAULT_MAX_ITERATIONS)
-    if not _is_int(max_it) or max_it < 1:
-        raise err("[sweep] max_iterations", f"expected an integer >= 1, got {max_it!r}")
+        c.fail("[sweep] reference", f"must be one of the sweep's algorithms {algs}, got {show(reference)}")
     sample = s.get("sample_size", 15 if 15 in sizes else sizes[0])
-    if not _is_int(sample) or sample not in sizes:
-        raise err("[sweep] sample_size", f"expected one of the sizes {sizes}, got {sample!r}")
+    if isinstance(sample, bool) or sample not in sizes:
+        c.fail("[sweep] sample_size", f"expected one of the sizes {sizes}, got {show(sample)}")
     tl = s.get("optimal_time_limit")
-    if tl is not None and (not _is_num(tl) or tl <= 0):
-        raise err("[sweep] optimal_time_limit", f"expected seconds > 0, got {tl!r}")
+    return Sweep(name=_name(c, s), variant=variant, sizes=sizes,
+                 worlds=c.integer("[sweep] worlds", _need(c, s, "worlds"), lo=1),
+                 algorithms=algs, reference=reference,
+                 seed=c.integer("[sweep] seed", s.get("seed", 0), lo=0),
+                 max_iterations=c.integer("[sweep] max_iterations",
+                                          s.get("max_iterations", DEFAULT_MAX_ITERATIONS), lo=1),
+                 sample_size=sample,
+                 optimal_time_limit=None if tl is None else c.positive("[sweep] optimal_time_limit", tl),
+                 world=world, network=config.parse_network(c, data),
+                 links=config.parse_links(c, data, min(sizes)),
+                 faults=config.parse_faults(c, data, min(sizes)), source=source)
 
-    # [world]
-    from .world import MT_DEFAULT_MAX_TASKS, MT_SIDES, MT_TASKS_PER_ROBOT, ST_SIDE
-    side = w.get("side", ST_SIDE if variant == "st" else list(MT_SIDES))
-    if _is_num(side):
-        if side <= 0:
-            raise err("[world] side", f"must be > 0, got {side!r}")
-        side = float(side)
-    elif (isinstance(side, list) and len(side) == 2 and all(_is_num(x) for x in side)
-          and 0 < side[0] <= side[1]):
-        side = [float(side[0]), float(side[1])]
-    else:
-        raise err("[world] side", f"expected a number > 0 or [low, high] with 0 < low <= high, got {side!r}")
-    world: dict = {"side": side}
-    if variant == "st":
-        for key in ("tasks_per_robot",):
-            if key in w:
-                raise err(f"[world] {key}", "only for variant \"mt\"")
-        mt = w.get("max_tasks", 1)
-        if mt != 1:
-            raise err("[world] max_tasks", f"the ST-SR-IA variant has L_t = 1, got {mt!r}")
-        tasks = w.get("tasks")
-        if tasks is not None:
-            if not _is_int(tasks) or tasks < 1:
-                raise err("[world] tasks", f"expected an integer >= 1, got {tasks!r}")
-            small = [x for x in sizes if x < tasks]
-            if small:
-                raise err("[world] tasks", f"{tasks} tasks need at least {tasks} robots "
-                          f"(L_t = 1), but sizes include {small[0]}")
-        world["tasks"] = tasks   # None: N_t = N_r
-    else:
-        if "tasks" in w:
-            raise err("[world] tasks", "only for variant \"st\"; use tasks_per_robot for \"mt\"")
-        mt = w.get("max_tasks", MT_DEFAULT_MAX_TASKS)
-        if not _is_int(mt) or mt < 1:
-            raise err("[world] max_tasks", f"expected an integer >= 1, got {mt!r}")
-        tpr = w.get("tasks_per_robot", list(MT_TASKS_PER_ROBOT))
-        if _is_int(tpr):
-            ok = 1 <= tpr <= mt
-        else:
-            ok = (isinstance(tpr, list) and len(tpr) == 2 and all(_is_int(x) for x in tpr)
-                  and 1 <= tpr[0] <= tpr[1] <= mt)
-        if not ok:
-            raise err("[world] tasks_per_robot", f"expected an integer or [low, high] within "
-                      f"1..max_tasks ({mt}), got {tpr!r}")
-        world["tasks_per_robot"] = tpr
-        world["max_tasks"] = mt
 
-    # [network]
-    graph = n.get("graph", "complete")
-    if graph not in GRAPH_KINDS:
-        raise err("[network] graph", f"expected one of {', '.join(GRAPH_KINDS)}, got {graph!r}")
-    cr = n.get("comm_range")
-    if cr is not None:
-        if graph != "disk":
-            raise err("[network] comm_range", "only for graph = \"disk\"")
-        if not _is_num(cr) or cr <= 0:
-            raise err("[network] comm_range", f"expected a range > 0, got {cr!r}")
-        cr = float(cr)
-    network = {"graph": graph, "comm_range": cr}
+def _need(c: config.Checker, s: dict, key: str):
+    if key not in s:
+        c.fail(f"[sweep] {key}", "missing (required)")
+    return s[key]
 
-    # [links]: reserved for the fault-injection issue
-    drop = l.get("drop", 0)
-    if not _is_num(drop) or drop != 0:
-        raise err("[links] drop", f"only drop = 0 (ideal links) is accepted for now; lossy links in "
-                  f"sweeps come with the fault-injection issue (got {drop!r})")
-    return Sweep(name=name, variant=variant, sizes=list(sizes), worlds=worlds,
-                 algorithms=list(algs), reference=reference, seed=seed, max_iterations=max_it,
-                 sample_size=sample, optimal_time_limit=None if tl is None else float(tl),
-                 world=world, network=network, links={"drop": 0.0}, source=source)
+
+def _name(c: config.Checker, s: dict) -> str:
+    name = _need(c, s, "name")
+    if not isinstance(name, str) or not name or any(ch in name for ch in "/\\") or name in (".", ".."):
+        c.fail("[sweep] name", f"expected a non-empty name without slashes, got {show(name)}")
+    return name
+
+
+def _variant(c: config.Checker, data: dict) -> str:
+    """``[sweep] variant``, or ``[world] variant`` (both: they must agree)."""
+    s, w = data["sweep"], data.get("world", {})
+    w = w if isinstance(w, dict) else {}
+    if "variant" not in s:
+        if "variant" not in w:
+            c.fail("[sweep] variant", "missing (required, here or as [world] variant)")
+        return c.choice("[world] variant", w["variant"], VARIANTS)
+    variant = c.choice("[sweep] variant", s["variant"], VARIANTS)
+    if "variant" in w and w["variant"] != variant:
+        c.fail("[world] variant", f"is {show(w['variant'])} but [sweep] variant is {variant!r}")
+    return variant
+
+
+def _sizes(c: config.Checker, s: dict) -> list[int]:
+    sizes = _need(c, s, "sizes")
+    if not isinstance(sizes, list) or not sizes:
+        c.fail("[sweep] sizes", f"expected a non-empty list of robot counts >= 1, got {show(sizes)}")
+    sizes = [c.integer(f"[sweep] sizes[{k}]", x, lo=1) for k, x in enumerate(sizes)]
+    if len(set(sizes)) != len(sizes):
+        c.fail("[sweep] sizes", f"duplicate sizes in {sizes}")
+    return sizes
+
+
+def _algorithms(c: config.Checker, s: dict, variant: str) -> list[str]:
+    algs = _need(c, s, "algorithms")
+    if not isinstance(algs, list) or not algs:
+        c.fail("[sweep] algorithms", f"expected a non-empty list of names, got {show(algs)}")
+    algs = [config.algorithm_name(c, "[sweep] algorithms", a, variant, require_import=True) for a in algs]
+    if len(set(algs)) != len(algs):
+        c.fail("[sweep] algorithms", f"duplicate names in {algs}")
+    return algs
+
+
+def _check_runnable(sweep: Sweep) -> None:
+    """A sweep runs the synchronous engine: ideal links and no faults."""
+    hint = ("a sweep runs the synchronous engine over ideal links; lossy links and faults are "
+            "the fault-injection experiments of `swarm faults`")
+    ideal = config.LinksConfig()
+    bad = [k for k in config.LINK_KEYS if getattr(sweep.links, k) != getattr(ideal, k)]
+    if bad:
+        raise _user_error(f"{sweep.source}: [links] {bad[0]}: {hint} "
+                          f"(got {getattr(sweep.links, bad[0])!r})")
+    if not sweep.links.ideal:
+        raise _user_error(f"{sweep.source}: [links.overrides]: {hint}")
+    if sweep.faults:
+        raise _user_error(f"{sweep.source}: [[faults]]: {hint}")
 
 
 # ------------------------------------------------------------------------------------
@@ -274,22 +247,9 @@ def world_seed(sweep_seed: int, size: int, k: int) -> int:
 
 
 def make_world(sweep: Sweep, size: int, k: int):
-    from . import graphs
-    from .world import generate, generate_mt
+    """World k of size N, drawn by ``swarm.config.draw_world`` as a scenario draws its own."""
     seed = world_seed(sweep.seed, size, k)
-    w, net = sweep.world, sweep.network
-    side = tuple(w["side"]) if isinstance(w["side"], list) else w["side"]
-    if sweep.variant == "st":
-        world = generate(size, w.get("tasks") or size, side=side, variant="st", seed=seed,
-                         graph=net["graph"], comm_range=net["comm_range"])
-    else:
-        tpr = tuple(w["tasks_per_robot"]) if isinstance(w["tasks_per_robot"], list) else w["tasks_per_robot"]
-        world = generate_mt(size, seed=seed, tasks_per_robot=tpr, side=side,
-                            max_tasks=w["max_tasks"], graph=net["graph"])
-        if net["graph"] == "disk" and net["comm_range"] is not None:
-            world = world.with_comm(graphs.build("disk", size, positions=world.robots,
-                                                 comm_range=net["comm_range"]))
-    return world, seed
+    return config.draw_world(replace(sweep.world, robots=size), sweep.network, seed), seed
 
 
 def world_hash(world) -> str:
@@ -438,6 +398,7 @@ def run_sweep(sweep: Sweep, out: Path, *, workers: int | None = None, progress: 
               log=print) -> dict:
     """Run (or resume) a sweep into ``out``; returns counters. One sweep at a time may
     write to a folder (an exclusive lock on ``out/.lock``)."""
+    _check_runnable(sweep)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / ".lock", "a+") as lock:
         try:

@@ -220,8 +220,8 @@ def test_statistics_agree_with_scipy(tmp_path):
 
 
 @pytest.mark.parametrize("edit, key", [
-    (lambda t: t.replace('name = "tiny"', 'name = "tiny"\ncolour = "red"'), "[sweep] colour"),
-    (lambda t: t + "\n[plots]\nx = 1\n", "[plots]"),
+    (lambda t: t.replace('name = "tiny"', 'name = "tiny"\ncolour = "red"'), "[sweep] unknown key 'colour'"),
+    (lambda t: t + "\n[plots]\nx = 1\n", "unknown section 'plots'"),
     (lambda t: t.replace('variant = "st"', 'variant = "xx"'), "[sweep] variant"),
     (lambda t: t.replace("sizes = [3, 4]", "sizes = [3, 0]"), "[sweep] sizes"),
     (lambda t: t.replace("worlds = 3", 'worlds = "3"'), "[sweep] worlds"),
