@@ -35,7 +35,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from orchestrator.runner import Emulation, RunSpec  # noqa: E402
+from orchestrator.runner import Emulation, EmulationSpec  # noqa: E402
 from swarm import algorithms, generate, generate_mt  # noqa: E402
 
 
@@ -56,7 +56,7 @@ def world_for(alg: str, n: int, seed: int, *, mt_tasks=None):
 
 def one_run(world, alg, folder: Path, *, drop: float, faults=(), period_ms: float, timeout: float,
             optimal: bool, seed: int) -> dict:
-    spec = RunSpec(name=f"bench-{alg}", algorithm=alg, mode="async", seed=seed, out_dir=folder,
+    spec = EmulationSpec(name=f"bench-{alg}", algorithm=alg, mode="async", seed=seed, out_dir=folder,
                    record=False, progress=False, timeout_s=timeout, max_iterations=10**9,
                    links={"drop": drop} if drop > 0 else {}, faults=list(faults),
                    period_s=period_ms / 1000.0)

@@ -45,7 +45,7 @@ def _cmd_run(args) -> int:
     if world.variant not in alg.variants:
         raise _user_error(f"{source}: [algorithm] name {sc.algorithm.name!r} solves "
                           f"{'/'.join(alg.variants)} worlds, not {world.variant!r}")
-    from .runner import Emulation, RunSpec, parse_spawn, summary
+    from .runner import Emulation, EmulationSpec, parse_spawn, summary
     try:
         spawn = parse_spawn(args.spawn, world.n_robots)
     except ValueError as exc:
@@ -54,15 +54,15 @@ def _cmd_run(args) -> int:
     params.setdefault("seed", sc.run.seed)     # as `swarm solve --seed`
     folder = sc.run_folder(args.out)
     rrd = args.rrd if args.rrd else sc.rrd_path(folder)
-    spec = RunSpec(name=sc.run.name, algorithm=sc.algorithm.name, params=params, mode=sc.run.mode,
-                   seed=sc.run.seed, max_iterations=sc.run.max_iterations,
-                   timeout_s=args.timeout if args.timeout is not None else sc.run.timeout_s,
-                   ready_timeout_s=args.ready_timeout, window=args.window, spawn=spawn,
-                   connect=args.connect, listen=args.listen, out_dir=folder, rrd=rrd,
-                   serve=args.serve or sc.record.serve, record=not args.no_record,
-                   scenario_toml=dump_toml(resolved_dict(sc)), progress=not args.quiet,
-                   links=None if sc.links.ideal else sc.links.config(), faults=list(sc.faults),
-                   period_s=sc.run.period_ms / 1000.0, optimal_time_limit_s=sc.run.optimal_time_limit_s)
+    spec = EmulationSpec(name=sc.run.name, algorithm=sc.algorithm.name, params=params, mode=sc.run.mode,
+                       seed=sc.run.seed, max_iterations=sc.run.max_iterations,
+                       timeout_s=args.timeout if args.timeout is not None else sc.run.timeout_s,
+                       ready_timeout_s=args.ready_timeout, window=args.window, spawn=spawn,
+                       connect=args.connect, listen=args.listen, out_dir=folder, rrd=rrd,
+                       serve=args.serve or sc.record.serve, record=not args.no_record,
+                       scenario_toml=dump_toml(resolved_dict(sc)), progress=not args.quiet,
+                       links=None if sc.links.ideal else sc.links.config(), faults=list(sc.faults),
+                       period_s=sc.run.period_ms / 1000.0, optimal_time_limit_s=sc.run.optimal_time_limit_s)
     emu = Emulation(world, spec)
     emu.t0 = t0
 

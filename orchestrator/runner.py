@@ -29,8 +29,8 @@
    ``scenario.toml`` (resolved, when there is a scenario), ``world.json``, ``logs/``, and
    the recording through ``orchestrator.recording.Recorder``.
 
-Faults (``RunSpec.links``, ``RunSpec.faults``): robots apply the ``[links]`` models to
-what they receive; ``orchestrator.nemesis`` plays the ``[[faults]]`` schedule from the
+Faults (``EmulationSpec.links``, ``EmulationSpec.faults``): robots apply the ``[links]``
+models to what they receive; ``orchestrator.nemesis`` plays the ``[[faults]]`` schedule from the
 watch loop (signals to robot process groups, ``ctl/links``), and a robot the nemesis
 killed is no failure (any other death still is). In sync mode an iteration needs the
 states of the live robots only (a restarted robot from the iteration it joined at) and
@@ -84,8 +84,9 @@ class Interrupted(Exception):
 
 
 @dataclass
-class RunSpec:
-    """Everything a run needs besides the world (the CLI fills it from a scenario)."""
+class EmulationSpec:
+    """Everything an emulation needs besides the world (the CLI fills it from a scenario's
+    ``RunSpec`` and the rest of the scenario)."""
 
     name: str = "run"
     algorithm: str = "acalm"
@@ -160,7 +161,7 @@ def _proc_state(pid: int) -> str:
 
 
 class Emulation:
-    def __init__(self, world: World, spec: RunSpec, out=None):
+    def __init__(self, world: World, spec: EmulationSpec, out=None):
         self.world = world
         self.spec = spec
         self.out = out or sys.stderr

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from orchestrator.runner import Emulation, RunSpec
+from orchestrator.runner import Emulation, EmulationSpec
 from robot_agent import wire
 from robot_agent.net import make_config
 from swarm import generate, generate_mt
@@ -58,7 +58,7 @@ def _gone(pid: int) -> bool:
 
 
 def emulate(world, algorithm, tmp_path, cls=Emulation, **kw):
-    spec = RunSpec(name="t", algorithm=algorithm, out_dir=tmp_path / f"run-{algorithm}",
+    spec = EmulationSpec(name="t", algorithm=algorithm, out_dir=tmp_path / f"run-{algorithm}",
                    record=False, progress=False, max_iterations=kw.pop("max_iterations", 500),
                    timeout_s=kw.pop("timeout_s", 60.0), **kw)
     emu = cls(world, spec)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.runner import Emulation, RunSpec
+from orchestrator.runner import Emulation, EmulationSpec
 from swarm import algorithms, generate, generate_mt
 from swarm.engine import run_sync
 
@@ -32,7 +32,7 @@ def _gone(pid: int) -> bool:
 
 
 def emulate(world, algorithm, tmp_path, tag="", **kw):
-    spec = RunSpec(name="f", algorithm=algorithm, out_dir=tmp_path / f"run-{algorithm}{tag}",
+    spec = EmulationSpec(name="f", algorithm=algorithm, out_dir=tmp_path / f"run-{algorithm}{tag}",
                    record=kw.pop("record", False), progress=False,
                    max_iterations=kw.pop("max_iterations", 2000),
                    timeout_s=kw.pop("timeout_s", 40.0), **kw)
@@ -165,7 +165,7 @@ def test_unscheduled_death_still_fails(tmp_path):
                 os.kill(self.procs[3].pid, signal.SIGKILL)
 
     world = generate(6, 6, seed=1)
-    spec = RunSpec(name="f", algorithm="acalm", out_dir=tmp_path / "kill", record=False,
+    spec = EmulationSpec(name="f", algorithm="acalm", out_dir=tmp_path / "kill", record=False,
                    progress=False, mode="async", links={"drop": 0.2}, timeout_s=30.0,
                    faults=[{"at": 5.0, "what": "crash", "targets": [1]}])
     res = Killing(world, spec).execute()
