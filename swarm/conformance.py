@@ -70,17 +70,21 @@ def check_deterministic(world: World, algorithm: str) -> None:
         f"{algorithm}: two runs on the same world differ"
 
 
+def _ideal_inbox(world: World, alg, state) -> Inbox:
+    """What every robot hears in one synchronous round over ideal links."""
+    return Inbox(alg.outgoing(state), None if world.is_complete_graph else world.adjacency.astype(bool))
+
+
 def check_pure_steps(world: World, algorithm: str, rounds: int = 3) -> None:
     """select/consensus never mutate their input state."""
     alg = algorithms.get(algorithm)
     state = alg.init(team_view(world))
-    heard = None if world.is_complete_graph else world.adjacency.astype(bool)
     for _ in range(rounds):
         before = copy.deepcopy(state)
         selected = alg.select(state)
         _assert_same_state(before, state, f"{algorithm}.select mutated its input")
         before = copy.deepcopy(selected)
-        state = alg.consensus(selected, Inbox(alg.outgoing(selected), heard))
+        state = alg.consensus(selected, _ideal_inbox(world, alg, selected))
         _assert_same_state(before, selected, f"{algorithm}.consensus mutated its input")
 
 
@@ -88,10 +92,9 @@ def check_pure_fault_hooks(world: World, algorithm: str, rounds: int = 2) -> Non
     """forget, revive, released and rejoin never mutate their input state."""
     alg = algorithms.get(algorithm)
     state = alg.init(team_view(world))
-    heard = None if world.is_complete_graph else world.adjacency.astype(bool)
     for _ in range(rounds):
         state = alg.select(state)
-        state = alg.consensus(state, Inbox(alg.outgoing(state), heard))
+        state = alg.consensus(state, _ideal_inbox(world, alg, state))
     victim = [world.n_robots - 1]
     hooks = {"forget": lambda s: alg.forget(s, victim), "revive": lambda s: alg.revive(s, victim),
              "released": alg.released, "rejoin": lambda s: alg.rejoin(s, rounds)}
