@@ -67,7 +67,7 @@ import numpy as np
 import zenoh
 from zenoh.handlers import Callback
 
-from robot_agent import wire
+from swarm import wire
 from robot_agent.net import Keys, read_proc_status, undeclare_all
 from swarm.convergence import SyncConvergence
 from swarm.jsonable import json_default

@@ -16,7 +16,7 @@ Keys (``robot_agent.net.Keys``), all under ``swarm/<run>/`` with a unique run id
     ctl/links          {"down": [[a, b], ...], "retune": [["A->B", {...}], ...]}: the
                        nemesis' complete link state (partitions, timed link changes)
 
-Wire format: ``robot_agent.wire`` (binary: 28-byte header + raw little-endian arrays;
+Wire format: ``swarm.wire`` (binary: 28-byte header + raw little-endian arrays;
 float64 bit-exact; validated on receipt, bad frames dropped and counted).
 
 Synchroniser (sync mode): a robot runs iteration t = select, publish its round-t frame,

@@ -82,7 +82,7 @@ from swarm.algorithms.protocol import RobotMachine, View
 from swarm.convergence import Mailbox, Settler, settle_keys
 from swarm.links import LinkTable
 
-from . import wire
+from swarm import wire
 from .net import Keys, read_proc_status, undeclare_all
 
 EXIT_OK = 0

@@ -20,7 +20,7 @@ import pytest
 import zenoh
 
 from orchestrator.runner import Emulation, RunSpec
-from robot_agent import wire
+from swarm import wire
 from robot_agent.net import make_config
 from swarm import generate, generate_mt
 from swarm.engine import run_sync

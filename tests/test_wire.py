@@ -5,7 +5,7 @@ import struct
 import numpy as np
 import pytest
 
-from robot_agent import wire
+from swarm import wire
 from swarm.algorithms.protocol import MESSAGE_VERSION, NO_ROBOT
 
 SCHEMA = {"y": (np.float64, (5,)), "z": (np.int64, (5,))}

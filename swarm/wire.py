@@ -1,4 +1,4 @@
-"""The emulator's wire format: one module, used by robots and by the orchestrator.
+"""The emulator's wire format, in the core so that robot, orchestrator and tests share it.
 
 Every Zenoh payload on ``swarm/<run>/robot/<i>/bids`` and ``.../state`` is a *frame*:
 a fixed little-endian header, two short strings, then named raw arrays. It is compact
