@@ -1,4 +1,4 @@
-"""One robot as one OS process: a Zenoh session around the core's ``RobotMachine``.
+"""One robot as one OS process: the core's ``RobotMachine`` driven over Zenoh.
 
 Life of a robot (keys in ``robot_agent.net.Keys``):
 
@@ -56,9 +56,11 @@ dropped). A restarted robot starts fresh; in sync mode it joins at the lowest it
 its live neighbours are retransmitting, once it holds every live neighbour's frame of
 that iteration (the first frames heard may be a neighbour's previous iteration).
 
-Callbacks run on Zenoh's own threads (``indirect=False``: no Python thread per
-subscriber) and only enqueue raw bytes; decoding, validation and the algorithm run on
-the main thread.
+The Zenoh side (declarations, callbacks that only enqueue bytes, the view query, control
+payloads) is ``robot_agent.transport``; here everything runs on the main thread:
+``RobotAgent`` (events, link models, waits, sending, the final state) and the run logic
+of one mode, ``SyncRun`` (the local synchroniser) or ``AsyncRun``, both driving the
+core's ``RobotMachine``.
 """
 
 from __future__ import annotations
@@ -67,30 +69,26 @@ import heapq
 import json
 import math
 import os
-import collections
-import threading
 import signal
 import sys
 import time
 
 import numpy as np
 import zenoh
-from zenoh.handlers import Callback
 
-from swarm import algorithms
+from swarm import algorithms, wire
 from swarm.algorithms.protocol import RobotMachine, View
 from swarm.convergence import Mailbox, Settler, settle_keys
 from swarm.links import LinkTable
 
-from swarm import wire
-from .net import Keys, read_proc_status, undeclare_all
+from .net import read_proc_status
+from .transport import BID, CTL, LIVE, ORCH, SIGNAL, Transport, parse_control
 
 EXIT_OK = 0
 EXIT_ERROR = 1
 EXIT_NO_VIEW = 3
 EXIT_ORCHESTRATOR_LOST = 4
 
-_BID, _CTL, _ORCH, _SIGNAL, _LIVE = 0, 1, 2, 3, 4
 #: Frames further ahead than this are not buffered (no honest neighbour can be there).
 MAX_AHEAD = 100_000
 #: Seconds without any router before a client robot gives up.
@@ -116,21 +114,19 @@ class Stop(Exception):
 
 
 class RobotAgent:
+    """Events, link models, waiting and sending; the mode's logic is ``self.logic``."""
+
     def __init__(self, session: zenoh.Session, run: str, robot: int, *,
                  view_timeout_s: float = 60.0, parent_pid: int | None = None):
-        self.session = session
-        self.keys = Keys(run)
+        self.net = Transport(session, run, robot)
         self.run = run
         self.robot = robot
         self.view_timeout_s = view_timeout_s
         self.parent_pid = parent_pid
-        # Zenoh threads append here; the main thread is woken only when enough has
-        # arrived (``_wake_at`` items: the bids it still misses) or on any control event.
-        self.pending: collections.deque = collections.deque()
-        self._wake = threading.Event()
+        self.pending = self.net.pending
+        self._wake = self.net.wake
         self.final_acked = False
         self.orchestrator_gone = False
-        self._wake_at = 1
         self.counters = {k: 0 for k in wire.STATE_COUNTERS}
         self.counters["pid"] = os.getpid()
         self.started = False
@@ -139,80 +135,29 @@ class RobotAgent:
         self.stop_reason: str | None = None
         self.exit_code = EXIT_OK
         self.iteration = 0
-        self.buffer: dict[int, dict[int, dict]] = {}
-        self._keep = []            # declared entities, kept alive until close
         self._last_check = time.monotonic()
         self._router_seen = False
         self._router_lost_at = None
-        # faults (see the module doc)
         self.mode = "sync"
+        self.logic: SyncRun | AsyncRun | None = None
+        # faults (see the module doc)
         self.links: LinkTable | None = None       # None: ideal links, no link model at all
         self.t_origin = time.monotonic()
         self.timers: list = []                    # (delivery time, seq, sender, payload)
         self._tseq = 0
         self.dead: set[int] = set()
-        self.seen_iter: dict[int, int] = {}       # newest iteration heard from each neighbour
         self.sent_frames: dict[int, bytes] = {}   # iteration (sync) / round (async) -> frame
         self.next_resend = math.inf
         self.period_s = 0.05
-        self.settler = Settler()
-        self.mailbox = Mailbox()                  # async mode: frames not yet acted on
         self.lockstep = False
 
-    # -- set-up ---------------------------------------------------------------------
-    def _on_ctl(self, sample) -> None:
-        self.notify((_CTL, str(sample.key_expr), sample.payload.to_bytes()))
-
-    def _on_orchestrator(self, sample) -> None:
-        if sample.kind == zenoh.SampleKind.DELETE:
-            self.notify((_ORCH, None, None))
-
-    def _on_alive(self, sample) -> None:
-        tail = str(sample.key_expr).rsplit("/", 1)[-1]
-        if tail.isdigit():
-            self.notify((_LIVE, int(tail), sample.kind == zenoh.SampleKind.PUT))
-
-    def _bid_callback(self, k: int):
-        pending, wake = self.pending, self._wake
-        mono = time.monotonic
-
-        def cb(sample, _k=k, _append=pending.append):
-            _append((_BID, _k, (sample.payload.to_bytes(), mono())))
-            if len(pending) >= self._wake_at:
-                wake.set()
-        return cb
-
     def notify(self, ev) -> None:
-        """Enqueue an event that always wakes the main thread (control, signals)."""
-        self.pending.append(ev)
-        self._wake.set()
+        self.net.notify(ev)
 
-    def fetch_view(self) -> dict:
-        deadline = time.monotonic() + self.view_timeout_s
-        key = self.keys.view(self.robot)
-        last = None
-        while True:
-            self._poll_control()
-            for reply in self.session.get(key, timeout=5.0):
-                ok = reply.ok
-                if ok is None:      # e.g. a timeout while the host is busy starting robots
-                    last = reply.err.payload.to_string()
-                    continue
-                try:
-                    return json.loads(ok.payload.to_bytes())
-                except ValueError:
-                    raise RuntimeError("orchestrator sent a malformed view") from None
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"no answer on {key} within {self.view_timeout_s:.0f} s"
-                                   + (f" (last error: {last})" if last else ""))
-            time.sleep(0.2)
-
+    # -- set-up ---------------------------------------------------------------------
     def setup(self) -> None:
-        s = self.session
-        self._keep.append(s.declare_subscriber(self.keys.ctl("**"), Callback(self._on_ctl, indirect=False)))
-        self._keep.append(s.liveliness().declare_subscriber(
-            self.keys.orchestrator_alive, Callback(self._on_orchestrator, indirect=False), history=True))
-        info = self.fetch_view()
+        self.net.listen_control()
+        info = self.net.fetch_view(self.view_timeout_s, self._poll_control)
         self.view = View.from_dict(info["view"])
         if self.view.robot != self.robot:
             raise RuntimeError(f"orchestrator sent the view of robot {self.view.robot}")
@@ -223,10 +168,11 @@ class RobotAgent:
         self.schema = self.machine.algorithm.message_schema(len(self.view.tasks), self.view.n_robots)
         self.max_frame = int(info.get("max_frame_bytes", wire.MAX_FRAME_BYTES))
         self.period_s = float(info.get("period_s", self.period_s))
-        self.settler = Settler(int(info.get("settle_activations", self.settler.activations)))
-        self.mailbox = Mailbox(self.lockstep)
         self.neighbours = tuple(self.view.neighbours)
-        self._neigh_set = frozenset(self.neighbours)
+        if self.mode == "sync":
+            self.logic = SyncRun(self)
+        else:
+            self.logic = AsyncRun(self, int(info.get("settle_activations", Settler().activations)))
         if info.get("links") is not None:
             self.links = LinkTable.from_config(info["links"], seed=int(info.get("seed", 0)))
             self._apply_links(info.get("link_state"))
@@ -240,18 +186,7 @@ class RobotAgent:
             self.horizon = int(info.get("horizon", 0))
         self._decoders = {k: wire.BidDecoder(run=self.run, alg=self.alg_name, sender=k, schema=self.schema,
                                              max_bytes=self.max_frame) for k in self.neighbours}
-        for k in self.neighbours:
-            self._keep.append(s.declare_subscriber(self.keys.bids(k), Callback(self._bid_callback(k), indirect=False)))
-        self.bid_pub = s.declare_publisher(self.keys.bids(self.robot),
-                                           congestion_control=zenoh.CongestionControl.BLOCK)
-        self.state_pub = s.declare_publisher(self.keys.state(self.robot),
-                                             congestion_control=zenoh.CongestionControl.BLOCK)
-        self._keep += [self.bid_pub, self.state_pub]
-        # Every robot's token, not only the neighbours': a crash anywhere frees tasks.
-        self._keep.append(s.liveliness().declare_subscriber(
-            f"{self.keys.prefix}/alive/*", Callback(self._on_alive, indirect=False), history=True))
-        # Last: the token says "all my subscriptions are in place".
-        self.token = s.liveliness().declare_token(self.keys.alive(self.robot))
+        self.net.declare_robot(self.neighbours)
         self.counters["cpu_ready_ms"] = int(_cpu_ms())
         self.t_origin = time.monotonic()
 
@@ -301,18 +236,18 @@ class RobotAgent:
     # -- events ---------------------------------------------------------------------
     def _handle(self, ev) -> None:
         kind, key, payload = ev
-        if kind == _BID:
+        if kind == BID:
             self._on_copy(key, payload[0], payload[1])
-        elif kind == _CTL:
+        elif kind == CTL:
             self._on_control(key, payload)
-        elif kind == _LIVE:
+        elif kind == LIVE:
             self._on_liveliness(key, payload)
-        elif kind == _ORCH:
+        elif kind == ORCH:
             self.orchestrator_gone = True
             if not self.stop_reason:       # after a stop it is the orchestrator's normal exit
                 self.stop_reason = "orchestrator gone"
                 self.exit_code = EXIT_ORCHESTRATOR_LOST
-        elif kind == _SIGNAL:
+        elif kind == SIGNAL:
             self.stop_reason = f"signal {key}"
 
     def _on_liveliness(self, k: int, up: bool) -> None:
@@ -321,81 +256,49 @@ class RobotAgent:
         if not up and k not in self.dead:
             self.dead.add(k)
             self.machine.forget([k])
-            self.mailbox.forget(k)
-            self.settler.reset()
+            self.logic.forget(k)
             log(self.robot, f"robot {k} lost (liveliness): forgotten")
         elif up and k in self.dead:
             self.dead.discard(k)
             self.machine.revive([k])
-            self.mailbox.forget(k)
-            for slot in self.buffer.values():     # frames of its previous incarnation
-                slot.pop(k, None)
-            self.seen_iter.pop(k, None)
-            self.settler.forget(k)
+            self.logic.revive(k)
             log(self.robot, f"robot {k} back (liveliness): revived")
 
     def _on_bid(self, k: int, payload: bytes) -> None:
+        c = self.counters
         try:
             frame = self._decoders[k](payload)
         except wire.WireError:
-            self.counters["messages_invalid"] += 1
-            self.counters["messages_dropped"] += 1
+            c["messages_invalid"] += 1
+            c["messages_dropped"] += 1
             return
         if k in self.dead:          # late copies from a robot known to have crashed
-            self.counters["messages_stale"] += 1
-            self.counters["messages_dropped"] += 1
+            c["messages_stale"] += 1
+            c["messages_dropped"] += 1
             return
-        if self.mode == "async":
-            self._on_bid_async(k, frame)
-            return
-        it = frame.iteration
-        if it > self.iteration + MAX_AHEAD:
-            self.counters["messages_invalid"] += 1
-            self.counters["messages_dropped"] += 1
-            return
-        if it > self.seen_iter.get(k, -1):
-            self.seen_iter[k] = it
-        slot = self.buffer.setdefault(it, {}) if it >= self.iteration else None
-        if slot is None or k in slot:       # a past iteration, or a duplicate
-            self.counters["messages_stale"] += 1
-            self.counters["messages_dropped"] += 1
-            return
-        slot[k] = frame.message()
-        self.counters["messages_received"] += 1
-
-    def _on_bid_async(self, k: int, frame) -> None:
-        if self.mailbox.put(k, frame.round, frame):
-            self.counters["messages_received"] += 1
-            return
-        self.counters["messages_stale"] += 1
-        self.counters["messages_dropped"] += 1
+        dropped = self.logic.keep(k, frame)
+        if dropped:
+            c[dropped] += 1
+            c["messages_dropped"] += 1
+        else:
+            c["messages_received"] += 1
 
     def _on_control(self, key: str, payload: bytes) -> None:
-        what = key.rsplit("/", 1)[-1]
-        try:
-            body = json.loads(payload) if payload else {}
-            if not isinstance(body, dict):
-                raise ValueError
-        except ValueError:
+        control = parse_control(key, payload, self.robot)
+        if control is None:
             return
+        what, value = control
         if what == "links":
-            self._apply_links(body)
-            return
-        if what == "final":
-            robots = body.get("robots", ())
-            self.final_acked = isinstance(robots, list) and self.robot in robots
-            return
-        try:
-            horizon = int(body.get("horizon", 0))
-        except (TypeError, ValueError):
-            return
-        if what == "start":
+            self._apply_links(value)
+        elif what == "final":
+            self.final_acked = value
+        elif what == "start":
             self.started = True
-            self.horizon = max(self.horizon, horizon)
+            self.horizon = max(self.horizon, value)
         elif what == "horizon":
-            self.horizon = max(self.horizon, horizon)
+            self.horizon = max(self.horizon, value)
         elif what == "stop":
-            self.stop_reason = f"stop ({body.get('reason', 'orchestrator')})"
+            self.stop_reason = f"stop ({value})"
 
     def _poll_control(self) -> None:
         self._handle_pending()
@@ -414,11 +317,7 @@ class RobotAgent:
             return
         # A client whose router went away (the orchestrator's embedded router died with
         # it) for ROUTER_LOSS_S: nobody can tell it to stop any more.
-        try:
-            has_router = bool(self.session.info.routers_zid())
-        except Exception:
-            has_router = False
-        if has_router:
+        if self.net.has_router():
             self._router_seen, self._router_lost_at = True, None
         elif self._router_seen:
             if self._router_lost_at is None:
@@ -439,6 +338,7 @@ class RobotAgent:
         items are needed at least (wake-up threshold), default 1. Meanwhile delayed
         copies are delivered on time and, over lossy links, frames retransmitted."""
         lossy = self.links is not None
+        net = self.net
         while True:
             self._handle_pending()
             if self.stop_reason:
@@ -446,8 +346,8 @@ class RobotAgent:
             if done():
                 return
             if lossy:
-                self._maybe_resend()
-            self._wake_at = max(1, missing()) if (missing is not None and not lossy) else 1
+                self.logic.resend()
+            net.wake_at = max(1, missing()) if (missing is not None and not lossy) else 1
             self._wake.clear()
             if not self.pending:
                 wait = timeout
@@ -463,34 +363,28 @@ class RobotAgent:
             self._check_alive()
 
     # -- sending ----------------------------------------------------------------------
+    def _put(self, frame: bytes, resent: bool = False) -> None:
+        self.net.bid_pub.put(frame)
+        self.counters["messages_sent"] += 1
+        if resent:
+            self.counters["messages_resent"] += 1
+
+    def _keep_sent(self, key: int, frame: bytes) -> None:
+        """Keep a frame (and the previous one) for retransmission."""
+        self.sent_frames[key] = frame
+        for old in [r for r in self.sent_frames if r < key - 1]:
+            del self.sent_frames[old]
+
     def _send(self, key: int, frame: bytes) -> None:
         """Publish a new frame and keep it (and the previous one) for retransmission."""
-        self.bid_pub.put(frame)
-        self.counters["messages_sent"] += 1
+        self._put(frame)
         if self.links is not None or self.lockstep:
-            self.sent_frames[key] = frame
-            for old in [r for r in self.sent_frames if r < key - 1]:
-                del self.sent_frames[old]
+            self._keep_sent(key, frame)
             self.next_resend = time.monotonic() + self.period_s
 
-    def _maybe_resend(self) -> None:
-        """Sync mode: republish the current and previous iteration's frames, each only
-        while some live neighbour has not been heard at a later iteration (it may still
-        be waiting for it)."""
-        if self.mode != "sync" or not self.sent_frames:
-            return
-        now = time.monotonic()
-        if now < self.next_resend:
-            return
-        self.next_resend = now + self.period_s
-        live = [k for k in self.neighbours if k not in self.dead]
-        for r, frame in sorted(self.sent_frames.items()):
-            if any(self.seen_iter.get(k, -1) <= r for k in live):
-                self.bid_pub.put(frame)
-                self.counters["messages_sent"] += 1
-                self.counters["messages_resent"] += 1
+    def live_neighbours(self) -> list[int]:
+        return [k for k in self.neighbours if k not in self.dead]
 
-    # -- the run ----------------------------------------------------------------------
     def publish_state(self, final: bool = False) -> None:
         c = self.counters
         c.update(read_proc_status())      # ~20 us: every state carries the peak RSS
@@ -504,129 +398,12 @@ class RobotAgent:
         m = self.machine
         path = m.assignment()
         key = m.convergence_key() if hasattr(m, "convergence_key") else path
-        self.state_pub.put(wire.encode_state(
+        self.net.state_pub.put(wire.encode_state(
             run=self.run, alg=self.alg_name, sender=self.robot, iteration=self.iteration,
             round=m.round, path=path, counters=c, y=y, ckey=repr(key).encode(), final=final,
-            settled=self.settler.settled))
+            settled=self.logic is not None and self.logic.settled))
 
-    def _live_neighbours(self) -> list[int]:
-        return [k for k in self.neighbours if k not in self.dead]
-
-    def _join_point(self) -> int | None:
-        """The iteration a restarted robot can join at, or None while it cannot yet tell:
-        the lowest of its live neighbours' newest iterations, and only once it holds
-        *every* live neighbour's frame of that iteration."""
-        live = self._live_neighbours()
-        if any(self.seen_iter.get(k, -1) < 0 for k in live):
-            return None
-        t = min((self.seen_iter[k] for k in live), default=0)
-        slot = self.buffer.get(t, {})
-        return t if all(k in slot for k in live) else None
-
-    def _join(self) -> None:
-        """A restarted robot (sync mode): join at the lowest iteration that its live
-        neighbours are (re)transmitting; they resend while it has not caught up.
-
-        The first frames to arrive can understate a neighbour's iteration: one at s
-        resends s-1 before s, so "heard at s-1" may be all that is known of it while a
-        neighbour already at s+1 resends only s and s+1. Joining at s-1 then waits for a
-        frame nobody sends any more while the others wait for this robot (a deadlock),
-        so the join waits until every live neighbour's frame of the join iteration is
-        held (the neighbours keep resending it: this robot is in their wait set)."""
-        self._wait(lambda: self._join_point() is not None)
-        self.iteration = self._join_point()
-        for it in [x for x in self.buffer if x < self.iteration]:
-            del self.buffer[it]
-        log(self.robot, f"restarted: joining at iteration {self.iteration}")
-
-    def run_sync(self) -> None:
-        m = self.machine
-        need = len(self.neighbours)
-        if self.restarted:
-            self._join()
-        while True:
-            self._wait(lambda: self.iteration < self.horizon)
-            t = self.iteration
-            m.select()
-            self._send(t, wire.encode_bids(m.outgoing(self.run), t))
-            slot = self.buffer.setdefault(t, {})
-            if self.dead or self.links is not None:
-                live = self._live_neighbours
-                self._wait(lambda: all(k in slot for k in live()))
-                inbox = {k: v for k, v in self.buffer.pop(t).items() if k not in self.dead}
-            else:
-                self._wait(lambda: len(slot) >= need, lambda: need - len(slot))
-                inbox = self.buffer.pop(t)
-            m.consensus(inbox)
-            self.iteration = t + 1
-            self.publish_state()
-
-    def _broadcast_async(self) -> None:
-        m = self.machine
-        r = m.round
-        frame = wire.encode_bids(m.outgoing(self.run), self.iteration)
-        if not self.lockstep:
-            self._send(r, frame)
-            return
-        # A synchronised algorithm also resends last round's frame to laggards.
-        self.sent_frames[r] = frame
-        for old in [x for x in self.sent_frames if x < r - 1]:
-            del self.sent_frames[old]
-        for _, f in sorted(self.sent_frames.items()):
-            self.bid_pub.put(f)
-            self.counters["messages_sent"] += 1
-            if f is not frame:
-                self.counters["messages_resent"] += 1
-
-    def _lockstep_join_point(self) -> int | None:
-        """The round a restarted lockstep robot can join at (as ``_join_point`` in sync
-        mode): the lowest of its live neighbours' newest rounds, once it holds every live
-        neighbour's message of that round (they resend it while they wait for this robot)."""
-        live = self._live_neighbours()
-        boxes = [self.mailbox.arrived.get(k) for k in live]
-        if not all(boxes):
-            return None
-        r = min((max(box) for box in boxes), default=0)
-        return r if all(r in box for box in boxes) else None
-
-    def _join_lockstep(self) -> None:
-        """A restarted robot whose algorithm needs lined-up rounds (GCAA in async mode):
-        starting at round 0 would wait for round-0 messages that nobody sends any more,
-        while its neighbours wait for its current round (a deadlock)."""
-        self._wait(lambda: self._lockstep_join_point() is not None)
-        r = self._lockstep_join_point()
-        self.machine.rejoin(r)
-        self.mailbox.drop_below(r)
-        log(self.robot, f"restarted: joining at round {r}")
-
-    def run_async(self) -> None:
-        """``swarm.async_engine`` on a wall clock: act every period on what has arrived."""
-        m = self.machine
-        if self.restarted and self.lockstep:
-            self._join_lockstep()
-        m.select()
-        self._broadcast_async()
-        self.publish_state()
-        self.settler.key = settle_keys(m.algorithm, m.state)[0]
-        next_act = time.monotonic() + self.period_s
-        while True:
-            self._wait(lambda: time.monotonic() >= next_act, deadline=next_act)
-            now = time.monotonic()
-            next_act = max(next_act + self.period_s, now + 0.2 * self.period_s)
-            self.counters["activations"] += 1
-            live = self._live_neighbours()
-            take = self.mailbox.take(live, m.round)
-            if take is not None:
-                for k in take:
-                    self.settler.heard(k)
-                m.consensus({k: frame.message() for k, (_, frame) in take.items()})
-                m.select()
-            self.iteration += 1
-            self._broadcast_async()
-            if take is not None:
-                self.settler.observe(settle_keys(m.algorithm, m.state)[0], live)
-            self.publish_state()
-
+    # -- the run ----------------------------------------------------------------------
     def main(self) -> int:
         try:
             self.setup()
@@ -637,10 +414,7 @@ class RobotAgent:
             return EXIT_NO_VIEW
         try:
             self._wait(lambda: self.started)
-            if self.mode == "sync":
-                self.run_sync()
-            else:
-                self.run_async()
+            self.logic.run()
         except Stop:
             pass
         self._send_final_state()
@@ -675,13 +449,197 @@ class RobotAgent:
                 return
 
     def close(self) -> None:
-        tok = getattr(self, "token", None)
-        if tok is not None:
-            try:
-                tok.undeclare()
-            except Exception:
-                pass
-        undeclare_all(self._keep)
+        self.net.close()
+
+
+class SyncRun:
+    """The local synchroniser (module doc): per-iteration buffers of neighbours' frames."""
+
+    settled = False
+
+    def __init__(self, agent: RobotAgent):
+        self.agent = agent
+        self.buffer: dict[int, dict[int, dict]] = {}
+        self.seen_iter: dict[int, int] = {}       # newest iteration heard from each neighbour
+
+    def keep(self, k: int, frame) -> str | None:
+        """Buffer a decoded frame; the counter it is dropped under, or None when kept."""
+        it = frame.iteration
+        if it > self.agent.iteration + MAX_AHEAD:
+            return "messages_invalid"
+        if it > self.seen_iter.get(k, -1):
+            self.seen_iter[k] = it
+        slot = self.buffer.setdefault(it, {}) if it >= self.agent.iteration else None
+        if slot is None or k in slot:       # a past iteration, or a duplicate
+            return "messages_stale"
+        slot[k] = frame.message()
+        return None
+
+    def forget(self, k: int) -> None:
+        pass
+
+    def revive(self, k: int) -> None:
+        for slot in self.buffer.values():     # frames of its previous incarnation
+            slot.pop(k, None)
+        self.seen_iter.pop(k, None)
+
+    def resend(self) -> None:
+        """Republish the current and previous iteration's frames, each only while some
+        live neighbour has not been heard at a later iteration (it may still be waiting
+        for it)."""
+        a = self.agent
+        if not a.sent_frames:
+            return
+        now = time.monotonic()
+        if now < a.next_resend:
+            return
+        a.next_resend = now + a.period_s
+        live = a.live_neighbours()
+        for r, frame in sorted(a.sent_frames.items()):
+            if any(self.seen_iter.get(k, -1) <= r for k in live):
+                a._put(frame, resent=True)
+
+    def _join_point(self) -> int | None:
+        """The iteration a restarted robot can join at, or None while it cannot yet tell:
+        the lowest of its live neighbours' newest iterations, and only once it holds
+        *every* live neighbour's frame of that iteration."""
+        live = self.agent.live_neighbours()
+        if any(self.seen_iter.get(k, -1) < 0 for k in live):
+            return None
+        t = min((self.seen_iter[k] for k in live), default=0)
+        slot = self.buffer.get(t, {})
+        return t if all(k in slot for k in live) else None
+
+    def _join(self) -> None:
+        """A restarted robot: join at the lowest iteration that its live neighbours are
+        (re)transmitting; they resend while it has not caught up.
+
+        The first frames to arrive can understate a neighbour's iteration: one at s
+        resends s-1 before s, so "heard at s-1" may be all that is known of it while a
+        neighbour already at s+1 resends only s and s+1. Joining at s-1 then waits for a
+        frame nobody sends any more while the others wait for this robot (a deadlock),
+        so the join waits until every live neighbour's frame of the join iteration is
+        held (the neighbours keep resending it: this robot is in their wait set)."""
+        a = self.agent
+        a._wait(lambda: self._join_point() is not None)
+        a.iteration = self._join_point()
+        for it in [x for x in self.buffer if x < a.iteration]:
+            del self.buffer[it]
+        log(a.robot, f"restarted: joining at iteration {a.iteration}")
+
+    def run(self) -> None:
+        a = self.agent
+        m = a.machine
+        need = len(a.neighbours)
+        if a.restarted:
+            self._join()
+        while True:
+            a._wait(lambda: a.iteration < a.horizon)
+            t = a.iteration
+            m.select()
+            a._send(t, wire.encode_bids(m.outgoing(a.run), t))
+            slot = self.buffer.setdefault(t, {})
+            if a.dead or a.links is not None:
+                live = a.live_neighbours
+                a._wait(lambda: all(k in slot for k in live()))
+                inbox = {k: v for k, v in self.buffer.pop(t).items() if k not in a.dead}
+            else:
+                a._wait(lambda: len(slot) >= need, lambda: need - len(slot))
+                inbox = self.buffer.pop(t)
+            m.consensus(inbox)
+            a.iteration = t + 1
+            a.publish_state()
+
+
+class AsyncRun:
+    """``swarm.async_engine``'s semantics on a wall clock: act every period on what has
+    arrived (``Mailbox``), settle locally (``Settler``)."""
+
+    def __init__(self, agent: RobotAgent, settle_activations: int):
+        self.agent = agent
+        self.settler = Settler(settle_activations)
+        self.mailbox = Mailbox(agent.lockstep)    # frames not yet acted on
+
+    @property
+    def settled(self) -> bool:
+        return self.settler.settled
+
+    def keep(self, k: int, frame) -> str | None:
+        return None if self.mailbox.put(k, frame.round, frame) else "messages_stale"
+
+    def forget(self, k: int) -> None:
+        self.mailbox.forget(k)
+        self.settler.reset()
+
+    def revive(self, k: int) -> None:
+        self.mailbox.forget(k)
+        self.settler.forget(k)
+
+    def resend(self) -> None:
+        pass      # asynchronous robots broadcast every period anyway
+
+    def _broadcast(self) -> None:
+        a = self.agent
+        m = a.machine
+        r = m.round
+        frame = wire.encode_bids(m.outgoing(a.run), a.iteration)
+        if not a.lockstep:
+            a._send(r, frame)
+            return
+        # A synchronised algorithm also resends last round's frame to laggards.
+        a._keep_sent(r, frame)
+        for _, f in sorted(a.sent_frames.items()):
+            a._put(f, resent=f is not frame)
+
+    def _lockstep_join_point(self) -> int | None:
+        """The round a restarted lockstep robot can join at (as ``SyncRun._join_point``):
+        the lowest of its live neighbours' newest rounds, once it holds every live
+        neighbour's message of that round (they resend it while they wait for this robot)."""
+        boxes = [self.mailbox.arrived.get(k) for k in self.agent.live_neighbours()]
+        if not all(boxes):
+            return None
+        r = min((max(box) for box in boxes), default=0)
+        return r if all(r in box for box in boxes) else None
+
+    def _join_lockstep(self) -> None:
+        """A restarted robot whose algorithm needs lined-up rounds (GCAA): starting at
+        round 0 would wait for round-0 messages that nobody sends any more, while its
+        neighbours wait for its current round (a deadlock)."""
+        a = self.agent
+        a._wait(lambda: self._lockstep_join_point() is not None)
+        r = self._lockstep_join_point()
+        a.machine.rejoin(r)
+        self.mailbox.drop_below(r)
+        log(a.robot, f"restarted: joining at round {r}")
+
+    def run(self) -> None:
+        a = self.agent
+        m = a.machine
+        settler, period = self.settler, a.period_s
+        if a.restarted and a.lockstep:
+            self._join_lockstep()
+        m.select()
+        self._broadcast()
+        a.publish_state()
+        settler.key = settle_keys(m.algorithm, m.state)[0]
+        next_act = time.monotonic() + period
+        while True:
+            a._wait(lambda: time.monotonic() >= next_act, deadline=next_act)
+            now = time.monotonic()
+            next_act = max(next_act + period, now + 0.2 * period)
+            a.counters["activations"] += 1
+            live = a.live_neighbours()
+            take = self.mailbox.take(live, m.round)
+            if take is not None:
+                for k in take:
+                    settler.heard(k)
+                m.consensus({k: frame.message() for k, (_, frame) in take.items()})
+                m.select()
+            a.iteration += 1
+            self._broadcast()
+            if take is not None:
+                settler.observe(settle_keys(m.algorithm, m.state)[0], live)
+            a.publish_state()
 
 
 def _thread_cpu() -> str:
@@ -719,7 +677,7 @@ def _serve(conf, run: str, robot: int, *, view_timeout_s: float = 60.0,
         agent = RobotAgent(session, run, robot, view_timeout_s=view_timeout_s, parent_pid=parent_pid)
 
         def on_signal(signum, _frame):
-            agent.notify((_SIGNAL, signum, None))
+            agent.notify((SIGNAL, signum, None))
 
         signal.signal(signal.SIGTERM, on_signal)
         signal.signal(signal.SIGINT, on_signal)
