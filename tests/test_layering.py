@@ -22,7 +22,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("swarm", "robot_agent", "orchestrator")
 
 CORE_MODULES = ("swarm.world", "swarm.graphs", "swarm.views", "swarm.links", "swarm.faults",
-                "swarm.convergence", "swarm.algorithms", "swarm.engine", "swarm.async_engine", "swarm.optimal", "swarm.optimal_mt",
+                "swarm.convergence", "swarm.wire", "swarm.config", "swarm.metrics", "swarm.algorithms",
+                "swarm.engine", "swarm.async_engine", "swarm.optimal", "swarm.optimal_mt",
                 "swarm.conformance", "swarm")
 NOT_IN_CORE = ("zenoh", "rerun", "torch", "matplotlib", "swarm.cli", "swarm.learn")
 
