@@ -79,7 +79,9 @@ def test_pause_and_restart_recover():
     w = generate(12, 10, seed=2)
     r = run_async(w, "acalm", seed=2, faults=[{"at": 0.05, "what": "pause", "targets": [0, 1], "duration": 1.0},
                                              {"at": 0.2, "what": "restart", "targets": [5], "duration": 0.5}])
-    assert r.converged, r.problems and 5 in r.live
+    assert r.converged, r.problems
+    assert 5 in r.live and r.live == list(range(w.n_robots))       # the restarted robot is back
+    assert w.check_paths(r.paths) == []
 
 
 def test_timeout_is_reported():
