@@ -157,7 +157,7 @@ def test_events_from_another_thread_carry_the_last_times(tmp_path):
         t.join()
     from rerun.chunk import RrdReader
 
-    for chunk in RrdReader(str(tmp_path / "t.rrd")).stream():
-        if chunk.entity_path == "/events":
-            assert chunk.to_record_batch().column("iteration").to_pylist() == [4]
+    stamps = [chunk.to_record_batch().column("iteration").to_pylist()
+              for chunk in RrdReader(str(tmp_path / "t.rrd")).stream() if chunk.entity_path == "/events"]
+    assert stamps == [[4]]                  # one event chunk, at the last iteration logged
     assert read_recording(tmp_path / "t.rrd")["event_levels"] == ["ERROR"]
