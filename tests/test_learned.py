@@ -20,8 +20,7 @@ from swarm.learn.features import FEATURE_NAMES, N_FEATURES, reference_bids
 from swarm.views import params_for, robot_view, team_view
 from swarm.world import World, generate_mt
 
-SHIPPED = [a for a, f in (("learned-lstm", "lstm.npz"), ("learned-nam", "nam.npz"))
-           if (CHECKPOINT_DIR / f).exists()]
+SHIPPED = ["learned-lstm", "learned-nam"]      # their checkpoints ship in the package (git-tracked)
 
 
 @pytest.fixture(scope="module")
@@ -209,24 +208,26 @@ def test_shipped_bidders_give_conflict_free_feasible_assignments(name):
         assert not w.check_paths(r.paths, complete=False)
 
 
+def test_shipped_checkpoints_exist():
+    for f in ("lstm.npz", "nam.npz"):
+        assert (CHECKPOINT_DIR / f).is_file(), f
+
+
 def test_robot_machine_carries_memory_per_robot():
-    if "learned-lstm" not in SHIPPED:
-        pytest.skip("no shipped LSTM checkpoint")
     w = generate_mt(3, seed=4)
     m = RobotMachine(get("learned-lstm"), robot_view(w, 1))
-    assert m.state.memory_h.shape[:2] == (1, w.n_tasks)
+    assert m.state.memory_h.shape[:2] == (1, w.n_tasks) and not m.state.memory_h.any()
     m.select()
     h1 = m.state.memory_h.copy()
     m.select()
-    assert not np.array_equal(h1, m.state.memory_h) or not h1.any()
+    assert h1.any() and not np.array_equal(h1, m.state.memory_h)     # memory moves on each select
     msg = json.loads(json.dumps(m.outgoing()))
     assert set(msg["fields"]) == {"y", "z", "s"}
 
 
 def test_execution_path_does_not_import_torch():
     code = ("import sys, swarm; from swarm.world import generate_mt;"
-            "r = swarm.solve(generate_mt(5, seed=0), algorithm='learned-lstm', max_iterations=100)"
-            f" if {bool('learned-lstm' in SHIPPED)} else None;"
+            "r = swarm.solve(generate_mt(5, seed=0), algorithm='learned-lstm', max_iterations=100);"
             "import swarm.algorithms.learned; print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
@@ -309,7 +310,8 @@ def test_choice_policy_starts_at_the_reference_and_trains(tmp_path):
     arch, _, cfg = nets.load_npz(out / "tinyc" / "best.npz")
     assert arch == "nam" and cfg["policy"] == "choice" and cfg["anneal"] == ppo.Args().anneal
     hist = json.loads((out / "tinyc" / "history.json").read_text())
-    assert hist["update"] == 2 and all(np.isfinite(t["pg_loss"]) for t in hist["train"])
+    assert hist["update"] == 2 and len(hist["train"]) > 0
+    assert all(np.isfinite(t["pg_loss"]) for t in hist["train"])
 
 
 def test_recheck_repairs_a_cached_optimum_that_is_not_one(tmp_path):
