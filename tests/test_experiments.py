@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -97,6 +96,7 @@ def test_resume_after_interruption(tmp_path, capsys):
     table = out / "results.csv"
     original = {_key(r): _stable(r) for r in _rows(out)}
     cache = sorted((out / "optimum").rglob("*.json"))
+    assert len(cache) == 6                      # 2 sizes x 3 worlds
     mtimes = {p: p.stat().st_mtime_ns for p in cache}
     # interruption: the last three rows lost, then a write cut off in the middle of a line
     lines = table.read_text().splitlines(keepends=True)
@@ -242,18 +242,6 @@ def test_bad_sweep_file(tmp_path, capsys, edit, key):
     assert not (tmp_path / "run" / "results.csv").exists()
 
 
-def _mt_ready() -> bool:
-    from swarm import algorithms
-    if importlib.util.find_spec("swarm.optimal_mt") is None or "cbba" not in algorithms.names():
-        return False
-    try:
-        algorithms.get("cbba")
-    except ImportError:
-        return False
-    return True
-
-
-@pytest.mark.skipif(not _mt_ready(), reason="CBBA or the MT MILP has not landed yet")
 def test_mt_sweep_and_report(tmp_path):
     text = """
 [sweep]
@@ -277,7 +265,7 @@ max_tasks = 4
     assert len(rows) == 4
     for r in rows:
         assert int(r["n_tasks"]) == 2 * int(r["size"])
-        if r["optimal_status"] == "optimal" and r["converged"] == "true":
-            assert float(r["percent_optimality"]) <= 100.0 + 1e-6
+        assert r["optimal_status"] == "optimal" and r["converged"] == "true"
+        assert 0 < float(r["percent_optimality"]) <= 100.0 + 1e-6
     assert cli.main(["report", str(out)]) == 0
     assert (out / "report" / "route_cbba.png").read_bytes()[:4] == b"\x89PNG"
