@@ -252,11 +252,11 @@ def parse_sweep(data: dict, source: str = "sweep") -> Sweep:
         cr = float(cr)
     network = {"graph": graph, "comm_range": cr}
 
-    # [links]: reserved for the fault-injection issue
+    # [links]: sweeps run over ideal links; lossy links are `swarm faults`
     drop = l.get("drop", 0)
     if not _is_num(drop) or drop != 0:
-        raise err("[links] drop", f"only drop = 0 (ideal links) is accepted for now; lossy links in "
-                  f"sweeps come with the fault-injection issue (got {drop!r})")
+        raise err("[links] drop", f"only drop = 0 (ideal links) is accepted; for lossy links "
+                  f"run `swarm faults` (got {drop!r})")
     return Sweep(name=name, variant=variant, sizes=list(sizes), worlds=worlds,
                  algorithms=list(algs), reference=reference, seed=seed, max_iterations=max_it,
                  sample_size=sample, optimal_time_limit=None if tl is None else float(tl),

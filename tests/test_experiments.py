@@ -238,7 +238,7 @@ def test_bad_sweep_file(tmp_path, capsys, edit, key):
     err = capsys.readouterr().err
     assert err.startswith("swarm: error: ") and str(bad) in err and key in err
     if key == "[links] drop":
-        assert "fault-injection" in err
+        assert "swarm faults" in err
     assert not (tmp_path / "run" / "results.csv").exists()
 
 
