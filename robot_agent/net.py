@@ -1,6 +1,6 @@
 """Zenoh session configuration shared by robots and the orchestrator (like zenoh's examples).
 
-Key expressions of one run (DESIGN.md) are built here too, so both sides agree.
+Key expressions of one run (docs/architecture.md) are built here too, so both sides agree.
 """
 
 from __future__ import annotations

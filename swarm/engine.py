@@ -29,7 +29,7 @@ DEFAULT_MAX_ITERATIONS = 10_000
 
 @dataclass
 class Result:
-    """What a solver returns: DESIGN.md's public fields plus run details."""
+    """What a solver returns: docs/architecture.md's public fields plus run details."""
 
     paths: list[tuple[int, ...]]
     cost: float

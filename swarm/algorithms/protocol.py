@@ -1,6 +1,6 @@
 """The per-robot algorithm protocol, and the batched form that runs it fast.
 
-Every algorithm is a state machine with no I/O, no clock and no global RNG (DESIGN.md):
+Every algorithm is a state machine with no I/O, no clock and no global RNG (docs/architecture.md):
 
     init(view) -> state          what one robot may know: id, position, tasks, neighbours
     select(state) -> state       Phase 1 (and ACALM's Phase 1.5)
@@ -211,7 +211,7 @@ class Algorithm:
 class RobotMachine:
     """One robot's state machine: the per-robot protocol as a batch of one.
 
-    This is what a robot process runs. ``consensus`` takes the DESIGN.md inbox, a
+    This is what a robot process runs. ``consensus`` takes the inbox of docs/architecture.md, a
     mapping neighbour id -> plain message; messages are processed in sender order.
     """
 
