@@ -81,7 +81,7 @@ class Sweep:
     optimal_time_limit: float | None = None
     world: dict = field(default_factory=dict)      # normalised generator parameters
     network: dict = field(default_factory=dict)    # graph, comm_range
-    links: dict = field(default_factory=dict)      # drop (0 only, for now)
+    links: dict = field(default_factory=dict)      # drop (0 only: ideal links)
     source: str = ""
 
     def fingerprint(self) -> dict:

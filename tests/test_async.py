@@ -92,9 +92,9 @@ def test_timeout_is_reported():
 
 @pytest.mark.parametrize("graph", ["complete", "ring"])
 def test_gcaa_restart_rejoins_its_neighbours_round(graph):
-    """GCAA's rounds must line up (lockstep): a restarted robot that started again at round
-    0 waited for round-0 messages nobody sent while its neighbours waited for it. It now
-    continues at its neighbours' round, and every run converges conflict-free."""
+    """GCAA's rounds must line up (lockstep): a restarted robot continues at its neighbours'
+    round (at round 0 it would wait for round-0 messages nobody sends while its neighbours
+    wait for it), and every run converges conflict-free."""
     for seed in range(4):
         w = generate(8, 8, seed=seed, graph=graph)
         r = run_async(w, "gcaa", seed=seed,

@@ -315,8 +315,8 @@ def test_choice_policy_starts_at_the_reference_and_trains(tmp_path):
 
 
 def test_recheck_repairs_a_cached_optimum_that_is_not_one(tmp_path):
-    """A cache record that claims "optimal" for a worse allocation (what the older solver
-    could write) is found and rewritten by ``swarm.learn.data.recheck``; the others stay."""
+    """A cache record that claims "optimal" for a worse allocation (HiGHS's start solution
+    handed back as optimal) is found and rewritten by ``swarm.learn.data.recheck``; the others stay."""
     from swarm.learn import data
     ws = data.valid_set(5, 3)
     good = data.precompute(ws, tmp_path, progress=False)

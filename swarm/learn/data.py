@@ -132,8 +132,8 @@ def recheck(ws: WorldSet, cache: str | Path = DEFAULT_CACHE, count: int | None =
             time_limit: float | None = None, progress: bool = True) -> list[dict]:
     """Re-solve the cached optima of worlds 0..count-1 with the current solver, warm-started
     from the cached paths, and rewrite the cache with every record that improved (a lower
-    cost, or a proof where there was none). Returns the changes. For caches written by an
-    older solver (one handed back HiGHS's start solution as "optimal"; see optimal_mt)."""
+    cost, or a proof where there was none). Returns the changes. It repairs records that claim
+    "optimal" for a worse allocation (HiGHS's start solution handed back; see optimal_mt)."""
     from .. import optimal
     have = load_optima(ws, cache)
     keys = sorted(k for k in have if count is None or k < count)

@@ -17,7 +17,7 @@ The same function runs in a robot process (NumPy, float64) and in PPO (torch, fl
 Every actor is a *residual bidder* (``forward``): bid = reference(o) + 0.5 g_theta(o), where
 reference(o) is the hand-built sequential greedy-insertion bid of
 ``swarm.learn.features.reference_bids`` (a fixed function of the observation) and g_theta the
-architecture below, whose last layer starts at zero; from auction iteration ``anneal`` on (a checkpoint setting, 10 for the first checkpoints) the bid is
+architecture below, whose last layer starts at zero; from auction iteration ``anneal`` on (a checkpoint setting, 10 for the shipped checkpoints) the bid is
 the reference's own bid capped at the last bid of the robot's bundle (the settling rule,
 which restores CBBA's diminishing marginal gain for the bids published from then on).
 Without these pieces PPO broke convergence within 10 updates on this budget (11-13 %

@@ -35,7 +35,7 @@ bid ``swarm.learn.features.reference_bids`` (sequential greedy insertion, no DMG
 first ``anneal`` iterations, capped afterwards) plus a learned correction whose last layer starts at
 zero, so PPO starts from the reference bidder. ``bc_rounds`` > 0 adds DAgger-style behaviour
 cloning towards the reference before PPO (off by default: it is redundant for residual
-actors; it was the warm start of the first, non-residual version, which timed out, see
+actors; a non-residual actor warm-started this way timed out, see
 swarm/learn/checkpoints/README.md).
 
 Output layer (``policy``). ``bid`` (the default, the shipped checkpoints): the network
