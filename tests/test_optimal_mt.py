@@ -204,7 +204,7 @@ def test_warm_start_used_and_validated():
     assert again.cost == pytest.approx(ref.cost, abs=1e-9)
     assert again.extra["warm_start_cost"] == pytest.approx(ref.cost)
     bad = [tuple(range(w.n_tasks))] + [()] * (w.n_robots - 1)     # over capacity
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="warm_start is not a feasible allocation"):
         solve_mt(w, warm_start=bad)
 
 
@@ -231,9 +231,9 @@ def test_edge_cases():
     assert res.cost == pytest.approx(brute_force_mt(w)[1], abs=1e-6)
     assert sum(1 for p in res.paths if p) <= 2
     # infeasible capacity is rejected when the world is built
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="capacity"):
         mt([[0, 0]], [[1, 0], [2, 0], [3, 0]], max_tasks=2)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="tiny worlds"):
         brute_force_mt(generate(3, 9, side=10.0, variant="mt", max_tasks=3, seed=0))
 
 

@@ -56,33 +56,34 @@ def test_fast_and_generic_decoders_agree_on_other_field_order():
 
 
 def _bad_frames():
+    """(name, frame, what the error must say): each frame is rejected for its own reason."""
     good = wire.encode_bids(message(), 0)
-    yield "empty", b""
-    yield "truncated", good[:-1]
-    yield "trailing", good + b"\x00"
-    yield "garbage", b"hello, robots" * 10
-    yield "bad magic", b"XXXX" + good[4:]
-    yield "wire version", good[:4] + bytes([wire.WIRE_VERSION + 1]) + good[5:]
-    yield "message version", good[:5] + bytes([MESSAGE_VERSION + 1]) + good[6:]
-    yield "kind", good[:6] + bytes([wire.KIND_STATE]) + good[7:]
-    yield "foreign run", wire.encode_bids(message(run="other-run"), 0)
-    yield "wrong algorithm", wire.encode_bids(message(alg="cbaa"), 0)
-    yield "wrong sender", wire.encode_bids(message(sender=4), 0)
-    yield "wrong shape", wire.encode_bids(message(y=Y[:4], z=Z[:4]), 0)
+    yield "empty", b"", "truncated frame"
+    yield "truncated", good[:-1], "truncated data"
+    yield "trailing", good + b"\x00", "trailing bytes"
+    yield "garbage", b"hello, robots" * 10, "bad magic"
+    yield "bad magic", b"XXXX" + good[4:], "bad magic"
+    yield "wire version", good[:4] + bytes([wire.WIRE_VERSION + 1]) + good[5:], "wire version"
+    yield "message version", good[:5] + bytes([MESSAGE_VERSION + 1]) + good[6:], "message version"
+    yield "kind", good[:6] + bytes([wire.KIND_STATE]) + good[7:], "kind"
+    yield "foreign run", wire.encode_bids(message(run="other-run"), 0), "foreign run"
+    yield "wrong algorithm", wire.encode_bids(message(alg="cbaa"), 0), "algorithm 'cbaa'"
+    yield "wrong sender", wire.encode_bids(message(sender=4), 0), "sender 4"
+    yield "wrong shape", wire.encode_bids(message(y=Y[:4], z=Z[:4]), 0), r"float64\(4,\), expected float64\(5,\)"
     yield "missing field", wire.encode(wire.KIND_BIDS, run="run-1", alg="acalm", sender=3, round=0,
-                                       iteration=0, arrays={"y": Y})
+                                       iteration=0, arrays={"y": Y}), r"fields \['y'\], expected"
     yield "extra field", wire.encode(wire.KIND_BIDS, run="run-1", alg="acalm", sender=3, round=0,
-                                     iteration=0, arrays={"y": Y, "z": Z, "w": Y})
+                                     iteration=0, arrays={"y": Y, "z": Z, "w": Y}), r"fields \['w', 'y', 'z'\]"
     yield "wrong dtype", wire.encode(wire.KIND_BIDS, run="run-1", alg="acalm", sender=3, round=0,
-                                     iteration=0, arrays={"y": Z, "z": Z})
+                                     iteration=0, arrays={"y": Z, "z": Z}), r"int64\(5,\), expected float64"
     huge = struct.pack("<B1sBBI", 1, b"y", ord("d"), 1, 2 ** 31)
-    yield "lying shape", good[:24] + bytes([5, 5, 1, 0]) + b"run-1acalm" + huge
+    yield "lying shape", good[:24] + bytes([5, 5, 1, 0]) + b"run-1acalm" + huge, "array 'y': truncated"
 
 
-@pytest.mark.parametrize("name,buf", list(_bad_frames()), ids=[n for n, _ in _bad_frames()])
+@pytest.mark.parametrize("name,buf,why", list(_bad_frames()), ids=[n for n, _, _ in _bad_frames()])
 @pytest.mark.parametrize("dec", ["generic", "fast"])
-def test_rejects_bad_frames(name, buf, dec):
-    with pytest.raises(wire.WireError):
+def test_rejects_bad_frames(name, buf, why, dec):
+    with pytest.raises(wire.WireError, match=why):
         decode(buf) if dec == "generic" else fast()(buf)
 
 
@@ -95,6 +96,7 @@ def test_rejects_oversized():
 def test_random_bytes_never_crash(rng):
     good = wire.encode_bids(message(), 0)
     dec = fast()
+    accepted = rejected = 0
     for _ in range(2000):
         b = bytearray(good)
         for _ in range(int(rng.integers(1, 4))):
@@ -102,9 +104,12 @@ def test_random_bytes_never_crash(rng):
         try:
             f = dec(bytes(b))
         except wire.WireError:
+            rejected += 1
             continue
         # accepted: then it is a structurally valid frame from sender 3
         assert f.sender == 3 and f.arrays["y"].shape == (5,)
+        accepted += 1
+    assert accepted > 0 and rejected > 0          # both branches were exercised
 
 
 def test_state_round_trip():
@@ -116,11 +121,11 @@ def test_state_round_trip():
     assert f.counters() == counters
     assert f.ckey() == wire.digest(b"key")
     assert f.arrays["y"][0] == np.inf
-    with pytest.raises(wire.WireError):
+    with pytest.raises(wire.WireError, match="foreign run"):
         wire.decode_state(buf, run="other", sender=5)
-    with pytest.raises(wire.WireError):
+    with pytest.raises(wire.WireError, match="sender 5"):
         wire.decode_state(buf, run="r", sender=6)
-    with pytest.raises(wire.WireError):
+    with pytest.raises(wire.WireError, match="kind"):
         wire.decode_state(wire.encode_bids(message(run="r"), 0), run="r")
 
 
