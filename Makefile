@@ -20,8 +20,11 @@ demo: venv
 test: venv
 	$(BIN)/python -m pytest -q
 
+# The long checks the default run leaves out; pytest's exit 5 (nothing collected) is a failure.
 test-heavy: venv
-	$(BIN)/python -m pytest -q -m heavy
+	$(BIN)/python -m pytest -q -m heavy; rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "make test-heavy: pytest collected no heavy tests; failing" >&2; exit 1; fi; \
+	exit $$rc
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -18,19 +18,27 @@ def algorithms_and_worlds():
 CASES = list(algorithms_and_worlds())
 
 
-@pytest.mark.parametrize("algorithm, make", CASES, ids=[c[0] for c in CASES])
-def test_ideal_links_equal_the_synchronous_engine(algorithm, make):
-    for seed in range(4):
+def _check_ideal_links(algorithm, make, seeds):
+    for seed in seeds:
         w = make(seed)
         s, a = solve(w, algorithm), run_async(w, algorithm, seed=seed)
         assert a.converged and a.paths == s.paths and a.cost == s.cost
         assert a.false_settles == 0 and a.messages_dropped == 0
 
 
-@pytest.mark.parametrize("drop", [0.3, 0.5])
 @pytest.mark.parametrize("algorithm, make", CASES, ids=[c[0] for c in CASES])
-def test_lossy_delayed_links_still_converge(algorithm, make, drop):
-    for seed in range(4):
+def test_ideal_links_equal_the_synchronous_engine(algorithm, make):
+    _check_ideal_links(algorithm, make, range(4))
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("algorithm, make", CASES, ids=[c[0] for c in CASES])
+def test_ideal_links_equal_the_synchronous_engine_over_many_seeds(algorithm, make):
+    _check_ideal_links(algorithm, make, range(4, 40))
+
+
+def _check_lossy(algorithm, make, drop, seeds):
+    for seed in seeds:
         w = make(seed)
         r = run_async(w, algorithm, seed=seed,
                       links={"drop": drop, "delay_ms": 30, "jitter_ms": 40, "duplicate": 0.1,
@@ -39,6 +47,19 @@ def test_lossy_delayed_links_still_converge(algorithm, make, drop):
         assert r.converged, (algorithm, seed, r.problems)
         assert w.check_paths(r.paths) == []
         assert r.messages_dropped > 0
+
+
+@pytest.mark.parametrize("drop", [0.3, 0.5])
+@pytest.mark.parametrize("algorithm, make", CASES, ids=[c[0] for c in CASES])
+def test_lossy_delayed_links_still_converge(algorithm, make, drop):
+    _check_lossy(algorithm, make, drop, range(4))
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("drop", [0.3, 0.5, 0.6])
+@pytest.mark.parametrize("algorithm, make", CASES, ids=[c[0] for c in CASES])
+def test_lossy_delayed_links_still_converge_over_many_seeds(algorithm, make, drop):
+    _check_lossy(algorithm, make, drop, range(4, 24))
 
 
 def test_same_seed_replays_exactly():
@@ -61,9 +82,8 @@ def test_partition_into_halves_then_heal(algorithm):
     assert w.check_paths(r.paths) == [] and s.converged
 
 
-@pytest.mark.parametrize("algorithm", ST)
-def test_crash_mid_run_tasks_are_re_auctioned(algorithm):
-    for seed in range(4):
+def _check_crash(algorithm, seeds):
+    for seed in seeds:
         w = generate(12, 9, seed=seed)
         first = solve(w, algorithm)
         victim = next(i for i, p in enumerate(first.paths) if p)      # a robot that wins a task
@@ -73,6 +93,17 @@ def test_crash_mid_run_tasks_are_re_auctioned(algorithm):
         assert victim not in r.live and r.paths[victim] == ()
         owned = sorted(j for p in r.paths for j in p)
         assert owned == list(range(w.n_tasks))                        # every task, by a live robot
+
+
+@pytest.mark.parametrize("algorithm", ST)
+def test_crash_mid_run_tasks_are_re_auctioned(algorithm):
+    _check_crash(algorithm, range(4))
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("algorithm", ST)
+def test_crash_mid_run_tasks_are_re_auctioned_over_many_seeds(algorithm):
+    _check_crash(algorithm, range(4, 30))
 
 
 def test_pause_and_restart_recover():
@@ -90,14 +121,25 @@ def test_timeout_is_reported():
     assert not r.converged and not r.settled
 
 
+def _check_gcaa_restart(graph, seeds):
+    for seed in seeds:
+        w = generate(8, 8, seed=seed, graph=graph)
+        r = run_async(w, "gcaa", seed=seed,
+                      faults=[{"at": 0.1 + 0.05 * (seed % 4), "what": "restart", "targets": [seed % 8],
+                               "duration": 0.3}])
+        assert r.converged and not r.problems, (seed, r.problems)
+        assert seed % 8 in r.live and r.time_s < 5.0
+
+
 @pytest.mark.parametrize("graph", ["complete", "ring"])
 def test_gcaa_restart_rejoins_its_neighbours_round(graph):
     """GCAA's rounds must line up (lockstep): a restarted robot continues at its neighbours'
     round (at round 0 it would wait for round-0 messages nobody sends while its neighbours
     wait for it), and every run converges conflict-free."""
-    for seed in range(4):
-        w = generate(8, 8, seed=seed, graph=graph)
-        r = run_async(w, "gcaa", seed=seed,
-                      faults=[{"at": 0.1 + 0.05 * seed, "what": "restart", "targets": [seed], "duration": 0.3}])
-        assert r.converged and not r.problems, (seed, r.problems)
-        assert r.time_s < 5.0
+    _check_gcaa_restart(graph, range(4))
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("graph", ["complete", "ring", "line", "disk", "random"])
+def test_gcaa_restart_rejoins_its_neighbours_round_over_many_seeds(graph):
+    _check_gcaa_restart(graph, range(4, 24))

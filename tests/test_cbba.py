@@ -290,10 +290,17 @@ def _n_min(w: World) -> int:
     return min(w.n_tasks, w.max_tasks * w.n_robots)
 
 
-@pytest.mark.parametrize("graph", GRAPHS)
-def test_conflict_free_capacity_and_iteration_bound(graph):
-    for seed in range(40):
-        n = 3 + seed % 8
+# Worlds (graph, seed of the heavy sweep below) on which CBBA keeps a conflict forever: two
+# robots each keep naming themselves winner of one task (the consensus table's m/i rule
+# needs newer news of m, which never comes). Found by the heavy sweep; see the xfail below.
+CBBA_STALLS = {("random", 95): 18, ("random", 137): 20}       # -> number of robots
+
+
+def _check_conflict_free(graph, seeds, sizes):
+    for seed in seeds:
+        if (graph, seed) in CBBA_STALLS:
+            continue
+        n = 3 + seed % sizes
         w = generate_mt(n, seed=seed, graph=graph)
         r = swarm.solve(w, "cbba")
         assert r.converged, (graph, seed)
@@ -301,6 +308,25 @@ def test_conflict_free_capacity_and_iteration_bound(graph):
         assert all(len(p) <= w.max_tasks for p in r.paths)
         assert r.iterations <= _n_min(w) * w.diameter, (graph, seed, r.iterations)
         assert r.cost == pytest.approx(w.team_cost(r.paths))
+
+
+@pytest.mark.parametrize("graph", GRAPHS)
+def test_conflict_free_capacity_and_iteration_bound(graph):
+    _check_conflict_free(graph, range(24), sizes=8)           # 3 to 10 robots, 3 seeds each
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("graph", GRAPHS)
+def test_conflict_free_capacity_and_iteration_bound_over_many_bigger_worlds(graph):
+    _check_conflict_free(graph, range(24, 224), sizes=20)     # 3 to 22 robots, 10 seeds each
+
+
+@pytest.mark.xfail(strict=True, reason="CBBA stalls with a lasting conflict on these worlds")
+@pytest.mark.parametrize("graph,seed", sorted(CBBA_STALLS))
+def test_known_cbba_stalls(graph, seed):
+    w = generate_mt(CBBA_STALLS[graph, seed], seed=seed, graph=graph)
+    r = swarm.solve(w, "cbba", max_iterations=300)
+    assert r.converged and w.check_paths(r.paths) == []
 
 
 @pytest.mark.parametrize("graph", ("complete", "ring", "disk"))
@@ -336,9 +362,9 @@ def test_converged_state_is_a_fixed_point():
                 assert np.array_equal(st.y, last.y) and np.array_equal(st.z, last.z)
 
 
-def test_cbba_lt1_equals_cbaa_on_complete_graphs():
+def _check_lt1_equals_cbaa(seeds):
     count = 0
-    for seed in range(150):
+    for seed in seeds:
         n = 2 + seed % 12
         for w in (generate(n, seed=seed), generate(n + 2, n, variant="st", seed=seed)):
             a = swarm.solve(w, "cbaa")
@@ -346,7 +372,16 @@ def test_cbba_lt1_equals_cbaa_on_complete_graphs():
             assert b.paths == a.paths, seed
             assert b.iterations == a.iterations, seed
             count += 1
-    assert count == 300
+    assert count == 2 * len(seeds)
+
+
+def test_cbba_lt1_equals_cbaa_on_complete_graphs():
+    _check_lt1_equals_cbaa(range(48))                         # 2 to 13 robots, 4 seeds each
+
+
+@pytest.mark.heavy
+def test_cbba_lt1_equals_cbaa_on_complete_graphs_over_many_seeds():
+    _check_lt1_equals_cbaa(range(48, 1200))
 
 
 def test_mt_world_with_lt1_runs_like_st():

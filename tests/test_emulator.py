@@ -2,7 +2,8 @@
 
 In-process engine vs emulator equality (paths and iteration count), the results
 contract, the recording, bad scenarios, malformed traffic, a crashed robot, a robot
-started by hand, and Ctrl-C. Worlds are small (5-8 robots) to keep this quick.
+started by hand, and Ctrl-C. Worlds are small (5-8 robots) to keep this quick; the tests
+marked heavy repeat the equality over more and larger worlds (up to 30 robot processes).
 """
 
 from __future__ import annotations
@@ -73,16 +74,40 @@ CASES = [(alg, seed, graph) for alg in ("cbaa", "gcaa", "acalm")
          for seed, graph in ((0, "complete"), (1, "complete"), (2, "ring"), (3, "random"))]
 
 
-@pytest.mark.parametrize("alg,seed,graph", CASES)
-def test_matches_in_process_engine(alg, seed, graph, tmp_path):
-    world = generate(6, 6, seed=seed, graph=graph)
-    eng = run_sync(world, alg, max_iterations=500)
-    _, res = emulate(world, alg, tmp_path)
+def _check_matches_engine(world, alg, tmp_path, **kw):
+    eng = run_sync(world, alg, max_iterations=kw.get("max_iterations", 500))
+    assert eng.converged
+    _, res = emulate(world, alg, tmp_path, **kw)
     assert res["status"] == "converged", res["reason"]
     assert res["paths"] == [list(p) for p in eng.paths]
     assert res["iterations"] == eng.iterations
     assert res["matches_engine"] is True
     assert res["recorded_iterations"] == res["iterations"] + 1
+
+
+@pytest.mark.parametrize("alg,seed,graph", CASES)
+def test_matches_in_process_engine(alg, seed, graph, tmp_path):
+    _check_matches_engine(generate(6, 6, seed=seed, graph=graph), alg, tmp_path)
+
+
+MORE_CASES = [(alg, seed, graph) for alg in ("cbaa", "gcaa", "acalm")
+              for seed, graph in ((10, "complete"), (11, "ring"), (12, "line"), (13, "disk"), (14, "random"),
+                                  (15, "ring"))]
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("alg,seed,graph", MORE_CASES)
+def test_matches_in_process_engine_over_more_worlds(alg, seed, graph, tmp_path):
+    _check_matches_engine(generate(9, 8, seed=seed, graph=graph), alg, tmp_path)
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("alg,graph", [("cbaa", "disk"), ("gcaa", "ring"), ("acalm", "disk"),
+                                       ("acalm", "complete"), ("cbba", "ring")])
+def test_a_large_world_matches_in_process_engine(alg, graph, tmp_path):
+    """30 robot processes (12 for CBBA, 24-48 tasks) against the in-process engine."""
+    world = generate_mt(12, seed=7, graph=graph) if alg == "cbba" else generate(30, 30, seed=7, graph=graph)
+    _check_matches_engine(world, alg, tmp_path, max_iterations=2000, timeout_s=240.0)
 
 
 @pytest.mark.parametrize("algorithm,seed,graph", [("cbba", 0, "complete"), ("cbba", 1, "ring"),
@@ -93,6 +118,21 @@ def test_mt_algorithms_match_in_process_engine(algorithm, seed, graph, tmp_path)
     """CBBA, the shipped learned bidders (NumPy inference in each robot process) and their
     reference bidder."""
     world = generate_mt(5, seed=seed, graph=graph)
+    eng = run_sync(world, algorithm, max_iterations=500)
+    _, res = emulate(world, algorithm, tmp_path)
+    assert res["status"] == ("converged" if eng.converged else "timeout")
+    assert res["paths"] == [list(p) for p in eng.paths]
+    assert res["iterations"] == eng.iterations
+
+
+MT_ALGORITHMS = ("cbba", "learned-lstm", "learned-nam", "learned-st", "learned-hybrid", "learned-reference")
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("graph,seed", [("complete", 10), ("ring", 11), ("disk", 12)])
+@pytest.mark.parametrize("algorithm", MT_ALGORITHMS)
+def test_mt_algorithms_match_in_process_engine_over_more_worlds(algorithm, graph, seed, tmp_path):
+    world = generate_mt(6, seed=seed, graph=graph)
     eng = run_sync(world, algorithm, max_iterations=500)
     _, res = emulate(world, algorithm, tmp_path)
     assert res["status"] == ("converged" if eng.converged else "timeout")
@@ -303,6 +343,7 @@ def test_cli_sigint_and_missing_robot_leave_nothing_behind(tmp_path):
     assert res["status"] == "interrupted" and res["converged"] is False
 
 
+@pytest.mark.slow
 def test_cli_ready_timeout_names_missing_robots(tmp_path):
     sc_path = _scenario(tmp_path, robots=4)
     out = tmp_path / "out"
@@ -321,6 +362,7 @@ class _Pausing(Emulation):
             os.kill(self.procs[2].pid, signal.SIGSTOP)
 
 
+@pytest.mark.slow
 def test_hung_robot_is_a_timeout_that_names_it_and_leaves_nothing(tmp_path):
     world = generate(6, 6, seed=2, graph="ring")
     assert run_sync(world, "acalm").iterations > 3
@@ -344,6 +386,7 @@ def test_robots_leave_when_the_orchestrator_token_vanishes(tmp_path):
     assert all(r["exit_code"] == EXIT_ORCHESTRATOR_LOST for r in res["robots"])
 
 
+@pytest.mark.slow
 def test_robots_resend_their_final_state_until_confirmed(tmp_path):
     """A robot closes its session only once ctl/final lists it (a put still queued when a
     session closes can be lost on a loaded host); without that confirmation it re-publishes

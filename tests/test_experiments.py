@@ -155,6 +155,7 @@ def test_worker_processes(tmp_path):
     assert a == b and len(a) == 16
 
 
+@pytest.mark.slow
 def test_report_files(tmp_path):
     out = tmp_path / "run"
     assert _sweep(_write(tmp_path, TINY), out) == 0

@@ -1,7 +1,8 @@
 """The emulator under faults: lossy links, asynchronous mode, partitions, crashes, pauses.
 
 Real robot processes over Zenoh on loopback, as in test_emulator.py; small worlds
-(6-8 robots) and short fault schedules keep the file to about a minute on 2 cores.
+(6-8 robots) and short fault schedules keep the default run of the file to about a minute
+on 2 cores; the tests marked heavy repeat the lossy-link and restart runs over more worlds.
 """
 
 from __future__ import annotations
@@ -52,12 +53,9 @@ def _world(alg: str, n: int, seed: int):
 LOSSY = {"drop": 0.3, "delay_ms": 5.0, "jitter_ms": 10.0, "duplicate": 0.1, "reorder_window": 1}
 
 
-@pytest.mark.parametrize("alg,graph", [("cbaa", "complete"), ("gcaa", "ring"), ("acalm", "complete")])
-def test_sync_over_lossy_links_equals_the_engine(alg, graph, tmp_path):
-    """Retransmission turns loss into delay: the synchroniser's result is the engine's."""
-    world = generate(6, 6, seed=4, graph=graph)
+def _check_sync_lossy(world, alg, tmp_path, links=LOSSY):
     eng = run_sync(world, alg, max_iterations=500)
-    _, res = emulate(world, alg, tmp_path, links=LOSSY, period_s=0.02)
+    _, res = emulate(world, alg, tmp_path, links=links, period_s=0.02)
     assert res["status"] == "converged", res["reason"]
     assert res["paths"] == [list(p) for p in eng.paths]
     assert res["iterations"] == eng.iterations
@@ -65,10 +63,25 @@ def test_sync_over_lossy_links_equals_the_engine(alg, graph, tmp_path):
     assert res["total_messages_lost"] > 0 and res["total_messages_resent"] > 0
 
 
+@pytest.mark.parametrize("alg,graph", [("cbaa", "complete"), ("gcaa", "ring"), ("acalm", "complete")])
+def test_sync_over_lossy_links_equals_the_engine(alg, graph, tmp_path):
+    """Retransmission turns loss into delay: the synchroniser's result is the engine's."""
+    _check_sync_lossy(generate(6, 6, seed=4, graph=graph), alg, tmp_path)
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("drop", [0.3, 0.5])
+@pytest.mark.parametrize("seed,graph", [(5, "complete"), (6, "ring"), (7, "disk")])
 @pytest.mark.parametrize("alg", ["cbaa", "gcaa", "acalm", "cbba"])
-def test_async_with_30_percent_drop_converges(alg, tmp_path):
-    world = _world(alg, 6, seed=2)
-    _, res = emulate(world, alg, tmp_path, mode="async", links={"drop": 0.3})
+def test_sync_over_lossy_links_equals_the_engine_over_more_worlds(alg, seed, graph, drop, tmp_path):
+    world = (generate_mt(6, seed=seed, graph=graph, tasks_per_robot=2, max_tasks=4) if alg == "cbba"
+             else generate(7, 7, seed=seed, graph=graph))
+    _check_sync_lossy(world, alg, tmp_path, links=dict(LOSSY, drop=drop))
+
+
+def _check_async_drop(alg, tmp_path, seed, drop):
+    world = _world(alg, 6, seed=seed)
+    _, res = emulate(world, alg, tmp_path, mode="async", links={"drop": drop})
     assert res["status"] == "converged", res["reason"]
     assert res["conflict_free"] and res["all_tasks_owned_by_live"]
     assert not world.check_paths(res["paths"])
@@ -79,10 +92,23 @@ def test_async_with_30_percent_drop_converges(alg, tmp_path):
     # loss counters: binomial around the drop rate (loose: 5 sigma + 0.03)
     n, lost = res["total_messages_link_in"], res["total_messages_lost"]
     assert n > 100
-    assert abs(lost / n - 0.3) < 5 * math.sqrt(0.3 * 0.7 / n) + 0.03
+    assert abs(lost / n - drop) < 5 * math.sqrt(drop * (1 - drop) / n) + 0.03
     assert res["total_messages_dropped"] >= lost
 
 
+@pytest.mark.parametrize("alg", ["cbaa", "gcaa", "acalm", "cbba"])
+def test_async_with_30_percent_drop_converges(alg, tmp_path):
+    _check_async_drop(alg, tmp_path, seed=2, drop=0.3)
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("seed,drop", [(3, 0.3), (4, 0.3), (5, 0.5), (6, 0.5)])
+@pytest.mark.parametrize("alg", ["cbaa", "gcaa", "acalm", "cbba"])
+def test_async_with_lossy_links_converges_over_more_worlds(alg, seed, drop, tmp_path):
+    _check_async_drop(alg, tmp_path, seed=seed, drop=drop)
+
+
+@pytest.mark.slow
 def test_partition_into_halves_then_healed(tmp_path):
     world = generate(8, 8, seed=3)
     faults = [{"at": 0.2, "what": "partition", "targets": "halves", "duration": 2.0}]
@@ -143,17 +169,27 @@ def test_pause_and_resume(tmp_path):
     assert all(r["final_state"] for r in res["robots"])
 
 
-def test_sync_restart_over_lossy_links(tmp_path):
-    """Synchronous mode over links that drop half the messages: the restarted robot still
-    joins (its neighbours resend the frames of the join iteration) and the run converges."""
-    world = generate_mt(6, seed=3, tasks_per_robot=2, max_tasks=4)
-    faults = [{"at": 0.1, "what": "restart", "targets": [3], "duration": 0.3}]
+def _check_sync_restart_lossy(tmp_path, seed, target):
+    world = generate_mt(6, seed=seed, tasks_per_robot=2, max_tasks=4)
+    faults = [{"at": 0.1, "what": "restart", "targets": [target], "duration": 0.3}]
     _, res = emulate(world, "cbba", tmp_path, faults=faults, links={"drop": 0.5})
     assert res["status"] == "converged", res["reason"]
     assert res["live_robots"] == list(range(6))
     assert res["all_tasks_owned_by_live"] and res["conflict_free"]
     assert res["total_messages_lost"] > 0
     assert [f["action"] for f in res["faults"]] == ["restart", "restart-end", "heal-all"]
+
+
+def test_sync_restart_over_lossy_links(tmp_path):
+    """Synchronous mode over links that drop half the messages: the restarted robot still
+    joins (its neighbours resend the frames of the join iteration) and the run converges."""
+    _check_sync_restart_lossy(tmp_path, seed=3, target=3)
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("seed", range(4, 12))
+def test_sync_restart_over_lossy_links_over_more_worlds(seed, tmp_path):
+    _check_sync_restart_lossy(tmp_path, seed=seed, target=seed % 6)
 
 
 def test_unscheduled_death_still_fails(tmp_path):
@@ -215,6 +251,7 @@ duration = 0.5
 """
 
 
+@pytest.mark.slow
 def test_cli_runs_async_faulty_scenarios(tmp_path):
     p = tmp_path / "faulty.toml"
     p.write_text(SCENARIO)

@@ -166,6 +166,7 @@ def test_the_settling_iteration_is_part_of_the_checkpoint(tmp_path):
     assert found, "no state where the settling iteration changes the reference bids"
 
 
+@pytest.mark.slow
 def test_tiny_training_run_writes_a_loadable_checkpoint(tmp_path):
     pytest.importorskip("torch")
     from swarm.learn.ppo import Args, train

@@ -22,7 +22,7 @@ import time
 
 import pytest
 
-pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
+pytestmark = pytest.mark.multiprocess
 
 TAG = f"sw{os.getpid() % 100000}"
 HOSTS = {"a": ("10.231.71.1", "10.231.71.2"), "b": ("10.231.72.1", "10.231.72.2")}

@@ -68,10 +68,10 @@ def test_open_path_order_and_idle_robot():
 
 # -- against brute force ------------------------------------------------------------------
 
-def _tiny_worlds():
-    rng = np.random.default_rng(2024)
+def _tiny_worlds(seed=2024, count=30):
+    rng = np.random.default_rng(seed)
     out = []
-    for k in range(30):
+    for k in range(count):
         R = int(rng.integers(1, 4))
         T = int(rng.integers(1, 7))
         need = -(-T // R)                                 # ceil(T / R): the least feasible L_t
@@ -92,6 +92,18 @@ def test_matches_brute_force(world):
     assert res.status == "optimal"
     assert res.cost == pytest.approx(bf_cost, abs=1e-6)
     assert_sound(world, res)
+
+
+@pytest.mark.heavy
+def test_matches_brute_force_on_many_tiny_worlds():
+    worlds = _tiny_worlds(seed=7, count=300)
+    for world in worlds:
+        bf_paths, bf_cost = brute_force_mt(world)
+        res = solve_mt(world)
+        assert res.status == "optimal", world.meta
+        assert res.cost == pytest.approx(bf_cost, abs=1e-6), world.meta
+        assert_sound(world, res)
+    assert len(worlds) == 300
 
 
 def test_tight_capacity_worlds_match_brute_force():

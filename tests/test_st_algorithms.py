@@ -61,16 +61,27 @@ def test_acalm_equals_the_authors_code(case):
     assert r.iterations == case["iterations"]
 
 
-@pytest.mark.parametrize("graph", ["complete", "ring", "line", "disk", "random"])
-@pytest.mark.parametrize("algorithm", ST_ALGORITHMS)
-def test_conflict_free_on_every_graph(algorithm, graph):
-    for seed in range(8):
-        for n_r, n_t in ((7, 7), (9, 6)):
+def _check_conflict_free(algorithm, graph, seeds, shapes):
+    for seed in seeds:
+        for n_r, n_t in shapes:
             w = generate(n_r, n_t, graph=graph, seed=seed)
             r = solve(w, algorithm)
             assert r.converged, (algorithm, graph, seed)
             assert w.check_paths(r.paths) == [], (algorithm, graph, seed)
             assert all(len(p) <= 1 for p in r.paths)
+
+
+@pytest.mark.parametrize("graph", ["complete", "ring", "line", "disk", "random"])
+@pytest.mark.parametrize("algorithm", ST_ALGORITHMS)
+def test_conflict_free_on_every_graph(algorithm, graph):
+    _check_conflict_free(algorithm, graph, range(8), ((7, 7), (9, 6)))
+
+
+@pytest.mark.heavy
+@pytest.mark.parametrize("graph", ["complete", "ring", "line", "disk", "random"])
+@pytest.mark.parametrize("algorithm", ST_ALGORITHMS)
+def test_conflict_free_on_every_graph_over_many_bigger_worlds(algorithm, graph):
+    _check_conflict_free(algorithm, graph, range(8, 40), ((7, 7), (9, 6), (20, 20), (30, 18), (45, 45)))
 
 
 world_strategy = st.builds(
@@ -79,9 +90,7 @@ world_strategy = st.builds(
     st.sampled_from(["complete", "ring", "disk"]))
 
 
-@settings(max_examples=40, deadline=None)
-@given(world_strategy)
-def test_properties_over_random_worlds(w):
+def _check_properties(w):
     opt = optimal(w)
     assert w.check_paths(opt.paths) == []
     for algorithm in ST_ALGORITHMS:
@@ -92,6 +101,19 @@ def test_properties_over_random_worlds(w):
         assert opt.cost <= r.cost + 1e-9                            # optimum is a lower bound
         again = solve(w, algorithm)
         assert again.paths == r.paths and again.iterations == r.iterations
+
+
+@settings(max_examples=40, deadline=None)
+@given(world_strategy)
+def test_properties_over_random_worlds(w):
+    _check_properties(w)
+
+
+@pytest.mark.heavy
+@settings(max_examples=600, deadline=None)
+@given(world_strategy)
+def test_properties_over_many_random_worlds(w):
+    _check_properties(w)
 
 
 def test_timeout_is_reported_not_hidden():
