@@ -68,10 +68,10 @@ def test_open_path_order_and_idle_robot():
 
 # -- against brute force ------------------------------------------------------------------
 
-def _tiny_worlds():
-    rng = np.random.default_rng(2024)
+def _tiny_worlds(seed=2024, count=30):
+    rng = np.random.default_rng(seed)
     out = []
-    for k in range(30):
+    for k in range(count):
         R = int(rng.integers(1, 4))
         T = int(rng.integers(1, 7))
         need = -(-T // R)                                 # ceil(T / R): the least feasible L_t
@@ -92,6 +92,18 @@ def test_matches_brute_force(world):
     assert res.status == "optimal"
     assert res.cost == pytest.approx(bf_cost, abs=1e-6)
     assert_sound(world, res)
+
+
+@pytest.mark.heavy
+def test_matches_brute_force_on_many_tiny_worlds():
+    worlds = _tiny_worlds(seed=7, count=300)
+    for world in worlds:
+        bf_paths, bf_cost = brute_force_mt(world)
+        res = solve_mt(world)
+        assert res.status == "optimal", world.meta
+        assert res.cost == pytest.approx(bf_cost, abs=1e-6), world.meta
+        assert_sound(world, res)
+    assert len(worlds) == 300
 
 
 def test_tight_capacity_worlds_match_brute_force():
@@ -204,7 +216,7 @@ def test_warm_start_used_and_validated():
     assert again.cost == pytest.approx(ref.cost, abs=1e-9)
     assert again.extra["warm_start_cost"] == pytest.approx(ref.cost)
     bad = [tuple(range(w.n_tasks))] + [()] * (w.n_robots - 1)     # over capacity
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="warm_start is not a feasible allocation"):
         solve_mt(w, warm_start=bad)
 
 
@@ -231,9 +243,9 @@ def test_edge_cases():
     assert res.cost == pytest.approx(brute_force_mt(w)[1], abs=1e-6)
     assert sum(1 for p in res.paths if p) <= 2
     # infeasible capacity is rejected when the world is built
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="capacity"):
         mt([[0, 0]], [[1, 0], [2, 0], [3, 0]], max_tasks=2)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="tiny worlds"):
         brute_force_mt(generate(3, 9, side=10.0, variant="mt", max_tasks=3, seed=0))
 
 
