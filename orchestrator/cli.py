@@ -28,20 +28,21 @@ def cmd_run(args) -> int:
         algorithms.get(sc.algorithm.name, world.variant)
     except algorithms.VariantError as exc:
         raise UserError(f"{source}: [algorithm] name: {exc}") from None
-    from .runner import Emulation, EmulationSpec, parse_spawn, summary
+    from .runner import Emulation, EmulationSpec, new_run_id, parse_spawn, summary
     try:
         spawn = parse_spawn(args.spawn, world.n_robots)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     params = dict(sc.algorithm.params)
     params.setdefault("seed", sc.run.seed)     # as `swarm solve --seed`
-    folder = sc.run_folder(args.out)
+    run_id = new_run_id(sc.run.name)
+    folder = sc.run_folder(args.out, run_id=run_id)
     rrd = args.rrd if args.rrd else sc.rrd_path(folder)
     spec = EmulationSpec(name=sc.run.name, algorithm=sc.algorithm.name, params=params, mode=sc.run.mode,
                        seed=sc.run.seed, max_iterations=sc.run.max_iterations,
                        timeout_s=args.timeout if args.timeout is not None else sc.run.timeout_s,
                        ready_timeout_s=args.ready_timeout, window=args.window, spawn=spawn,
-                       connect=args.connect, listen=args.listen, out_dir=folder, rrd=rrd,
+                       connect=args.connect, listen=args.listen, out_dir=folder, run_id=run_id, rrd=rrd,
                        serve=args.serve or sc.record.serve, record=not args.no_record,
                        scenario_toml=dump_toml(resolved_dict(sc)), progress=not args.quiet,
                        links=None if sc.links.ideal else sc.links.config(), faults=list(sc.faults),

@@ -60,6 +60,8 @@ from zenoh.handlers import Callback
 from robot_agent.net import Keys, undeclare_all
 from swarm import wire
 from swarm.engine import DEFAULT_MAX_ITERATIONS
+from swarm.errors import UserError
+from swarm.files import FolderBusy, folder_lock
 from swarm.jsonable import json_default
 from swarm.views import params_for, robot_view
 from swarm.world import World
@@ -77,6 +79,12 @@ from .supervisor import Supervisor, robot_agent_command
 __all__ = ["Emulation", "EmulationSpec", "Interrupted", "parse_spawn", "robot_agent_command",
            "summary", "write_json", "STATUS_CONVERGED", "STATUS_FAILED", "STATUS_INTERRUPTED",
            "STATUS_TIMEOUT"]
+
+
+def new_run_id(name: str) -> str:
+    """``<name>-<YYYYmmdd-HHMMSS>-<6 hex>``: unique per run, one key-expression chunk."""
+    safe = "".join(c if c.isalnum() or c in "_.-" else "_" for c in name) or "run"
+    return f"{safe}-{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(3)}"
 
 
 class Interrupted(Exception):
@@ -101,6 +109,7 @@ class EmulationSpec:
     connect: list[str] = field(default_factory=list)
     listen: list[str] = field(default_factory=list)
     out_dir: Path | None = None
+    run_id: str | None = None                  # None: a new one (new_run_id)
     rrd: Path | None = None
     serve: bool = False
     record: bool = True
@@ -149,11 +158,9 @@ class Emulation:
         self.spec = spec
         self.out = out or sys.stderr
         self.n = world.n_robots
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        safe = "".join(c if c.isalnum() or c in "_.-" else "_" for c in spec.name) or "run"
-        self.run_id = f"{safe}-{stamp}-{secrets.token_hex(3)}"
+        self.run_id = spec.run_id or new_run_id(spec.name)
         self.keys = Keys(self.run_id)
-        self.folder = Path(spec.out_dir) if spec.out_dir else Path("runs") / f"{safe}-{stamp}"
+        self.folder = Path(spec.out_dir) if spec.out_dir else Path("runs") / self.run_id
         self.events_q: queue.SimpleQueue = queue.SimpleQueue()
         self.supervisor = Supervisor(self.run_id, self.folder / "logs", nice=spec.robot_nice)
         self.monitor = Monitor(self.n, world.check_paths, mode=spec.mode,
@@ -541,6 +548,15 @@ class Emulation:
         spec = self.spec
         if spec.mode not in ("sync", "async"):
             raise ValueError(f"mode {spec.mode!r}: expected 'sync' or 'async'")
+        try:
+            with folder_lock(self.folder):
+                return self._execute_locked()
+        except FolderBusy as exc:
+            raise UserError(f"{self.folder}: another run (pid {exc.holder}) is using this folder; "
+                            "wait for it or choose another --out") from None
+
+    def _execute_locked(self) -> dict:
+        spec = self.spec
         self._prepare()
         interrupted = False
         error: BaseException | None = None

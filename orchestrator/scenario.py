@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 import re
-import time
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -84,15 +83,14 @@ class Scenario:
     def name(self) -> str:
         return self.run.name
 
-    def run_folder(self, out: str | Path | None = None, *, now: float | None = None) -> Path:
+    def run_folder(self, out: str | Path | None = None, *, run_id: str) -> Path:
         """The run folder: ``out`` (CLI --out), else ``[record] out``, else
-        ``runs/<name>-<YYYYmmdd-HHMMSS>``."""
+        ``runs/<run id>`` (unique per run: two runs never share a folder)."""
         if out is not None:
             return Path(out)
         if self.record.out is not None:
             return Path(self.record.out)
-        stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
-        return Path("runs") / f"{self.run.name}-{stamp}"
+        return Path("runs") / run_id
 
     def rrd_path(self, run_folder: str | Path) -> Path:
         """Where the recording goes for a given run folder."""

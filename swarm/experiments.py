@@ -18,7 +18,6 @@ The sweep file format is documented in ``scenarios/experiments/README.md``.
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
 import random
@@ -34,7 +33,7 @@ from . import config
 from .config import show
 from .engine import DEFAULT_MAX_ITERATIONS
 from .errors import UserError
-from .files import write_json_atomic
+from .files import FolderBusy, folder_lock, write_json_atomic
 from .metrics import percent_optimality
 from .processes import worker_pool
 from .results import RESULT_COLUMNS, format_rows, optimum_path, read_results, world_hash
@@ -297,19 +296,12 @@ def run_sweep(sweep: Sweep, out: Path, *, workers: int | None = None, progress: 
     write to a folder (an exclusive lock on ``out/.lock``)."""
     _check_runnable(sweep)
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / ".lock", "a+") as lock:
-        try:
-            fcntl.flock(lock.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            lock.seek(0)
-            holder = lock.read().strip() or "?"
-            raise _user_error(f"{out}: another sweep (pid {holder}) is writing to this folder; "
-                              f"wait for it or choose another --out") from None
-        lock.seek(0)
-        lock.truncate()
-        lock.write(f"{os.getpid()}\n")
-        lock.flush()
-        return _run_sweep_locked(sweep, out, workers=workers, progress=progress, log=log)
+    try:
+        with folder_lock(out):
+            return _run_sweep_locked(sweep, out, workers=workers, progress=progress, log=log)
+    except FolderBusy as exc:
+        raise _user_error(f"{out}: another sweep (pid {exc.holder}) is writing to this folder; "
+                          f"wait for it or choose another --out") from None
 
 
 def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log) -> dict:

@@ -100,7 +100,7 @@ def test_defaults(tmp_path):
                           "reorder_window": 0, "delay_kind": "constant", "rate_per_s": 0.0}
     assert sc.rrd_path("runs/x") == Path("runs/x/recording.rrd")
     assert sc.run_folder("o") == Path("o")
-    assert re.fullmatch(r"runs/mini-\d{8}-\d{6}", sc.run_folder().as_posix())
+    assert sc.run_folder(run_id="mini-20261216-101010-a1b2c3") == Path("runs/mini-20261216-101010-a1b2c3")
 
 
 def test_links_faults_and_overrides(tmp_path):
