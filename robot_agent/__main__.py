@@ -24,7 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--view-timeout", type=float, default=60.0,
                    help="seconds to wait for the orchestrator's answer (default 60)")
     p.add_argument("--parent-pid", type=int, default=None,
-                   help="exit when this process stops being our parent (set by the orchestrator)")
+                   help="die with this parent process, even while stopped (set by the orchestrator)")
     return p
 
 
@@ -36,6 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.robot < 0:
         print("robot-agent: error: --robot must be >= 0", file=sys.stderr)
         return 2
+    if args.parent_pid is not None:
+        from swarm.processes import die_with_parent
+        die_with_parent(args.parent_pid)
     from .agent import serve
     conf = make_config(args.mode, args.connect, args.listen, args.config, args.no_multicast_scouting)
     rc = serve(conf, args.run, args.robot, view_timeout_s=args.view_timeout,

@@ -86,3 +86,59 @@ def test_sigkill_of_a_sweep_ends_its_workers_and_frees_the_folder(tmp_path):
             parent.wait()
     resumed = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
     assert resumed.returncode == 0, resumed.stderr
+
+
+def _state(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return "gone"
+
+
+def test_sigkill_of_swarm_run_ends_every_robot_even_a_stopped_one(tmp_path):
+    """The nemesis holds robot 1 SIGSTOPped when `swarm run` is killed with SIGKILL: every
+    robot process, the stopped one too, goes with it."""
+    scenario = tmp_path / "pause.toml"
+    scenario.write_text("""
+[run]
+name = "orphan-pause"
+mode = "async"
+timeout_s = 120.0
+
+[world]
+robots = 5
+tasks = 5
+
+[algorithm]
+name = "acalm"
+
+[[faults]]
+at = 0.2
+what = "pause"
+targets = [1]
+duration = 60.0
+""")
+    parent = subprocess.Popen([sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out",
+                               str(tmp_path / "run"), "--quiet"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 90
+        robots: list[int] = []
+        while time.monotonic() < deadline:
+            robots = _children(parent.pid)
+            if len(robots) >= 5 and any(_state(r) == "T" for r in robots):
+                break
+            assert parent.poll() is None, "the run ended before it could be killed"
+            time.sleep(0.1)
+        assert any(_state(r) == "T" for r in robots), f"no stopped robot among {robots}"
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait()
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and any(_alive(r) for r in robots):
+            time.sleep(0.05)
+        left = {r: _state(r) for r in robots if _alive(r)}
+        assert not left, f"robots outlived `swarm run`: {left}"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
