@@ -23,6 +23,11 @@ as the *complete* state (``FaultState.link_state()``), so a message is idempoten
 robot that starts late needs only the newest one. Robots apply it to their own receive
 links with ``swarm.links.LinkTable.apply_state``, as the engine does.
 
+Times are honoured against the run's clock: an action runs on the first loop step at or
+after its time; a fault that starts late keeps its duration (its end moves with it,
+``Nemesis.due``), and one later than ``LATE_WARNING_S`` is reported as a warning event.
+The realised times are in results.json's ``faults`` (``at``, ``t``, ``late_s``).
+
 Scenario entries are translated by ``swarm.faults.from_specs`` (a crash with a
 duration is a restart after that long, ``what = "heal"`` ends the partitions in force,
 a fault without a duration lasts until the next heal), the same translation the
@@ -41,6 +46,9 @@ from swarm.links import cut_links
 #: the in-process engine.
 to_faults = from_specs
 
+#: A fault that fires later than this after its scheduled time is reported (warning).
+LATE_WARNING_S = 0.25
+
 
 class Nemesis:
     """Plays a fault schedule on an ``orchestrator.runner.Emulation``; the fault state
@@ -51,7 +59,9 @@ class Nemesis:
         self.n = emu.n
         self.faults = to_faults(faults)
         self.actions = schedule(self.faults)
-        self.next = 0
+        self.pending = list(self.actions)
+        self._late: dict[int, float] = {}     # id(fault) -> how late its start fired
+        self._fired_until = 0.0               # the latest due time of the actions run
         self.faults_state = FaultState(self.n)
         self.log: list[dict] = []
         self.last_at = self.actions[-1].at if self.actions else 0.0
@@ -59,7 +69,7 @@ class Nemesis:
 
     @property
     def done(self) -> bool:
-        return self.next >= len(self.actions)
+        return not self.pending
 
     @property
     def node_faults(self) -> bool:
@@ -72,14 +82,35 @@ class Nemesis:
         return self.state
 
     def step(self, t: float) -> None:
-        """Run every action due by ``t`` (seconds after the start signal)."""
-        while self.next < len(self.actions) and self.actions[self.next].at <= t:
-            a = self.actions[self.next]
-            self.next += 1
+        """Run every action due by ``t`` (seconds after the start signal), in due order."""
+        while self.pending:
+            due = [self.due(a) for a in self.pending]
+            k = min(range(len(due)), key=lambda j: (due[j], j))
+            if due[k] > t:
+                return
+            a = self.pending.pop(k)
+            late = t - due[k]
+            if a.fault is not None and not a.kind.endswith("-end"):
+                self._late[id(a.fault)] = late
+            if late > LATE_WARNING_S:
+                self.emu.event(f"nemesis: {a.kind} fired {late:.2f} s late (a busy machine?); "
+                               "its end moves with it", level="warning")
+            self._fired_until = max(self._fired_until, due[k])
+            self.last_at = self._fired_until
             self._do(a, t)
 
+    def due(self, a) -> float:
+        """When an action is due: its scheduled time, an end moved by its start's lateness
+        (a fault keeps its duration), heal-all after every other action."""
+        if a.kind == "heal-all":
+            return max([a.at, self._fired_until] + [self.due(b) for b in self.pending if b is not a])
+        if a.kind.endswith("-end"):
+            return a.at + self._late.get(id(a.fault), 0.0)
+        return a.at
+
     def _note(self, a, t: float, text: str) -> None:
-        self.log.append({"at": a.at, "t": round(t, 4), "action": a.kind, "text": text})
+        self.log.append({"at": a.at, "t": round(t, 4), "late_s": round(t - a.at, 4),
+                         "action": a.kind, "text": text})
         self.emu.event(f"nemesis: {text}", level="warning" if not a.kind.endswith(("-end", "all"))
                        else "info")
 

@@ -122,7 +122,7 @@ def test_partition_into_halves_then_healed(tmp_path):
     # converged only after the heal, and the checker timed it from there
     assert res["converge_s"] >= 2.2
     assert res["time_to_converge_after_last_fault_s"] is not None
-    assert res["last_fault_s"] == pytest.approx(2.2)
+    assert 2.2 <= res["last_fault_s"] < 2.2 + 0.5       # the heal moves with a late start
     from orchestrator.recording import read_recording
     rec = read_recording(emu.rrd_path)
     assert any("partition 'halves'" in e and "down" in e for e in rec["events"])
