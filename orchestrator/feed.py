@@ -4,7 +4,9 @@ The recording must never break a run: any error while recording is reported once
 the recording is switched off. Events logged before the recorder opens (importing
 rerun costs ~0.6 s, so it opens while the robots start) are replayed into it.
 Iteration t of the recording is the monitor's iteration t (``orchestrator.monitor``): a
-complete sync iteration, or an async snapshot.
+complete sync iteration, or an async snapshot. Rerun's batcher writes to the file as the
+run goes, so a recording whose orchestrator is killed reads back up to its last batch
+(``tests/test_orphans.py``); ``events.jsonl`` (``orchestrator.history``) holds the rest.
 """
 
 from __future__ import annotations

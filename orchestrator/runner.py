@@ -67,6 +67,7 @@ from swarm.views import params_for, robot_view
 from swarm.world import World
 
 from .feed import RecordingFeed
+from .history import History
 from .monitor import (STATUS_CONVERGED, STATUS_FAILED, STATUS_INTERRUPTED, STATUS_TIMEOUT,
                       Monitor, Note, Verdict)
 from .nemesis import Nemesis
@@ -167,6 +168,7 @@ class Emulation:
                                max_iterations=spec.max_iterations, window=spec.window,
                                settle_margin=max(0.2, 3.0 * spec.period_s))
         self.feed = RecordingFeed(self.say)
+        self.history = History(self.folder / "events.jsonl")
         self.log: list[dict] = []
         self.status = None
         self.reason = ""
@@ -196,6 +198,7 @@ class Emulation:
     def event(self, text: str, level: str = "info", iteration: int | None = None) -> None:
         wall = time.monotonic() - self.t0
         self.log.append({"t": round(wall, 4), "level": level, "text": text, "iteration": iteration})
+        self.history.write("event", t=round(wall, 4), level=level, text=text, iteration=iteration)
         self.feed.event(text, level, iteration, wall)
 
     def _progress(self, text: str) -> None:
@@ -207,6 +210,8 @@ class Emulation:
             print(line, file=self.out, flush=True)
 
     def _record_iteration(self, t: int, paths, got) -> None:
+        self.history.write("iteration", t=round(time.monotonic() - self.t0, 4), iteration=t,
+                           paths=[list(p) for p in paths])
         self.feed.iteration(t, time.monotonic() - self.t0, self.world, paths, got, self.monitor.latest)
 
     # -- zenoh callbacks (zenoh threads: enqueue only) ----------------------------------
@@ -235,6 +240,7 @@ class Emulation:
         spec = self.spec
         self.folder.mkdir(parents=True, exist_ok=True)
         (self.folder / "logs").mkdir(exist_ok=True)
+        self.history.open(self.log)
         self.world.save(self.folder / "world.json")
         if spec.scenario_toml is not None:
             (self.folder / "scenario.toml").write_text(spec.scenario_toml)
@@ -594,6 +600,7 @@ class Emulation:
                 print(file=self.out)
         res = self.results(compare=not interrupted and error is None)
         self.feed.close()
+        self.history.close()
         write_json(self.folder / "results.json", res)
         if error is not None:
             raise error

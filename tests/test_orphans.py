@@ -3,6 +3,7 @@ with SIGKILL, its folder lock goes with them, and the sweep resumes at once."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -142,3 +143,59 @@ duration = 60.0
         if parent.poll() is None:
             parent.kill()
             parent.wait()
+
+
+def test_a_killed_run_leaves_its_history_and_a_readable_recording(tmp_path):
+    """SIGKILL of `swarm run` mid-run: events.jsonl holds every event and iteration up to
+    the kill, and the recording reads back up to its last flush."""
+    from rerun.chunk import RrdReader
+
+    from orchestrator.history import read_history
+    scenario = tmp_path / "long.toml"
+    scenario.write_text("""
+[run]
+name = "killed"
+mode = "async"
+timeout_s = 120.0
+
+[world]
+robots = 5
+tasks = 5
+
+[algorithm]
+name = "acalm"
+
+[[faults]]
+at = 0.2
+what = "partition"
+targets = "halves"
+duration = 60.0
+""")
+    out = tmp_path / "run"
+    parent = subprocess.Popen([sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out",
+                               str(out), "--quiet"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 90
+        seen = []
+        while time.monotonic() < deadline:
+            if (out / "events.jsonl").exists():
+                seen = read_history(out / "events.jsonl")
+                if sum(e["kind"] == "iteration" for e in seen) >= 12:     # 3 s of snapshots
+                    break
+            assert parent.poll() is None, "the run ended before it could be killed"
+            time.sleep(0.2)
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait()
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
+    history = read_history(out / "events.jsonl")
+    texts = [e["text"] for e in history if e["kind"] == "event"]
+    assert "start" in " ".join(texts) and any("partition" in t for t in texts), texts
+    assert sum(e["kind"] == "iteration" for e in history) >= 12
+    chunks = list(RrdReader(str(out / "recording.rrd")).stream())
+    entities = {c.entity_path for c in chunks}
+    assert "/world/allocation" in entities and "/events" in entities, entities
+    assert json.loads((out / "results.json").read_text())["status"] == "running"
