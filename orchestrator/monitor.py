@@ -68,10 +68,16 @@ class Checked:
     horizon: int | None = None         # a new horizon to publish before recording
 
 
+#: How long a robot's liveliness token may stay away, its process not known to have exited,
+#: before the robot is declared lost (a starved process is not a crashed one; a real crash
+#: closes the robot's connection and its process exits, which is seen at once).
+LIVENESS_GRACE_S = 30.0
+
+
 class Monitor:
     def __init__(self, n: int, problems: Callable[[Sequence], list], *, mode: str = "sync",
                  max_iterations: int = 10_000, window: int = 5, settle_margin: float = 0.2,
-                 snapshot_s: float = 0.25):
+                 snapshot_s: float = 0.25, liveness_grace_s: float = LIVENESS_GRACE_S):
         self.n = n
         self.problems = problems
         self.mode = mode
@@ -79,6 +85,7 @@ class Monitor:
         self.window = window
         self.settle_margin = settle_margin
         self.snapshot_s = snapshot_s
+        self.liveness_grace_s = liveness_grace_s
         self.rule = SyncConvergence(problems)
         # membership
         self.alive: set[int] = set()           # robots whose liveliness token is up
@@ -86,6 +93,7 @@ class Monitor:
         self.killed: set[int] = set()          # crashed by the nemesis (expected deaths)
         self.rejoining: set[int] = set()       # restarted, no state from them yet
         self.joined_at: dict[int, int] = {}    # restarted robot -> first iteration it sent
+        self.gone_since: dict[int, float] = {}  # token gone, not crashed by the nemesis
         self.ready = False                     # every robot came up once
         self.started = False
         # states
@@ -120,17 +128,34 @@ class Monitor:
         elif i in self.killed and i not in self.alive:
             note = Note(f"robot {i} back (liveliness token)")
             self.killed.discard(i)
+        elif self.gone_since.pop(i, None) is not None:
+            note = Note(f"robot {i}'s liveliness token is back: it was slow, not dead")
         self.alive.add(i)
         self.ever_alive.add(i)
         return note
 
-    def robot_down(self, i: int) -> Note | Verdict | None:
+    def robot_down(self, i: int, now: float, running: bool = False) -> Note | None:
+        """Robot i's liveliness token vanished. A crash the nemesis made is expected; any
+        other is a failure only if the process exits (``robot_exited``) or the token stays
+        away for ``liveness_grace_s`` (``lost``): a starved process or a dropped link
+        looks the same for a while, and a slow robot is not a dead one."""
         was = i in self.alive
         self.alive.discard(i)
-        if i in self.killed:
-            return Note(f"robot {i} crashed (scheduled): liveliness token gone") if was else None
-        if self.ready:
-            return Verdict(STATUS_FAILED, reason=f"robot {i} lost: its liveliness token vanished")
+        if i in self.killed:          # crashed by the nemesis, which said so
+            return None
+        if self.ready and was:
+            self.gone_since.setdefault(i, now)
+            why = "its process still runs" if running else "no process of it here to ask"
+            return Note(f"robot {i}'s liveliness token vanished ({why}); waiting up to "
+                        f"{self.liveness_grace_s:g} s for it", level="warning")
+        return None
+
+    def lost(self, now: float) -> Verdict | None:
+        """A robot whose token stayed away for the grace period is lost: a failure."""
+        for i, since in sorted(self.gone_since.items()):
+            if now - since > self.liveness_grace_s:
+                return Verdict(STATUS_FAILED, reason=f"robot {i} lost: its liveliness token "
+                               f"vanished {now - since:.1f} s ago and did not come back")
         return None
 
     def robot_exited(self, i: int, how: str) -> Verdict | None:
@@ -138,8 +163,14 @@ class Monitor:
         return None if i in self.killed else Verdict(STATUS_FAILED, reason=how)
 
     def crashed(self, i: int) -> None:
-        """The nemesis crashed robot i: its death is expected."""
+        """The nemesis crashed robot i: its death is expected, and from now on no
+        iteration needs it. States it sent for iterations not yet checked are dropped
+        (robots run up to a window ahead): convergence must be confirmed by the survivors
+        alone, never by a dead robot's last word."""
         self.killed.add(i)
+        self.alive.discard(i)
+        for got in self.rounds.values():
+            got.pop(i, None)
 
     def restarted(self, i: int) -> None:
         """Robot i runs again with fresh state: what it sent before no longer counts."""

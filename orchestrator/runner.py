@@ -354,7 +354,10 @@ class Emulation:
             self.monitor.token_changed(now)
             i = self._robot_of(key, -1)
             if i is not None:
-                self._take(self.monitor.robot_up(i) if payload else self.monitor.robot_down(i))
+                answer = (self.monitor.robot_up(i) if payload else self.monitor.robot_down(
+                    i, now, running=i in self.supervisor.running()))
+                if self.status is None:       # after the verdict, robots leave as they should
+                    self._take(answer)
 
     def _take(self, answer: Note | Verdict | None) -> None:
         """Act on the monitor's answer to an input."""
@@ -372,6 +375,7 @@ class Emulation:
         for i, pid, rc in self.supervisor.poll():
             how = f"killed by signal {-rc}" if rc < 0 else f"exited with status {rc}"
             self._take(self.monitor.robot_exited(i, f"robot {i} (pid {pid}) {how}"))
+        self._take(self.monitor.lost(time.monotonic()))
 
     # -- phases -------------------------------------------------------------------------
     def _wait_ready(self) -> None:

@@ -91,8 +91,9 @@ EXIT_ORCHESTRATOR_LOST = 4
 
 #: Frames further ahead than this are not buffered (no honest neighbour can be there).
 MAX_AHEAD = 100_000
-#: Seconds without any router before a client robot gives up.
-ROUTER_LOSS_S = 5.0
+#: Seconds a robot started by hand waits for a vanished orchestrator token or router
+#: before it gives up (a spawned robot waits as long as its parent runs).
+ORCHESTRATOR_GRACE_S = 30.0
 #: the final state is re-published every FINAL_RESEND_S until the orchestrator confirms it
 #: (``ctl/final``), for at most FINAL_ACK_S: a put still queued in the session when it
 #: closes can be lost on a loaded host
@@ -138,6 +139,7 @@ class RobotAgent:
         self._last_check = time.monotonic()
         self._router_seen = False
         self._router_lost_at = None
+        self._orchestrator_lost_at: float | None = None
         self.mode = "sync"
         self.logic: SyncRun | AsyncRun | None = None
         # faults (see the module doc)
@@ -243,12 +245,23 @@ class RobotAgent:
         elif kind == LIVE:
             self._on_liveliness(key, payload)
         elif kind == ORCH:
-            self.orchestrator_gone = True
-            if not self.stop_reason:       # after a stop it is the orchestrator's normal exit
-                self.stop_reason = "orchestrator gone"
-                self.exit_code = EXIT_ORCHESTRATOR_LOST
+            self._on_orchestrator(up=payload)
         elif kind == SIGNAL:
             self.stop_reason = f"signal {key}"
+
+    def _on_orchestrator(self, up: bool) -> None:
+        """The orchestrator's token came or went. After a stop its going is the normal
+        end; otherwise it may only be slow (or this robot's link may have dropped and be
+        reconnecting), so the robot waits (``_check_alive``)."""
+        self.orchestrator_gone = not up
+        if up:
+            if self._orchestrator_lost_at is not None:
+                log(self.robot, "orchestrator's token back")
+            self._orchestrator_lost_at = None
+        elif not self.stop_reason and self._orchestrator_lost_at is None:
+            self._orchestrator_lost_at = time.monotonic()
+            log(self.robot, "orchestrator's token vanished: waiting for it"
+                + (" (its process, our parent, still runs)" if self.parent_pid is not None else ""))
 
     def _on_liveliness(self, k: int, up: bool) -> None:
         if k == self.robot or not 0 <= k < self.view.n_robots:
@@ -315,16 +328,21 @@ class RobotAgent:
             self.stop_reason = "parent process gone"
             self.exit_code = EXIT_ORCHESTRATOR_LOST
             return
-        # A client whose router went away (the orchestrator's embedded router died with
-        # it) for ROUTER_LOSS_S: nobody can tell it to stop any more.
+        # A spawned robot's orchestrator is its parent: while that runs (a robot dies with
+        # it), a vanished token or router only means slow. A robot started by hand has
+        # only the token and the router to go by, and gives up after ORCHESTRATOR_GRACE_S.
         if self.net.has_router():
             self._router_seen, self._router_lost_at = True, None
-        elif self._router_seen:
-            if self._router_lost_at is None:
-                self._router_lost_at = now
-            elif now - self._router_lost_at > ROUTER_LOSS_S:
-                self.stop_reason = "router gone"
-                self.exit_code = EXIT_ORCHESTRATOR_LOST
+        elif self._router_seen and self._router_lost_at is None:
+            self._router_lost_at = now
+        if self.parent_pid is not None:
+            return
+        if self._router_lost_at is not None and now - self._router_lost_at > ORCHESTRATOR_GRACE_S:
+            self.stop_reason = "router gone"
+            self.exit_code = EXIT_ORCHESTRATOR_LOST
+        elif self._orchestrator_lost_at is not None and now - self._orchestrator_lost_at > ORCHESTRATOR_GRACE_S:
+            self.stop_reason = "orchestrator gone"
+            self.exit_code = EXIT_ORCHESTRATOR_LOST
 
     def _handle_pending(self) -> None:
         pending, handle = self.pending, self._handle

@@ -60,6 +60,14 @@ def add_connection_args(parser: argparse.ArgumentParser, default_mode: str = "cl
                         help="disable multicast scouting")
 
 
+#: How long a link may stay silent before the other end drops it (Zenoh's lease; its
+#: default is 10 s). A process that is starved of CPU, or whose router is, stays connected
+#: this long; a crashed one is seen at once all the same, because the kernel closes its
+#: connection. The cost: a process hung (or SIGSTOPped) without its connection closing
+#: keeps its liveliness token this long.
+LINK_LEASE_MS = 30_000
+
+
 def make_config(mode: str | None = None, connect=(), listen=(), config_file: str | None = None,
                 no_multicast_scouting: bool = False, default_mode: str = "client"):
     import zenoh
@@ -75,6 +83,7 @@ def make_config(mode: str | None = None, connect=(), listen=(), config_file: str
     if not config_file:
         # Bid frames are ~2 KB: shared memory buys nothing and maps ~17 MB per process.
         conf.insert_json5("transport/shared_memory/enabled", "false")
+        conf.insert_json5("transport/link/tx/lease", str(LINK_LEASE_MS))
     return conf
 
 

@@ -77,8 +77,7 @@ class Transport:
         self.notify((CTL, str(sample.key_expr), sample.payload.to_bytes()))
 
     def _on_orchestrator(self, sample) -> None:
-        if sample.kind == zenoh.SampleKind.DELETE:
-            self.notify((ORCH, None, None))
+        self.notify((ORCH, None, sample.kind == zenoh.SampleKind.PUT))
 
     def _on_alive(self, sample) -> None:
         tail = str(sample.key_expr).rsplit("/", 1)[-1]

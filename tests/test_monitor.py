@@ -97,30 +97,58 @@ def test_a_crashed_robot_is_excluded_and_never_indexed():
     m = monitor()
     feed(m, 1, [(0,), (1,), (2,)])
     m.crashed(2)
-    assert isinstance(m.robot_down(2), Note)          # expected: no verdict
+    assert m.robot_down(2, 1.0) is None               # expected: no verdict (the nemesis said so)
     assert m.robot_exited(2, "robot 2 killed by signal 9") is None
     feed(m, 2, [(0, 2), (1,), ()], skip={2})
     feed(m, 3, [(0, 2), (1,), ()], skip={2})
-    its = checked(m)
-    assert [sorted(it.got) for it in its] == [[0, 1, 2], [0, 1], [0, 1]]
+    its = checked(m)                                 # unchecked states of robot 2 dropped
+    assert [sorted(it.got) for it in its] == [[0, 1], [0, 1], [0, 1]]
     assert its[-1].paths == [(0, 2), (1,), ()]
     assert its[-1].verdict == Verdict(STATUS_CONVERGED, 2)
     assert m.dead() == [2] and m.live() == [0, 1]
 
 
+def test_a_crashed_robots_states_ahead_never_confirm_convergence():
+    """Robots run up to a window ahead: robot 2 sent iterations 2 and 3 before it was
+    killed. Those states are dropped, so the survivors must confirm convergence alone
+    (here robot 1 takes task 2 over), never with the dead robot's stale path."""
+    m = monitor(max_iterations=100)
+    feed(m, 1, [(0,), (1,), (2,)])
+    for t in (2, 3):
+        m.state(2, frame(2, t, (2,)), 0.0)
+    m.crashed(2)
+    feed(m, 2, [(0,), (1,), ()], skip={2})           # task 2 not yet re-auctioned
+    feed(m, 3, [(0,), (1, 2), ()], skip={2})
+    feed(m, 4, [(0,), (1, 2), ()], skip={2})
+    its = checked(m)
+    assert [sorted(it.got) for it in its] == [[0, 1], [0, 1], [0, 1], [0, 1]]
+    assert its[-1].verdict == Verdict(STATUS_CONVERGED, 3) and its[-1].paths[2] == ()
+
+
 def test_an_unexpected_death_is_a_failure():
     m = monitor()
-    v = m.robot_down(1)
-    assert isinstance(v, Verdict) and v.status == STATUS_FAILED and "robot 1" in v.reason
     assert m.robot_exited(0, "robot 0 exited with status 1") == Verdict(STATUS_FAILED, None,
                                                                         "robot 0 exited with status 1")
+
+
+def test_a_vanished_token_is_waited_for_before_the_robot_is_lost():
+    """A starved process can miss its lease: the monitor waits for the token to come back
+    (the robot was slow) and declares the robot lost only after the grace period."""
+    m = monitor()
+    note = m.robot_down(1, 10.0, running=True)
+    assert isinstance(note, Note) and note.level == "warning" and "still runs" in note.text
+    assert m.lost(10.0 + m.liveness_grace_s - 1) is None
+    assert "slow, not dead" in m.robot_up(1).text and m.lost(100.0) is None
+    m.robot_down(1, 50.0)
+    v = m.lost(50.0 + m.liveness_grace_s + 0.5)
+    assert isinstance(v, Verdict) and v.status == STATUS_FAILED and "robot 1 lost" in v.reason
 
 
 def test_a_restarted_robot_is_required_from_the_iteration_it_joined():
     m = monitor(max_iterations=100)
     feed(m, 1, [(0,), (1,), (2,)])
     m.crashed(2)
-    m.robot_down(2)
+    m.robot_down(2, 1.0)
     m.restarted(2)
     assert m.robot_up(2).text == "robot 2 back (liveliness token)"
     feed(m, 2, [(0, 2), (1,), ()], skip={2})
@@ -173,7 +201,7 @@ def test_async_waits_after_a_token_change_and_ignores_crashed_robots():
     m = async_monitor()
     m.crashed(2)
     m.token_changed(20.0)
-    m.robot_down(2)
+    m.robot_down(2, 1.0)
     for i, p in enumerate([(0, 2), (1,)]):
         m.state(i, frame(i, 3, p, settled=True), 20.3)
     assert m.check_async(20.4, True, 0.0)[1] is None
