@@ -2,8 +2,9 @@
 
 results.json is written whole at the end of a run (atomically); a run whose orchestrator
 is killed with SIGKILL never gets there. This file is its history up to the moment it
-died: one JSON object a line, ``{"kind": "event", "t", "level", "text", "iteration"}``
-for every event and ``{"kind": "iteration", "t", "iteration", "paths"}`` for every
+died: one JSON object a line, ``{"kind": "event", "wall", "t", "level", "text",
+"iteration"}`` for every event and ``{"kind": "iteration", "wall", "t", "iteration",
+"paths"}`` for every
 iteration the monitor observed (a complete sync iteration or an async snapshot). Each
 line reaches the operating system when it is written, so a killed process loses none.
 """
@@ -11,6 +12,7 @@ line reaches the operating system when it is written, so a killed process loses 
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 from swarm.jsonable import json_default
@@ -33,7 +35,8 @@ class History:
         if self._fh is None:
             return
         try:
-            self._fh.write(json.dumps({"kind": kind, **fields}, default=json_default) + "\n")
+            line = {"kind": kind, "wall": round(time.time(), 3), **fields}
+            self._fh.write(json.dumps(line, default=json_default) + "\n")
         except (OSError, ValueError):     # a full disk must not end the run
             pass
 

@@ -107,7 +107,9 @@ def _cpu_ms() -> float:
 
 
 def log(robot, text: str) -> None:
-    print(f"robot {robot}: {text}", file=sys.stderr, flush=True)
+    """One line of the robot's log, stamped with the wall clock (comparable across the
+    processes of a host: what a crash-detection measurement reads)."""
+    print(f"robot {robot} [{time.time():.3f}]: {text}", file=sys.stderr, flush=True)
 
 
 class Stop(Exception):

@@ -378,12 +378,43 @@ class _Vanishing(Emulation):
         super()._watch()
 
 
-def test_robots_leave_when_the_orchestrator_token_vanishes(tmp_path):
-    from robot_agent.agent import EXIT_ORCHESTRATOR_LOST
+def test_spawned_robots_carry_on_while_their_orchestrator_runs_without_its_token(tmp_path):
+    """The orchestrator's token can vanish while it is only slow (a missed lease on a
+    starved machine): robots it spawned keep going as long as it, their parent, runs."""
     world = generate(4, 4, seed=1)
     _, res = emulate(world, "acalm", tmp_path, cls=_Vanishing, timeout_s=20.0)
-    assert res["status"] == "failed"
-    assert all(r["exit_code"] == EXIT_ORCHESTRATOR_LOST for r in res["robots"])
+    assert res["status"] == "converged", res["reason"]
+    assert res["paths"] == [list(p) for p in run_sync(world, "acalm").paths]
+    assert all(r["exit_code"] == 0 for r in res["robots"])
+
+
+@pytest.mark.heavy
+def test_a_robot_started_by_hand_leaves_when_its_orchestrator_is_gone_for_good(tmp_path):
+    """Without a parent to ask, a robot gives up ORCHESTRATOR_GRACE_S after its router
+    (the killed orchestrator's embedded one) went away, with EXIT_ORCHESTRATOR_LOST."""
+    from robot_agent.agent import EXIT_ORCHESTRATOR_LOST, ORCHESTRATOR_GRACE_S
+    from orchestrator.supervisor import robot_agent_command
+    scenario = tmp_path / "hand.toml"
+    scenario.write_text('[run]\nname = "hand"\nmode = "async"\n[world]\nrobots = 2\ntasks = 2\n'
+                        '[algorithm]\nname = "acalm"\n'          # the partition keeps the run going
+                        '[[faults]]\nat = 0.0\nwhat = "partition"\ntargets = "halves"\nduration = 120.0\n')
+    orch = subprocess.Popen([sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out",
+                             str(tmp_path / "run"), "--spawn", "1", "--ready-timeout", "60"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    command = None
+    for line in orch.stdout:
+        m = re.search(r"robot-agent --connect (\S+) --run (\S+) --robot 0", line)
+        if m:
+            command = robot_agent_command() + ["--connect", m.group(1), "--run", m.group(2), "--robot", "0"]
+            break
+    assert command, "swarm run printed no robot command"
+    robot = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(3.0)
+    os.kill(orch.pid, 9)
+    orch.wait()
+    t0 = time.monotonic()
+    rc = robot.wait(timeout=ORCHESTRATOR_GRACE_S + 30)
+    assert rc == EXIT_ORCHESTRATOR_LOST and time.monotonic() - t0 >= ORCHESTRATOR_GRACE_S - 5
 
 
 @pytest.mark.slow

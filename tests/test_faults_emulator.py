@@ -196,7 +196,7 @@ def test_unscheduled_death_still_fails(tmp_path):
     class Killing(Emulation):
         def _evaluate(self):
             super()._evaluate()
-            if self.status is None and 3 in self.procs and self.latest:
+            if self.status is None and 3 in self.procs and self.latest and self.procs[3].poll() is None:
                 import os
                 os.kill(self.procs[3].pid, signal.SIGKILL)
 
