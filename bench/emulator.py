@@ -70,13 +70,16 @@ def stop(procs: list[subprocess.Popen]) -> None:
 
 
 def run_one(n: int, algorithm: str, scenario: str, seed: int, record: bool, out: Path,
-            graph: str = "complete", comm_range: float | None = None, load: int = 0) -> dict:
+            graph: str = "complete", comm_range: float | None = None, load: int = 0,
+            overrides=()) -> dict:
     cmd = [sys.executable, "-m", "swarm.cli", "run", scenario, "--out", str(out), "--quiet",
            "--set", f"world.robots={n}", "--set", f"world.tasks={n}",
            "--set", f"algorithm.name=\"{algorithm}\"", "--set", f"run.seed={seed}",
            "--set", f"network.graph=\"{graph}\""]
     if comm_range is not None:
         cmd += ["--set", f"network.comm_range={comm_range}"]
+    for o in overrides:
+        cmd += ["--set", o]
     if not record:
         cmd.append("--no-record")
     hogs = cpu_hogs(load)
@@ -105,6 +108,9 @@ def main(argv=None) -> int:
     ap.add_argument("--graph", default="complete", choices=("complete", "disk"))
     ap.add_argument("--comm-range", type=float, default=None, help="disk graph radius")
     ap.add_argument("--load", type=int, default=0, help="CPU-hog processes beside each run")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="a scenario override, as `swarm run --set` (repeatable)")
+    ap.add_argument("--tries", type=int, default=1, help="runs per size (each a new world seed)")
     ap.add_argument("--no-record", action="store_true", help="runs without the .rrd recording")
     ap.add_argument("--json", default=None, help="also write all rows to this JSON file")
     args = ap.parse_args(argv)
@@ -117,9 +123,9 @@ def main(argv=None) -> int:
            f"{'engine s':>9} {'ready cpu':>9} {'robot cpu':>9}")
     print(hdr, flush=True)
     with tempfile.TemporaryDirectory(prefix="bench-emu-") as tmp:
-        for n in args.sizes:
-            res = run_one(n, args.algorithm, args.scenario, args.seed, not args.no_record,
-                          Path(tmp) / f"n{n}", args.graph, args.comm_range, args.load)
+        for n, k in [(n, k) for n in args.sizes for k in range(args.tries)]:
+            res = run_one(n, args.algorithm, args.scenario, args.seed + k, not args.no_record,
+                          Path(tmp) / f"n{n}-{k}", args.graph, args.comm_range, args.load, args.set)
             recv = sum(r["messages_received"] for r in res["robots"])
             conv = res.get("converge_s") or float("nan")
             rss = res.get("robot_peak_rss_kb") or {}
@@ -134,7 +140,9 @@ def main(argv=None) -> int:
                    "engine_s": (res.get("engine") or {}).get("wall_s"),
                    "robot_cpu_ready_s": res.get("robot_cpu_ready_s_mean"),
                    "robot_cpu_total_s": sum(r.get("cpu_s", 0.0) for r in res["robots"]),
-                   "wall_s": res["wall_s"]}
+                   "wall_s": res["wall_s"],
+                   "robots_declared_lost": sum("liveliness token vanished" in e["text"]
+                                               for e in res.get("events", []))}
             rows.append(row)
             f = lambda v, s="{:.2f}": "-" if v is None else s.format(v)
             print(f"{n:>4} {row['status']:>9} {row['iterations']:>4} {str(row['matches_engine']):>5} "
@@ -149,7 +157,10 @@ def main(argv=None) -> int:
           f"e2e = `swarm run` start to summary")
     if args.json:
         Path(args.json).write_text(json.dumps({"bare_robot_rss_kb": bare, "rows": rows}, indent=2))
-    return 0 if all(r["status"] == "converged" and r["matches_engine"] for r in rows) else 1
+    lost = sum(r["robots_declared_lost"] for r in rows)
+    print(f"converged {sum(r['status'] == 'converged' for r in rows)} of {len(rows)} runs; "
+          f"robots declared lost without being killed: {lost}")
+    return 0 if all(r["status"] == "converged" and r["matches_engine"] is not False for r in rows) else 1
 
 
 if __name__ == "__main__":

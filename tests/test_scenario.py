@@ -99,7 +99,7 @@ def test_defaults(tmp_path):
     assert r["links"] == {"drop": 0.0, "delay_ms": 0.0, "jitter_ms": 0.0, "duplicate": 0.0,
                           "reorder_window": 0, "delay_kind": "constant", "rate_per_s": 0.0}
     assert sc.rrd_path("runs/x") == Path("runs/x/recording.rrd")
-    assert sc.run_folder("o") == Path("o")
+    assert sc.run_folder("o", run_id="mini-1") == Path("o")
     assert sc.run_folder(run_id="mini-20261216-101010-a1b2c3") == Path("runs/mini-20261216-101010-a1b2c3")
 
 
