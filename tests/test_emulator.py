@@ -117,7 +117,10 @@ def test_a_large_world_matches_in_process_engine(alg, graph, tmp_path):
 def test_mt_algorithms_match_in_process_engine(algorithm, seed, graph, tmp_path):
     """CBBA, the shipped learned bidders (NumPy inference in each robot process) and their
     reference bidder."""
-    world = generate_mt(5, seed=seed, graph=graph)
+    _check_mt_matches(generate_mt(5, seed=seed, graph=graph), algorithm, tmp_path)
+
+
+def _check_mt_matches(world, algorithm, tmp_path):
     eng = run_sync(world, algorithm, max_iterations=500)
     _, res = emulate(world, algorithm, tmp_path)
     assert res["status"] == ("converged" if eng.converged else "timeout")
@@ -132,12 +135,7 @@ MT_ALGORITHMS = ("cbba", "learned-lstm", "learned-nam", "learned-st", "learned-h
 @pytest.mark.parametrize("graph,seed", [("complete", 10), ("ring", 11), ("disk", 12)])
 @pytest.mark.parametrize("algorithm", MT_ALGORITHMS)
 def test_mt_algorithms_match_in_process_engine_over_more_worlds(algorithm, graph, seed, tmp_path):
-    world = generate_mt(6, seed=seed, graph=graph)
-    eng = run_sync(world, algorithm, max_iterations=500)
-    _, res = emulate(world, algorithm, tmp_path)
-    assert res["status"] == ("converged" if eng.converged else "timeout")
-    assert res["paths"] == [list(p) for p in eng.paths]
-    assert res["iterations"] == eng.iterations
+    _check_mt_matches(generate_mt(6, seed=seed, graph=graph), algorithm, tmp_path)
 
 
 def test_max_iterations_is_a_timeout_with_the_engines_paths(tmp_path):

@@ -96,13 +96,13 @@ def _state(pid: int) -> str:
         return "gone"
 
 
-def test_sigkill_of_swarm_run_ends_every_robot_even_a_stopped_one(tmp_path):
-    """The nemesis holds robot 1 SIGSTOPped when `swarm run` is killed with SIGKILL: every
-    robot process, the stopped one too, goes with it."""
-    scenario = tmp_path / "pause.toml"
-    scenario.write_text("""
+def _start_long_run(tmp_path, fault: str) -> subprocess.Popen:
+    """`swarm run` (async, 5 robots, the recording on) into tmp_path/run, kept going by a
+    60 s fault from 0.2 s on (``fault``: its what and targets lines)."""
+    scenario = tmp_path / "long.toml"
+    scenario.write_text(f"""
 [run]
-name = "orphan-pause"
+name = "long"
 mode = "async"
 timeout_s = 120.0
 
@@ -115,13 +115,18 @@ name = "acalm"
 
 [[faults]]
 at = 0.2
-what = "pause"
-targets = [1]
 duration = 60.0
+{fault}
 """)
-    parent = subprocess.Popen([sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out",
-                               str(tmp_path / "run"), "--quiet"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return subprocess.Popen([sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out",
+                             str(tmp_path / "run"), "--quiet"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def test_sigkill_of_swarm_run_ends_every_robot_even_a_stopped_one(tmp_path):
+    """The nemesis holds robot 1 SIGSTOPped when `swarm run` is killed with SIGKILL: every
+    robot process, the stopped one too, goes with it."""
+    parent = _start_long_run(tmp_path, 'what = "pause"\ntargets = [1]')
     try:
         deadline = time.monotonic() + 90
         robots: list[int] = []
@@ -151,30 +156,8 @@ def test_a_killed_run_leaves_its_history_and_a_readable_recording(tmp_path):
     from rerun.chunk import RrdReader
 
     from orchestrator.history import read_history
-    scenario = tmp_path / "long.toml"
-    scenario.write_text("""
-[run]
-name = "killed"
-mode = "async"
-timeout_s = 120.0
-
-[world]
-robots = 5
-tasks = 5
-
-[algorithm]
-name = "acalm"
-
-[[faults]]
-at = 0.2
-what = "partition"
-targets = "halves"
-duration = 60.0
-""")
     out = tmp_path / "run"
-    parent = subprocess.Popen([sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out",
-                               str(out), "--quiet"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    parent = _start_long_run(tmp_path, 'what = "partition"\ntargets = "halves"')
     try:
         deadline = time.monotonic() + 90
         seen = []
