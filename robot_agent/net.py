@@ -84,6 +84,11 @@ def make_config(mode: str | None = None, connect=(), listen=(), config_file: str
         # Bid frames are ~2 KB: shared memory buys nothing and maps ~17 MB per process.
         conf.insert_json5("transport/shared_memory/enabled", "false")
         conf.insert_json5("transport/link/tx/lease", str(LINK_LEASE_MS))
+        # A put blocked on a full queue closes the session after this long (Zenoh's
+        # default is 5 s): under overload that dropped and re-made sessions, and every
+        # robot saw tokens vanish and come back. A full queue is slowness too.
+        conf.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
+                          str(LINK_LEASE_MS * 1000))
     return conf
 
 
