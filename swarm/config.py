@@ -197,6 +197,18 @@ class WorldSpec:
         return self.tasks_per_robot if self.tasks_per_robot is not None else tuple(MT_TASKS_PER_ROBOT)
 
 
+def _count(c: Checker, t: dict, key: str, positions) -> int | None:
+    """``[world] robots`` / ``tasks``: the number given (which must match the explicit
+    positions, if any), else the number of positions, else None."""
+    n = t.get(key)
+    if n is None:
+        return None if positions is None else len(positions)
+    n = c.integer(f"[world] {key}", n, lo=1)
+    if positions is not None and len(positions) != n:
+        c.fail(f"[world] {key}", f"is {n} but {key[:-1]}_positions lists {len(positions)}")
+    return n
+
+
 def parse_world(c: Checker, data: dict, *, base_dir: Path | None = None,
                 keys: tuple[str, ...] = WORLD_KEYS, variant: str = "st") -> WorldSpec:
     """``[world]`` as a ``WorldSpec``. ``keys``: the keys this kind of file allows (a
@@ -214,23 +226,10 @@ def parse_world(c: Checker, data: dict, *, base_dir: Path | None = None,
     if task_positions is not None:
         task_positions = c.points("[world] task_positions", task_positions)
 
-    robots = t.get("robots")
-    if robots is not None:
-        robots = c.integer("[world] robots", robots, lo=1)
-        if robot_positions is not None and len(robot_positions) != robots:
-            c.fail("[world] robots", f"is {robots} but robot_positions lists {len(robot_positions)}")
-    elif robot_positions is not None:
-        robots = len(robot_positions)
-    elif file is None and "robots" in keys:
+    robots = _count(c, t, "robots", robot_positions)
+    if robots is None and robot_positions is None and file is None and "robots" in keys:
         c.fail("[world] robots", "missing (expected a positive integer, or robot_positions, or file)")
-
-    tasks = t.get("tasks")
-    if tasks is not None:
-        tasks = c.integer("[world] tasks", tasks, lo=1)
-        if task_positions is not None and len(task_positions) != tasks:
-            c.fail("[world] tasks", f"is {tasks} but task_positions lists {len(task_positions)}")
-    elif task_positions is not None:
-        tasks = len(task_positions)
+    tasks = _count(c, t, "tasks", task_positions)
 
     max_tasks = t.get("max_tasks")
     if max_tasks is not None:
