@@ -161,7 +161,11 @@ class RobotAgent:
     # -- set-up ---------------------------------------------------------------------
     def setup(self) -> None:
         self.net.listen_control()
-        info = self.net.fetch_view(self.view_timeout_s, self._poll_control)
+        # A spawned robot waits for its view as long as its parent, the orchestrator, runs
+        # (a busy host starting hundreds of robots answers late; the orchestrator's own
+        # ready timeout decides); a robot started by hand gives up after view_timeout_s.
+        wait = math.inf if self.parent_pid is not None else self.view_timeout_s
+        info = self.net.fetch_view(wait, self._poll_control)
         self.view = View.from_dict(info["view"])
         if self.view.robot != self.robot:
             raise RuntimeError(f"orchestrator sent the view of robot {self.view.robot}")
