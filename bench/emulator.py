@@ -11,7 +11,8 @@ a unit-disk graph (``--scenario``, default scenarios/st_120.toml with the counts
 overridden), reads the run's results.json and prints: time from ``swarm run`` to its
 summary, time to ready, time to converge, wall per iteration, messages delivered per
 second, the robots' total CPU time, peak RSS per robot (VmHWM, reported by each robot
-in its final state) and of the orchestrator, the in-process engine's time on the same
+in its final state) and of the orchestrator, the robots' proportional set size (PSS,
+sampled every 2 s from ``/proc/<pid>/smaps_rollup`` while every robot runs), the in-process engine's time on the same
 world, and whether both agree. ``--load K`` runs K busy-looping processes beside every
 run (a busy machine: a slow robot must not be taken for a dead one). It also measures a
 bare robot process (connected, waiting for its view) once.
@@ -23,6 +24,7 @@ import argparse
 import json
 import os
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -57,6 +59,24 @@ def bare_robot_rss_kb() -> int:
         router.close()
 
 
+def robot_pss_mb(parent: int) -> list[float]:
+    """Proportional set size (``/proc/<pid>/smaps_rollup``) of each robot process that
+    ``parent`` spawned, in MB: what a robot really costs once shared pages are split."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            if int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) != parent:
+                continue
+            for line in (entry / "smaps_rollup").read_text().splitlines():
+                if line.startswith("Pss:"):
+                    out.append(int(line.split()[1]) / 1024)
+        except (OSError, ValueError, IndexError):
+            continue
+    return out
+
+
 def cpu_hogs(count: int) -> list[subprocess.Popen]:
     """``count`` processes that spin on a core each until killed."""
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True)
@@ -83,18 +103,28 @@ def run_one(n: int, algorithm: str, scenario: str, seed: int, record: bool, out:
     if not record:
         cmd.append("--no-record")
     hogs = cpu_hogs(load)
+    pss: list[float] = []
     try:
         t = time.monotonic()
-        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
-        e2e = time.monotonic() - t
+        with tempfile.TemporaryFile("w+") as log:
+            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+            while proc.poll() is None:        # every 2 s, the robots' PSS once all are up
+                time.sleep(2.0)
+                sample = robot_pss_mb(proc.pid)
+                if len(sample) >= n:
+                    pss = sample
+            e2e = time.monotonic() - t
+            log.seek(0)
+            output = log.read()
     finally:
         stop(hogs)
     try:
         res = json.loads((out / "results.json").read_text())
     except (OSError, ValueError):
-        print(proc.stdout, proc.stderr, file=sys.stderr)
+        print(output, file=sys.stderr)
         raise SystemExit(f"N={n}: no results.json (exit {proc.returncode})")
     res["_e2e_s"] = e2e
+    res["_pss_mb"] = pss
     res["_rc"] = proc.returncode
     return res
 
@@ -120,7 +150,7 @@ def main(argv=None) -> int:
     rows = []
     hdr = (f"{'N':>4} {'status':>9} {'its':>4} {'match':>5} {'e2e s':>7} {'ready s':>8} "
            f"{'conv s':>7} {'s/iter':>7} {'msg/s':>8} {'robot MB':>9} {'orch MB':>8} "
-           f"{'engine s':>9} {'ready cpu':>9} {'robot cpu':>9}")
+           f"{'engine s':>9} {'ready cpu':>9} {'robot cpu':>9} {'PSS MB':>7}")
     print(hdr, flush=True)
     with tempfile.TemporaryDirectory(prefix="bench-emu-") as tmp:
         for n, k in [(n, k) for n in args.sizes for k in range(args.tries)]:
@@ -140,6 +170,8 @@ def main(argv=None) -> int:
                    "engine_s": (res.get("engine") or {}).get("wall_s"),
                    "robot_cpu_ready_s": res.get("robot_cpu_ready_s_mean"),
                    "robot_cpu_total_s": sum(r.get("cpu_s", 0.0) for r in res["robots"]),
+                   "robot_pss_mb_median": statistics.median(res["_pss_mb"]) if res["_pss_mb"] else None,
+                   "robot_pss_mb_max": max(res["_pss_mb"], default=None),
                    "wall_s": res["wall_s"],
                    "robots_declared_lost": sum("liveliness token vanished" in e["text"]
                                                for e in res.get("events", []))}
@@ -150,10 +182,11 @@ def main(argv=None) -> int:
                   f"{f(row['wall_per_iteration_s'], '{:.3f}'):>7} {f(row['messages_per_s'], '{:.0f}'):>8} "
                   f"{row['robot_peak_rss_mb_max']:>9.1f} {row['orchestrator_peak_rss_mb']:>8.1f} "
                   f"{f(row['engine_s'], '{:.3f}'):>9} {f(row['robot_cpu_ready_s'], '{:.3f}'):>9} "
-                  f"{row['robot_cpu_total_s']:>9.1f}",
+                  f"{row['robot_cpu_total_s']:>9.1f} {f(row['robot_pss_mb_max'], '{:.1f}'):>7}",
                   flush=True)
     print(f"cores: {os.cpu_count()}; graph {args.graph}; CPU hogs {args.load}; robot MB = max "
-          f"peak RSS (VmHWM) over the robots; robot cpu = total CPU s of every robot; "
+          f"peak RSS (VmHWM) over the robots; PSS MB = max proportional set size over the "
+          f"robots, sampled while all ran; robot cpu = total CPU s of every robot; "
           f"e2e = `swarm run` start to summary")
     if args.json:
         Path(args.json).write_text(json.dumps({"bare_robot_rss_kb": bare, "rows": rows}, indent=2))
