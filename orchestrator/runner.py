@@ -355,7 +355,7 @@ class Emulation:
             i = self._robot_of(key, -1)
             if i is not None:
                 answer = (self.monitor.robot_up(i) if payload else self.monitor.robot_down(
-                    i, now, running=i in self.supervisor.running()))
+                    i, now, running=self.supervisor.is_running(i)))
                 if self.status is None:       # after the verdict, robots leave as they should
                     self._take(answer)
 

@@ -123,7 +123,11 @@ class Supervisor:
         return out
 
     def running(self) -> list[int]:
-        return [i for i, p in self.procs.items() if p.poll() is None]
+        return [i for i in self.procs if self.is_running(i)]
+
+    def is_running(self, i: int) -> bool:
+        p = self.procs.get(i)
+        return p is not None and p.poll() is None
 
     def stopped(self, ids) -> list[int]:
         """Those of ``ids`` whose process is stopped (SIGSTOP)."""

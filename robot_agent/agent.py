@@ -34,7 +34,7 @@ since its start signal: lost copies are discarded (``messages_lost``), delayed a
 duplicated ones wait on a timer heap of the main loop until their delivery time.
 ``ctl/links`` (from the orchestrator's nemesis) carries the complete set of directed
 links that are down (partitions) and the timed link changes in force; a robot applies
-them to its own receive links (``set_down``). Over a non-ideal link the synchroniser
+them to its own receive links (``LinkTable.apply_state``). Over a non-ideal link the synchroniser
 retransmits: while it waits, every ``period`` it republishes its current and previous
 iteration's frame for as long as some live neighbour has not yet been heard at a later
 iteration (so a loss is only a delay and sync results stay the engine's, bit for bit).

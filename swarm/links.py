@@ -218,11 +218,6 @@ class LinkTable:
                 changed[f"{a}->{b}"] = diff
         return {"down": sorted(down), "changed": changed}
 
-    def set_down(self, pairs, down: bool = True) -> None:
-        """Partition support: mark directed links (sender, receiver) down or up."""
-        for a, b in pairs:
-            self.link(a, b).down = down
-
 
 def _merge(default: LinkSpec, values: Mapping, where: str) -> LinkSpec:
     names = {f.name for f in fields(LinkSpec)}

@@ -77,9 +77,10 @@ def test_rate_limit_drops_the_excess():
 
 def test_down_links_lose_everything_until_healed():
     table = LinkTable(LinkSpec(), seed=0)
-    table.set_down([(0, 1)])
+    pairs = [(0, 1), (1, 0)]
+    table.apply_state({"down": [[0, 1]]}, pairs)
     assert table.link(0, 1).transmit(0.0) == [] and table.link(1, 0).transmit(0.0) == [0.0]
-    table.set_down([(0, 1)], down=False)
+    table.apply_state({"down": []}, pairs)
     assert table.link(0, 1).transmit(1.0) == [1.0]
 
 
