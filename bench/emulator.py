@@ -61,13 +61,17 @@ def bare_robot_rss_kb() -> int:
 
 def robot_pss_mb(parent: int) -> list[float]:
     """Proportional set size (``/proc/<pid>/smaps_rollup``) of each robot process that
-    ``parent`` spawned, in MB: what a robot really costs once shared pages are split."""
+    ``parent`` started (through its launcher), in MB: what a robot really costs once
+    shared pages are split."""
     out = []
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
         try:
-            if int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1]) != parent:
+            if "robot-agent" not in (entry / "cmdline").read_text():
+                continue
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            if int((Path("/proc") / str(ppid) / "stat").read_text().rsplit(")", 1)[1].split()[1]) != parent:
                 continue
             for line in (entry / "smaps_rollup").read_text().splitlines():
                 if line.startswith("Pss:"):
@@ -169,7 +173,8 @@ def main(argv=None) -> int:
                    "orchestrator_peak_rss_mb": res["orchestrator"]["vmhwm_kb"] / 1024,
                    "engine_s": (res.get("engine") or {}).get("wall_s"),
                    "robot_cpu_ready_s": res.get("robot_cpu_ready_s_mean"),
-                   "robot_cpu_total_s": sum(r.get("cpu_s", 0.0) for r in res["robots"]),
+                   # the kernel's count for every reaped robot process and the launcher
+                   "robot_cpu_total_s": res["cpu_s"]["robots_user"] + res["cpu_s"]["robots_system"],
                    "robot_pss_mb_median": statistics.median(res["_pss_mb"]) if res["_pss_mb"] else None,
                    "robot_pss_mb_max": max(res["_pss_mb"], default=None),
                    "wall_s": res["wall_s"],
@@ -186,7 +191,7 @@ def main(argv=None) -> int:
                   flush=True)
     print(f"cores: {os.cpu_count()}; graph {args.graph}; CPU hogs {args.load}; robot MB = max "
           f"peak RSS (VmHWM) over the robots; PSS MB = max proportional set size over the "
-          f"robots, sampled while all ran; robot cpu = total CPU s of every robot; "
+          f"robots, sampled while all ran; robot cpu = total CPU s of every robot process (and the launcher that forks them); "
           f"e2e = `swarm run` start to summary")
     if args.json:
         Path(args.json).write_text(json.dumps({"bare_robot_rss_kb": bare, "rows": rows}, indent=2))

@@ -373,8 +373,7 @@ class Emulation:
 
     def _check_procs(self) -> None:
         for i, pid, rc in self.supervisor.poll():
-            how = f"killed by signal {-rc}" if rc < 0 else f"exited with status {rc}"
-            self._take(self.monitor.robot_exited(i, f"robot {i} (pid {pid}) {how}"))
+            self._take(self.monitor.robot_exited(i, self.supervisor.exit_text(i, pid, rc)))
         self._take(self.monitor.lost(time.monotonic()))
 
     # -- phases -------------------------------------------------------------------------

@@ -154,6 +154,7 @@ class RobotAgent:
         self.next_resend = math.inf
         self.period_s = 0.05
         self.lockstep = False
+        self._next_proc_read = 0.0
 
     def notify(self, ev) -> None:
         self.net.notify(ev)
@@ -192,9 +193,10 @@ class RobotAgent:
             self.restarted = True
             self.started = True
             self.horizon = int(info.get("horizon", 0))
-        self._decoders = {k: wire.BidDecoder(run=self.run, alg=self.alg_name, sender=k, schema=self.schema,
-                                             max_bytes=self.max_frame) for k in self.neighbours}
-        self.net.declare_robot(self.neighbours)
+        self.layout = wire.BidLayout(run=self.run, alg=self.alg_name, schema=self.schema,
+                                     max_bytes=self.max_frame)
+        self._senders = frozenset(self.neighbours) - {self.robot}
+        self.net.declare_robot(self.neighbours, self.view.n_robots)
         self.counters["cpu_ready_ms"] = int(_cpu_ms())
         self.t_origin = time.monotonic()
 
@@ -214,9 +216,6 @@ class RobotAgent:
 
     def _on_copy(self, k: int, payload: bytes, t_arrived: float) -> None:
         """One copy from neighbour k reached this robot: through the link model."""
-        if self.links is None:
-            self._on_bid(k, payload)
-            return
         c = self.counters
         c["messages_link_in"] += 1
         times = self.links.link(k, self.robot).transmit(t_arrived - self.t_origin)
@@ -245,7 +244,10 @@ class RobotAgent:
     def _handle(self, ev) -> None:
         kind, key, payload = ev
         if kind == BID:
-            self._on_copy(key, payload[0], payload[1])
+            if self.links is None:
+                self._on_bid(key, payload[0])
+            else:
+                self._on_copy(key, payload[0], payload[1])
         elif kind == CTL:
             self._on_control(key, payload)
         elif kind == LIVE:
@@ -286,7 +288,9 @@ class RobotAgent:
     def _on_bid(self, k: int, payload: bytes) -> None:
         c = self.counters
         try:
-            frame = self._decoders[k](payload)
+            if k not in self._senders:
+                raise wire.WireError(f"not a neighbour: {k}")
+            rnd, iteration, frame = self.layout.check(payload, k)
         except wire.WireError:
             c["messages_invalid"] += 1
             c["messages_dropped"] += 1
@@ -295,7 +299,7 @@ class RobotAgent:
             c["messages_stale"] += 1
             c["messages_dropped"] += 1
             return
-        dropped = self.logic.keep(k, frame)
+        dropped = self.logic.keep(k, rnd, iteration, frame)
         if dropped:
             c[dropped] += 1
             c["messages_dropped"] += 1
@@ -352,8 +356,13 @@ class RobotAgent:
 
     def _handle_pending(self) -> None:
         pending, handle = self.pending, self._handle
+        on_bid = self._on_bid if self.links is None else None    # no link model: straight in
         while pending:
-            handle(pending.popleft())
+            ev = pending.popleft()
+            if ev[0] == BID and on_bid is not None:
+                on_bid(ev[1], ev[2][0])
+            else:
+                handle(ev)
         if self.timers:
             self._fire_timers()
 
@@ -406,26 +415,34 @@ class RobotAgent:
             self._keep_sent(key, frame)
             self.next_resend = time.monotonic() + self.period_s
 
+    def stack(self, frames: dict[int, bytes]):
+        """Checked frames by sender as the core's ``Bids`` (sorted by sender)."""
+        return self.layout.stack([frames[k] for k in sorted(frames)])
+
     def live_neighbours(self) -> list[int]:
         return [k for k in self.neighbours if k not in self.dead]
 
+    def bid_frame(self, iteration: int) -> bytes:
+        """This robot's current bid message as a frame of ``iteration``."""
+        b = self.machine.outgoing_bids()
+        return self.layout.encode(self.robot, int(b.round[0]), iteration,
+                                  {name: a[0] for name, a in b.fields.items()})
+
     def publish_state(self, final: bool = False) -> None:
         c = self.counters
-        c.update(read_proc_status())      # ~20 us: every state carries the peak RSS
+        now = time.monotonic()
+        if final or now >= self._next_proc_read:    # the peak RSS, at most once a second
+            c.update(read_proc_status())
+            self._next_proc_read = now + 1.0
         c["cpu_ms"] = int(_cpu_ms())
-        try:
-            bids = self.machine.algorithm.outgoing(self.machine.state)
-            y = bids.fields.get("y")
-            y = None if y is None else np.asarray(y[0], dtype=np.float64).ravel()
-        except Exception:       # winning bids are informative only
-            y = None
         m = self.machine
+        y = m.algorithm.winning_bids(m.state)
+        y = None if y is None else np.asarray(y[0], dtype=np.float64).ravel()
         path = m.assignment()
-        key = m.convergence_key() if hasattr(m, "convergence_key") else path
         self.net.state_pub.put(wire.encode_state(
             run=self.run, alg=self.alg_name, sender=self.robot, iteration=self.iteration,
-            round=m.round, path=path, counters=c, y=y, ckey=repr(key).encode(), final=final,
-            settled=self.logic is not None and self.logic.settled))
+            round=m.round, path=path, counters=c, y=y, ckey=repr(m.convergence_key()).encode(),
+            final=final, settled=self.logic is not None and self.logic.settled))
 
     # -- the run ----------------------------------------------------------------------
     def main(self) -> int:
@@ -486,9 +503,8 @@ class SyncRun:
         self.buffer: dict[int, dict[int, dict]] = {}
         self.seen_iter: dict[int, int] = {}       # newest iteration heard from each neighbour
 
-    def keep(self, k: int, frame) -> str | None:
-        """Buffer a decoded frame; the counter it is dropped under, or None when kept."""
-        it = frame.iteration
+    def keep(self, k: int, rnd: int, it: int, frame: bytes) -> str | None:
+        """Buffer a checked frame; the counter it is dropped under, or None when kept."""
         if it > self.agent.iteration + MAX_AHEAD:
             return "messages_invalid"
         if it > self.seen_iter.get(k, -1):
@@ -496,7 +512,7 @@ class SyncRun:
         slot = self.buffer.setdefault(it, {}) if it >= self.agent.iteration else None
         if slot is None or k in slot:       # a past iteration, or a duplicate
             return "messages_stale"
-        slot[k] = frame.message()
+        slot[k] = frame
         return None
 
     def forget(self, k: int) -> None:
@@ -561,7 +577,7 @@ class SyncRun:
             a._wait(lambda: a.iteration < a.horizon)
             t = a.iteration
             m.select()
-            a._send(t, wire.encode_bids(m.outgoing(a.run), t))
+            a._send(t, a.bid_frame(t))
             slot = self.buffer.setdefault(t, {})
             if a.dead or a.links is not None:
                 live = a.live_neighbours
@@ -570,7 +586,7 @@ class SyncRun:
             else:
                 a._wait(lambda: len(slot) >= need, lambda: need - len(slot))
                 inbox = self.buffer.pop(t)
-            m.consensus(inbox)
+            m.consensus_bids(a.stack(inbox))
             a.iteration = t + 1
             a.publish_state()
 
@@ -588,8 +604,8 @@ class AsyncRun:
     def settled(self) -> bool:
         return self.settler.settled
 
-    def keep(self, k: int, frame) -> str | None:
-        return None if self.mailbox.put(k, frame.round, frame) else "messages_stale"
+    def keep(self, k: int, rnd: int, it: int, frame: bytes) -> str | None:
+        return None if self.mailbox.put(k, rnd, frame) else "messages_stale"
 
     def forget(self, k: int) -> None:
         self.mailbox.forget(k)
@@ -606,7 +622,7 @@ class AsyncRun:
         a = self.agent
         m = a.machine
         r = m.round
-        frame = wire.encode_bids(m.outgoing(a.run), a.iteration)
+        frame = a.bid_frame(a.iteration)
         if not a.lockstep:
             a._send(r, frame)
             return
@@ -657,7 +673,7 @@ class AsyncRun:
             if take is not None:
                 for k in take:
                     settler.heard(k)
-                m.consensus({k: frame.message() for k, (_, frame) in take.items()})
+                m.consensus_bids(a.stack({k: frame for k, (_, frame) in take.items()}))
                 m.select()
             a.iteration += 1
             self._broadcast()
@@ -685,7 +701,7 @@ def serve(conf, run: str, robot: int, *, view_timeout_s: float = 60.0,
     prof_dir = os.environ.get("ROBOT_AGENT_PROFILE")
     if prof_dir:      # developer aid: profile the main thread, log CPU per thread
         import cProfile
-        prof = cProfile.Profile()
+        prof = cProfile.Profile(time.thread_time)   # CPU of the main thread, not wall
         prof.enable()
         try:
             return _serve(conf, run, robot, view_timeout_s=view_timeout_s, parent_pid=parent_pid)

@@ -25,6 +25,11 @@ from zenoh.handlers import Callback
 
 from .net import Keys, undeclare_all
 
+#: the bid pump naps PUMP_GATHER_S after a batch of fewer than PUMP_BATCH copies, so
+#: that the copies of one round are taken in a few batches, not one wake-up each
+PUMP_BATCH = 32
+PUMP_GATHER_S = 0.001
+
 #: kinds of queued events: (kind, key, payload)
 BID, CTL, ORCH, SIGNAL, LIVE = 0, 1, 2, 3, 4
 
@@ -123,10 +128,43 @@ class Transport:
                                    + (f" (last error: {last})" if last else ""))
             time.sleep(0.2)
 
-    def declare_robot(self, neighbours) -> None:
+    def _pump(self, handler) -> None:
+        """Move bid copies from a Zenoh FIFO channel to ``pending`` in batches (a thread).
+
+        A Python callback per sample costs ~25 us of CPU on Zenoh's thread (it takes the
+        GIL from a thread Python does not know); draining a channel from a Python thread
+        costs a few, and a batch takes the GIL once."""
+        pending, wake, mono, me = self.pending, self.wake, time.monotonic, self.robot
+        try:
+            while True:
+                sample = handler.recv()
+                batch = []
+                while sample is not None:
+                    tail = str(sample.key_expr).rsplit("/", 2)
+                    k = int(tail[1]) if len(tail) == 3 and tail[1].isdigit() else -1
+                    if k != me:
+                        batch.append((BID, k, (sample.payload.to_bytes(), mono())))
+                    sample = handler.try_recv()
+                pending.extend(batch)
+                if len(pending) >= self.wake_at:
+                    wake.set()
+                if len(batch) < PUMP_BATCH:     # let copies gather: one wake-up for many
+                    time.sleep(PUMP_GATHER_S)
+        except Exception:       # the subscriber was undeclared: the session is closing
+            return
+
+    def declare_robot(self, neighbours, n_robots: int) -> None:
+        """Subscriptions to the neighbours' bids, publishers, liveliness (module doc).
+        A robot that hears every other robot subscribes once to ``robot/*/bids`` and
+        drains it from a thread (``_pump``); otherwise one callback per neighbour."""
         s, keys = self.session, self.keys
-        for k in neighbours:
-            self._keep.append(s.declare_subscriber(keys.bids(k), Callback(self._bid_callback(k), indirect=False)))
+        if len(set(neighbours) - {self.robot}) == n_robots - 1 and n_robots > 1:
+            sub = s.declare_subscriber(keys.bids("*"), zenoh.handlers.FifoChannel(1 << 16))
+            self._keep.append(sub)
+            threading.Thread(target=self._pump, args=(sub.handler,), name="bids", daemon=True).start()
+        else:
+            for k in neighbours:
+                self._keep.append(s.declare_subscriber(keys.bids(k), Callback(self._bid_callback(k), indirect=False)))
         self.bid_pub = s.declare_publisher(keys.bids(self.robot),
                                            congestion_control=zenoh.CongestionControl.BLOCK)
         self.state_pub = s.declare_publisher(keys.state(self.robot),

@@ -49,7 +49,7 @@ from typing import Mapping
 
 import numpy as np
 
-from swarm.algorithms.protocol import MESSAGE_VERSION
+from swarm.algorithms.protocol import MESSAGE_VERSION, Bids
 
 MAGIC = b"SWRM"
 WIRE_VERSION = 1
@@ -293,25 +293,30 @@ def digest(data: bytes) -> bytes:
     return hashlib.blake2b(data, digest_size=16).digest()
 
 
-class BidDecoder:
-    """``decode_bids`` for one (run, algorithm, sender, schema), fast.
+class BidLayout:
+    """The fixed layout of valid bid frames of one run, algorithm and schema: check
+    frames, stack them, encode them, fast.
 
-    A valid bid frame from a given sender has a fixed layout: only ``round`` and
-    ``iteration`` and the array data vary. The decoder compares the fixed bytes with a
-    template and views the arrays in place (read-only; ``Bids.stack`` copies them).
-    A frame that does not match the template byte for byte (other field order, flags,
-    anything malformed) goes through ``decode_bids``, so both accept the same frames
-    with the same result.
+    A valid bid frame has a fixed layout: only ``sender``, ``round``, ``iteration`` and
+    the array data vary. ``check`` compares the fixed bytes with a template; a frame that
+    does not match it byte for byte (other field order, flags, anything malformed) goes
+    through ``decode_bids``, so both accept the same frames with the same result, and is
+    returned re-encoded in the template's layout.
+
+    A robot receives about a hundred frames per iteration at 120 robots, so it does not
+    decode them one by one: ``check`` validates a frame, and ``stack`` turns the frames
+    of one consensus step into the core's ``Bids`` with a handful of numpy operations,
+    however many there are.
     """
 
-    def __init__(self, *, run: str, alg: str, sender: int, schema: Mapping[str, tuple],
+    def __init__(self, *, run: str, alg: str, schema: Mapping[str, tuple],
                  max_bytes: int = MAX_FRAME_BYTES):
-        self.run, self.alg, self.sender, self.schema, self.max_bytes = run, alg, sender, schema, max_bytes
+        self.run, self.alg, self.schema, self.max_bytes = run, alg, schema, max_bytes
         arrays = {name: np.zeros(shape, dtype=dtype) for name, (dtype, shape) in schema.items()}
-        tmpl = encode(KIND_BIDS, run=run, alg=alg, sender=sender, round=0, iteration=0, arrays=arrays)
+        tmpl = encode(KIND_BIDS, run=run, alg=alg, sender=0, round=0, iteration=0, arrays=arrays)
         self.size = len(tmpl)
-        # fixed spans: [0, 12) and from 24 up to each array's data, between the arrays
-        spans, self.fields = [(0, 12)], []
+        # fixed spans: [0, 8) and from 24 up to each array's data, between the arrays
+        spans, self.fields = [(0, 8)], []
         off = _HEADER.size + len(run.encode()) + len(alg.encode())
         start = 24
         for name, (dtype, shape) in schema.items():
@@ -321,15 +326,68 @@ class BidDecoder:
             self.fields.append((name, np.dtype(dtype).newbyteorder("<"), count, off, tuple(shape)))
             off += 8 * count
             start = off
-        self.spans = [(a, b, tmpl[a:b]) for a, b in spans if b > a]
-        self._rt = struct.Struct("<qI")
+        self.spans = tuple((a, b, tmpl[a:b]) for a, b in spans if b > a)
+        self._pieces = [tmpl[a:b] for a, b, _ in self.spans[1:]]     # headers of the arrays
+        self._head = tmpl[:8]
+        self._srt = struct.Struct("<IqI")
+        # one frame as a numpy record: ``stack`` views many frames at once
+        names, formats, offsets = ["sender", "round"], ["<u4", "<i8"], [8, 12]
+        for name, dt, _, off, shape in self.fields:
+            names.append(name)
+            formats.append((dt, shape) if shape else dt)
+            offsets.append(off)
+        self._record = np.dtype({"names": names, "formats": formats, "offsets": offsets,
+                                 "itemsize": self.size})
 
-    def __call__(self, buf: bytes) -> Frame:
-        if len(buf) == self.size and all(buf[a:b] == t for a, b, t in self.spans):
-            rnd, iteration = self._rt.unpack_from(buf, 12)
+    def _fits(self, buf, sender: int) -> bool:
+        if len(buf) != self.size or buf[8:12] != sender.to_bytes(4, "little"):
+            return False
+        for a, b, t in self.spans:
+            if buf[a:b] != t:
+                return False
+        return True
+
+    def decode(self, buf: bytes, sender: int) -> Frame:
+        """The frame (arrays viewed in place, read-only), as ``decode_bids`` would give."""
+        if self._fits(buf, sender):
+            _, rnd, iteration = self._srt.unpack_from(buf, 8)
             arrays = {name: np.frombuffer(buf, dtype=dt, count=count, offset=off).reshape(shape)
                       for name, dt, count, off, shape in self.fields}
-            return Frame(kind=KIND_BIDS, version=MESSAGE_VERSION, sender=self.sender, round=rnd,
+            return Frame(kind=KIND_BIDS, version=MESSAGE_VERSION, sender=sender, round=rnd,
                          iteration=iteration, flags=0, run=self.run, alg=self.alg, arrays=arrays)
-        return decode_bids(buf, run=self.run, alg=self.alg, sender=self.sender, schema=self.schema,
+        return decode_bids(buf, run=self.run, alg=self.alg, sender=sender, schema=self.schema,
                            max_bytes=self.max_bytes)
+
+    def check(self, buf: bytes, sender: int) -> tuple[int, int, bytes]:
+        """(round, iteration, the frame in the template's layout) of a valid bid frame
+        from ``sender``; raises ``WireError`` as ``decode_bids`` does."""
+        if len(buf) == self.size:       # ``_fits``, inline: this runs for every copy
+            for a, b, t in self.spans:
+                if buf[a:b] != t:
+                    break
+            else:
+                sent_by, rnd, iteration = self._srt.unpack_from(buf, 8)
+                if sent_by == sender:
+                    return rnd, iteration, buf
+        f = decode_bids(buf, run=self.run, alg=self.alg, sender=sender, schema=self.schema,
+                        max_bytes=self.max_bytes)
+        return f.round, f.iteration, self.encode(sender, f.round, f.iteration, f.arrays)
+
+    def encode(self, sender: int, round_: int, iteration: int, fields: Mapping) -> bytes:
+        """``encode_bids`` of a message with these fields, without the generic encoder's
+        per-call work."""
+        parts = [self._head, self._srt.pack(sender, round_, iteration)]
+        for (name, dt, count, _, _), head in zip(self.fields, self._pieces):
+            arr = np.asarray(fields[name], dtype=dt)
+            if arr.size != count:
+                raise WireError(f"field {name!r}: {arr.size} values, expected {count}")
+            parts += (head, arr.tobytes())
+        return b"".join(parts)
+
+    def stack(self, frames: list[bytes]) -> Bids:
+        """Frames returned by ``check`` (any senders, in the order wanted) as ``Bids``:
+        read-only views into one buffer, no per-frame work."""
+        rows = np.frombuffer(b"".join(frames), dtype=self._record)
+        fields = {name: rows[name] for name, *_ in self.fields}
+        return Bids(sender=rows["sender"].astype(np.int64), round=rows["round"].astype(np.int64),
+                    fields=fields)

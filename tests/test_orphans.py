@@ -46,6 +46,16 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+def _descendants(pid: int) -> list[int]:
+    """Children, grandchildren...: the robots of a run are children of its launcher."""
+    out, todo = [], [pid]
+    while todo:
+        kids = _children(todo.pop())
+        out += kids
+        todo += kids
+    return out
+
+
 def _alive(pid: int) -> bool:
     try:
         return (Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]) != "Z"
@@ -131,8 +141,8 @@ def test_sigkill_of_swarm_run_ends_every_robot_even_a_stopped_one(tmp_path):
         deadline = time.monotonic() + 90
         robots: list[int] = []
         while time.monotonic() < deadline:
-            robots = _children(parent.pid)
-            if len(robots) >= 5 and any(_state(r) == "T" for r in robots):
+            robots = _descendants(parent.pid)
+            if len(robots) >= 6 and any(_state(r) == "T" for r in robots):
                 break
             assert parent.poll() is None, "the run ended before it could be killed"
             time.sleep(0.1)
@@ -144,6 +154,30 @@ def test_sigkill_of_swarm_run_ends_every_robot_even_a_stopped_one(tmp_path):
             time.sleep(0.05)
         left = {r: _state(r) for r in robots if _alive(r)}
         assert not left, f"robots outlived `swarm run`: {left}"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
+
+
+def test_sigkill_of_the_robot_launcher_fails_the_run_clearly_and_leaves_no_robot(tmp_path):
+    """The launcher forks every robot; killed, it takes them along (they die with it) and
+    the run fails at once with a reason that names it, not a hang."""
+    parent = _start_long_run(tmp_path, 'what = "pause"\ntargets = [1]')
+    try:
+        deadline = time.monotonic() + 90
+        robots: list[int] = []
+        while time.monotonic() < deadline and len(robots) < 5:
+            launchers = [p for p in _children(parent.pid)
+                         if "robot_agent.launcher" in Path(f"/proc/{p}/cmdline").read_text()]
+            robots = _children(launchers[0]) if launchers else []
+            time.sleep(0.1)
+        assert len(robots) >= 5, "no robots seen under the launcher"
+        os.kill(launchers[0], signal.SIGKILL)
+        assert parent.wait(timeout=30) != 0
+        assert not [r for r in robots if _alive(r)], "robots outlived their launcher"
+        res = json.loads((tmp_path / "run" / "results.json").read_text())
+        assert res["status"] == "failed" and "robot launcher" in res["reason"], res["reason"]
     finally:
         if parent.poll() is None:
             parent.kill()

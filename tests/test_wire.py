@@ -23,7 +23,8 @@ def decode(buf, sender=3, run="run-1", alg="acalm", schema=SCHEMA):
 
 
 def fast(sender=3, run="run-1", alg="acalm", schema=SCHEMA):
-    return wire.BidDecoder(run=run, alg=alg, sender=sender, schema=schema)
+    layout = wire.BidLayout(run=run, alg=alg, schema=schema)
+    return lambda buf: layout.decode(buf, sender)
 
 
 @pytest.mark.parametrize("dec", ["generic", "fast"])
@@ -53,6 +54,32 @@ def test_fast_and_generic_decoders_agree_on_other_field_order():
     a, b = decode(buf), fast()(buf)
     assert a.arrays["y"].tobytes() == b.arrays["y"].tobytes()
     assert a.arrays["z"].tolist() == b.arrays["z"].tolist()
+
+
+def test_layout_encode_equals_the_generic_encoder():
+    layout = wire.BidLayout(run="run-1", alg="acalm", schema=SCHEMA)
+    m = message()
+    assert layout.encode(3, 7, 11, m["fields"]) == wire.encode_bids(m, iteration=11)
+    with pytest.raises(wire.WireError, match="expected 5"):
+        layout.encode(3, 7, 11, {"y": Y[:4], "z": Z})
+
+
+def test_checked_frames_stack_into_bids():
+    """What a robot feeds its consensus: frames checked one by one, stacked at once; a
+    frame in another field order comes back in the layout's own."""
+    layout = wire.BidLayout(run="run-1", alg="acalm", schema=SCHEMA)
+    a = wire.encode_bids(message(sender=3, rnd=7), iteration=2)
+    b = wire.encode(wire.KIND_BIDS, run="run-1", alg="acalm", sender=5, round=9, iteration=2,
+                    arrays={"z": Z[::-1], "y": Y[::-1]})
+    checked = [layout.check(a, 3), layout.check(b, 5)]
+    assert [(r, it) for r, it, _ in checked] == [(7, 2), (9, 2)]
+    bids = layout.stack([f for _, _, f in checked])
+    assert bids.sender.tolist() == [3, 5] and bids.round.tolist() == [7, 9]
+    assert bids.fields["y"].tobytes() == np.asarray([Y, Y[::-1]], dtype="<f8").tobytes()
+    assert bids.fields["z"].tolist() == [Z, Z[::-1]]
+    with pytest.raises(wire.WireError, match="sender 3 does not match"):
+        layout.check(a, 4)
+    assert len(layout.stack([])) == 0
 
 
 def _bad_frames():

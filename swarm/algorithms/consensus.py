@@ -70,6 +70,16 @@ def neighbourhood_best(y: np.ndarray, z: np.ndarray, inbox: Inbox, yname: str = 
         return out if with_epochs else out[:2]
     heard = np.asarray(inbox.heard, dtype=bool)
     R, S = heard.shape
+    if S and R == 1 and heard.all():
+        # One robot that heard every message (a robot process): the best message, then
+        # that against its own pair, without building the padded stack below.
+        if anyone_dead:
+            Y, Z = _drop_stale(Y, Z, dead[0], empty)
+            y, z = _drop_stale(y, z, dead[0], empty)
+        eb, yb, zb = (a[None, :] for a in _lexbest(E, Y, Z, axis=0))
+        take = _better(eb, yb, zb, e_own, y, z)
+        out = (np.where(take, yb, y), np.where(take, zb, z), np.where(take, eb, e_own))
+        return out if with_epochs else out[:2]
     counts = heard.sum(axis=1)
     width = int(counts.max()) if R else 0
     # Column 0 is the robot itself (index S + r in the extended stack); the others are
@@ -88,6 +98,13 @@ def neighbourhood_best(y: np.ndarray, z: np.ndarray, inbox: Inbox, yname: str = 
         ext_z = np.where(stale, NO_ROBOT, ext_z)
     eb, yb, zb = _lexbest(ext_e, ext_y, ext_z, axis=1)
     return (yb, zb, eb) if with_epochs else (yb, zb)
+
+
+def _drop_stale(y: np.ndarray, z: np.ndarray, dead_row: np.ndarray, empty: float):
+    """Bids attributed to robots in ``dead_row`` (N_r,) become no bid (empty, nobody)."""
+    named = z != NO_ROBOT
+    stale = named & dead_row[np.where(named, z, 0)]
+    return np.where(stale, empty, y), np.where(stale, NO_ROBOT, z)
 
 
 def forget_dead(y: np.ndarray, z: np.ndarray, dead: np.ndarray, empty: float = 0.0,

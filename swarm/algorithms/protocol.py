@@ -232,16 +232,23 @@ class RobotMachine:
     def outgoing(self, run: str = "") -> dict:
         return self.algorithm.outgoing(self.state).message(0, self.algorithm.name, run)
 
+    def outgoing_bids(self) -> Bids:
+        """This robot's outgoing message as a one-row ``Bids`` (no conversion to lists)."""
+        return self.algorithm.outgoing(self.state)
+
     def consensus(self, inbox: Mapping[int, Mapping]) -> None:
         senders = sorted(inbox)
         if senders:
             bids = Bids.stack([inbox[k] for k in senders], self._schema)
-            heard = np.ones((1, len(senders)), dtype=bool)
         else:
             bids = Bids(sender=np.zeros(0, np.int64), round=np.zeros(0, np.int64),
                         fields={n: np.zeros((0,) + shp, dtype=dt) for n, (dt, shp) in self._schema.items()})
-            heard = np.zeros((1, 0), dtype=bool)
-        self.state = self.algorithm.consensus(self.state, Inbox(bids, heard))
+        self.consensus_bids(bids)
+
+    def consensus_bids(self, bids: Bids) -> None:
+        """``consensus`` on messages already stacked, sorted by sender (a robot process
+        stacks its neighbours' frames straight from the wire, ``swarm.wire.BidDecoder``)."""
+        self.state = self.algorithm.consensus(self.state, Inbox(bids, np.ones((1, len(bids)), dtype=bool)))
 
     def assignment(self) -> tuple[int, ...]:
         return self.algorithm.assignment(self.state)[0]
