@@ -69,6 +69,7 @@ import heapq
 import json
 import math
 import os
+import resource
 import signal
 import sys
 import time
@@ -154,7 +155,6 @@ class RobotAgent:
         self.next_resend = math.inf
         self.period_s = 0.05
         self.lockstep = False
-        self._next_proc_read = 0.0
 
     def notify(self, ev) -> None:
         self.net.notify(ev)
@@ -430,10 +430,10 @@ class RobotAgent:
 
     def publish_state(self, final: bool = False) -> None:
         c = self.counters
-        now = time.monotonic()
-        if final or now >= self._next_proc_read:    # the peak RSS, at most once a second
+        if final:
             c.update(read_proc_status())
-            self._next_proc_read = now + 1.0
+        else:       # the peak RSS without reading /proc (which costs ~0.5 ms at 120 robots)
+            c["vmhwm_kb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         c["cpu_ms"] = int(_cpu_ms())
         m = self.machine
         y = m.algorithm.winning_bids(m.state)

@@ -24,6 +24,7 @@ The orchestrator's side is ``orchestrator.supervisor.Launcher``.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import select
@@ -144,6 +145,9 @@ def main(argv: list[str] | None = None) -> int:
     die_with_parent(args.parent_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # Ctrl-C is the orchestrator's to handle
     _preload()
+    # What was imported is never garbage: keep it out of every child's collections, which
+    # would otherwise walk (and so copy, page by page) the whole inherited heap.
+    gc.freeze()
     try:
         serve()
     finally:
