@@ -57,7 +57,7 @@ from pathlib import Path
 import zenoh
 from zenoh.handlers import Callback
 
-from robot_agent.net import Keys, undeclare_all
+from robot_agent.net import Keys, priority, undeclare_all
 from swarm import wire
 from swarm.engine import DEFAULT_MAX_ITERATIONS
 from swarm.errors import UserError
@@ -92,6 +92,14 @@ class Interrupted(Exception):
     """SIGINT/SIGTERM to the orchestrator."""
 
 
+#: Spawned robots run this much nicer than the orchestrator. Every copy of every bid
+#: passes through the router in this process; with robots at its own priority, dozens of
+#: busy robot processes share the CPU with it equally and starve it (a starved router
+#: stops forwarding, robots stop hearing each other, and links it cannot write to are
+#: closed as dead). Nicer robots still get most of a busy machine.
+ROBOT_NICE = 5
+
+
 @dataclass
 class EmulationSpec:
     """Everything an emulation needs besides the world (the CLI fills it from a scenario's
@@ -118,7 +126,7 @@ class EmulationSpec:
     links_ideal: bool = True
     progress: bool = True
     grace_s: float = 3.0
-    robot_nice: int = 0                        # niceness for spawned robots (0: as is)
+    robot_nice: int = ROBOT_NICE               # niceness added to spawned robots
     links: dict | None = None                  # [links] config (LinkTable.from_config); None: ideal
     faults: list = field(default_factory=list)  # [[faults]] (FaultSpec or dicts)
     period_s: float = 0.05                     # async activation / retransmission period
@@ -270,7 +278,8 @@ class Emulation:
             f"{k.prefix}/alive/*", Callback(self._on_alive, indirect=False), history=True))
         self._keep.append(s.declare_queryable(f"{k.prefix}/ctl/view/*",
                                               Callback(self._on_view, indirect=False)))
-        self.ctl = {w: s.declare_publisher(k.ctl(w), congestion_control=zenoh.CongestionControl.BLOCK)
+        self.ctl = {w: s.declare_publisher(k.ctl(w), congestion_control=zenoh.CongestionControl.BLOCK,
+                                           priority=priority("control"))
                     for w in ("start", "horizon", "stop", "links", "final")}
         self._keep += list(self.ctl.values())
         self._keep.append(s.liveliness().declare_token(k.orchestrator_alive))

@@ -196,7 +196,7 @@ class RobotAgent:
         self.layout = wire.BidLayout(run=self.run, alg=self.alg_name, schema=self.schema,
                                      max_bytes=self.max_frame)
         self._senders = frozenset(self.neighbours) - {self.robot}
-        self.net.declare_robot(self.neighbours, self.view.n_robots)
+        self.net.declare_robot(self.neighbours, self.view.n_robots, lossless=self.mode == "sync")
         self.counters["cpu_ready_ms"] = int(_cpu_ms())
         self.t_origin = time.monotonic()
 

@@ -60,6 +60,17 @@ def add_connection_args(parser: argparse.ArgumentParser, default_mode: str = "cl
                         help="disable multicast scouting")
 
 
+#: Zenoh priorities of a run's traffic (names of ``zenoh.Priority``): control above states
+#: above bids, so that on a host flooded with bid copies a stop, a horizon or a link
+#: change still goes out at once and the orchestrator still hears every state.
+PRIORITY = {"control": "DATA_HIGH", "state": "DATA", "bids": "DATA_LOW"}
+
+
+def priority(kind: str):
+    import zenoh
+    return getattr(zenoh.Priority, PRIORITY[kind])
+
+
 #: How long a link may stay silent before the other end drops it (Zenoh's lease; its
 #: default is 10 s). A process that is starved of CPU, or whose router is, stays connected
 #: this long; a crashed one is seen at once all the same, because the kernel closes its

@@ -8,8 +8,8 @@ misses); control events always wake it.
 
 Order of declaration (``listen_control``, then ``declare_robot``): ``ctl/**`` and the
 orchestrator's token first, so a stop during start-up is seen; then one subscriber per
-neighbour on ``robot/<k>/bids``, the bid and state publishers
-(``CongestionControl.BLOCK``), every robot's token ``alive/*``, and last this robot's
+neighbour on ``robot/<k>/bids`` (or one on ``robot/*/bids``), the bid and state publishers
+(``CongestionControl.BLOCK``; asynchronous bids ``DROP``), every robot's token ``alive/*``, and last this robot's
 own token: once the orchestrator has seen every token, every subscription is in place.
 """
 
@@ -23,7 +23,7 @@ import time
 import zenoh
 from zenoh.handlers import Callback
 
-from .net import Keys, undeclare_all
+from .net import Keys, priority, undeclare_all
 
 #: the bid pump naps PUMP_GATHER_S after a batch of fewer than PUMP_BATCH copies, so
 #: that the copies of one round are taken in a few batches, not one wake-up each
@@ -153,10 +153,16 @@ class Transport:
         except Exception:       # the subscriber was undeclared: the session is closing
             return
 
-    def declare_robot(self, neighbours, n_robots: int) -> None:
+    def declare_robot(self, neighbours, n_robots: int, lossless: bool = True) -> None:
         """Subscriptions to the neighbours' bids, publishers, liveliness (module doc).
         A robot that hears every other robot subscribes once to ``robot/*/bids`` and
-        drains it from a thread (``_pump``); otherwise one callback per neighbour."""
+        drains it from a thread (``_pump``); otherwise one callback per neighbour.
+
+        ``lossless``: bids are published with ``CongestionControl.BLOCK`` (synchronous
+        runs wait for every frame); otherwise with ``DROP``, so that on an overloaded
+        host the router drops copies to a robot that cannot keep up, as a lossy link
+        would, instead of waiting for it while every other robot's traffic queues behind
+        (asynchronous robots rebroadcast every period: a lost copy only delays)."""
         s, keys = self.session, self.keys
         if len(set(neighbours) - {self.robot}) == n_robots - 1 and n_robots > 1:
             sub = s.declare_subscriber(keys.bids("*"), zenoh.handlers.FifoChannel(1 << 16))
@@ -165,9 +171,10 @@ class Transport:
         else:
             for k in neighbours:
                 self._keep.append(s.declare_subscriber(keys.bids(k), Callback(self._bid_callback(k), indirect=False)))
-        self.bid_pub = s.declare_publisher(keys.bids(self.robot),
-                                           congestion_control=zenoh.CongestionControl.BLOCK)
-        self.state_pub = s.declare_publisher(keys.state(self.robot),
+        congestion = zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP
+        self.bid_pub = s.declare_publisher(keys.bids(self.robot), congestion_control=congestion,
+                                           priority=priority("bids"))
+        self.state_pub = s.declare_publisher(keys.state(self.robot), priority=priority("state"),
                                              congestion_control=zenoh.CongestionControl.BLOCK)
         self._keep += [self.bid_pub, self.state_pub]
         # Every robot's token, not only the neighbours': a crash anywhere frees tasks.

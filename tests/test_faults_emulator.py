@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from orchestrator import fault_matrix
 from orchestrator.runner import Emulation, EmulationSpec
 from swarm import algorithms, generate, generate_mt
 from swarm.engine import run_sync
@@ -321,40 +322,16 @@ def test_overlapping_partitions_mean_the_same_in_the_engine_and_in_robot_process
     assert sorted(at5) == sorted([[0, k] for k in range(1, n)] + [[k, 0] for k in range(1, n)])
 
 
-#: One fault of each kind on 12 robots, as a scenario's [[faults]] would give it.
-FAULT_OF_KIND = {
-    "crash": {"at": 0.3, "what": "crash", "targets": [3]},
-    "pause": {"at": 0.3, "what": "pause", "targets": [2], "duration": 1.0},
-    "restart": {"at": 0.3, "what": "restart", "targets": [4], "duration": 0.5},
-    "partition": {"at": 0.2, "what": "partition", "targets": "halves", "duration": 1.0},
-    "link": {"at": 0.2, "what": "link", "targets": ["*->5"], "duration": 1.0, "link": {"drop": 0.8}},
-}
-#: What the recording's event log says when the fault starts.
-FAULT_TEXT = {"crash": "crash robots [3]", "pause": "pause robots [2]", "restart": "restart robots [4]",
-              "partition": "partition 'halves'", "link": "links ['*->5'] changed"}
-MATRIX = [(kind, mode, alg) for kind in FAULT_OF_KIND for mode in ("sync", "async")
-          for alg in ("acalm", "cbaa", "cbba")]
-#: The default run's share of the matrix: every kind once, both modes, every algorithm.
+#: The default run's share of the fault matrix: every kind once, both modes, every algorithm.
 QUICK = [("crash", "sync", "acalm"), ("restart", "sync", "cbba"), ("pause", "async", "cbaa"),
          ("link", "async", "acalm"), ("partition", "sync", "cbaa")]
 
 
 def _check_fault_run(kind, mode, alg, tmp_path):
-    from orchestrator.recording import read_recording
-    # 11 tasks on ST worlds, so that the 11 survivors of a crash can still hold them all
-    world = generate_mt(12, seed=7, tasks_per_robot=2, max_tasks=4) if alg == "cbba" else generate(12, 11, seed=7)
-    emu, res = emulate(world, alg, tmp_path, tag=f"-{kind}-{mode}", mode=mode,
-                       faults=[FAULT_OF_KIND[kind]], timeout_s=90.0)
-    where = f"{kind} in {mode} mode with {alg}"
-    assert res["status"] == "converged", f"{where}: {res['status']} ({res['reason']})"
-    assert res["conflict_free"] and res["all_tasks_owned_by_live"], where
-    crashed = [3] if kind == "crash" else []
-    assert res["live_robots"] == [i for i in range(12) if i not in crashed], where
-    assert not world.check_paths(res["paths"]), where        # every task held, once
-    assert all(res["paths"][i] == [] for i in crashed), where
-    rec = read_recording(emu.rrd_path)
-    assert any(FAULT_TEXT[kind] in e for e in rec["events"]), f"{where}: {rec['events']}"
-    assert any("converged" in e for e in rec["events"]) and rec["iterations"], where
+    emu, res, wrong = fault_matrix.run_case(kind, mode, alg, seed=7, out_dir=tmp_path / "run")
+    for r in res["robots"]:
+        assert r["pid"] is None or _gone(r["pid"]), f"robot {r['id']} left running"
+    assert wrong is None, f"{kind} in {mode} mode with {alg}: {wrong}"
 
 
 @pytest.mark.parametrize("kind,mode,alg", QUICK)
@@ -363,6 +340,6 @@ def test_every_fault_kind_with_the_recording_on(kind, mode, alg, tmp_path):
 
 
 @pytest.mark.heavy
-@pytest.mark.parametrize("kind,mode,alg", [c for c in MATRIX if c not in QUICK])
+@pytest.mark.parametrize("kind,mode,alg", [c for c in fault_matrix.MATRIX if c not in QUICK])
 def test_fault_matrix_with_the_recording_on(kind, mode, alg, tmp_path):
     _check_fault_run(kind, mode, alg, tmp_path)
