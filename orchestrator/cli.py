@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import signal
 import time
+from pathlib import Path
 
 from swarm.errors import UserError
 
@@ -33,6 +34,10 @@ def cmd_run(args) -> int:
         spawn = parse_spawn(args.spawn, world.n_robots)
     except ValueError as exc:
         raise UserError(str(exc)) from None
+    from .security import check_endpoints
+    check_endpoints(args.listen, args.connect, args.insecure)
+    if args.credentials is not None and args.insecure:
+        raise UserError("--credentials and --insecure exclude each other")
     params = dict(sc.algorithm.params)
     params.setdefault("seed", sc.run.seed)     # as `swarm solve --seed`
     run_id = new_run_id(sc.run.name)
@@ -46,7 +51,8 @@ def cmd_run(args) -> int:
                        serve=args.serve or sc.record.serve, record=not args.no_record,
                        scenario_toml=dump_toml(resolved_dict(sc)), progress=not args.quiet,
                        links=None if sc.links.ideal else sc.links.config(), faults=list(sc.faults),
-                       period_s=sc.run.period_ms / 1000.0, optimal_time_limit_s=sc.run.optimal_time_limit_s)
+                       period_s=sc.run.period_ms / 1000.0, optimal_time_limit_s=sc.run.optimal_time_limit_s,
+                       insecure=args.insecure, credentials=args.credentials)
     emu = Emulation(world, spec)
     emu.t0 = t0
 
@@ -80,7 +86,14 @@ def register(subparsers) -> None:
                    help="use an existing zenoh router instead of the embedded one")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="where the embedded router listens (default a free loopback port), "
-                        "e.g. tcp/0.0.0.0:7447 for robots on other hosts")
+                        "e.g. tls/0.0.0.0:7447 for robots on other hosts (TLS is required "
+                        "beyond loopback)")
+    p.add_argument("--credentials", default=None, metavar="DIR", type=Path,
+                   help="use the authority and identities of DIR (made by `swarm credentials`) "
+                        "instead of new ones, so robots elsewhere can be provisioned ahead")
+    p.add_argument("--insecure", action="store_true",
+                   help="no authentication, TLS or access control (also allows tcp/ beyond "
+                        "loopback); prints a warning")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a scenario value, e.g. --set world.robots=30 (repeatable)")
     p.add_argument("--timeout", type=float, default=None, help="override [run] timeout_s")
@@ -90,3 +103,34 @@ def register(subparsers) -> None:
                    help="iterations robots may run ahead of the convergence check (default 5)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
     p.set_defaults(func=cmd_run)
+    register_credentials(subparsers)
+
+
+def cmd_credentials(args) -> int:
+    from . import credentials
+    if args.robots < 1:
+        raise UserError("--robots must be >= 1")
+    from .security import check_endpoints
+    check_endpoints((), args.connect, False)
+    folder = Path(args.folder)
+    if (folder / credentials.CA_CERT).exists() and not args.force:
+        raise UserError(f"{folder}: already holds credentials (--force replaces them)")
+    t0 = time.monotonic()
+    credentials.provision(folder, args.robots, args.connect)
+    print(f"credentials for {args.robots} robots, the orchestrator and an observer in {folder}/ "
+          f"({time.monotonic() - t0:.2f} s); keep {credentials.CA_KEY} private, give each robot "
+          f"host its robot-<i>.json5, run `swarm run ... --credentials {folder}`")
+    return 0
+
+
+def register_credentials(subparsers) -> None:
+    p = subparsers.add_parser("credentials", help="make an authority and robot credentials ahead of runs",
+                              description="Make a certificate authority and one credential per "
+                                          "robot, the orchestrator and an observer, for "
+                                          "`swarm run --credentials DIR`.")
+    p.add_argument("folder", help="folder to write (created, mode 0700)")
+    p.add_argument("--robots", type=int, required=True, help="number of robot credentials")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", required=True,
+                   help="the endpoint robots will connect to, e.g. tls/orchestrator-host:7447")
+    p.add_argument("--force", action="store_true", help="replace credentials already in the folder")
+    p.set_defaults(func=cmd_credentials)

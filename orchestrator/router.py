@@ -5,11 +5,14 @@ No ``zenohd`` binary is available here, so the default is a Python session opene
 ``scouting/delay: 0`` (the router is up in milliseconds). Robots are clients that
 connect to it. ``connect=[...]`` instead joins an existing router (the orchestrator is
 then a client too, and robots connect to the same router). ``listen=[...]`` chooses
-where the embedded router listens, e.g. ``tcp/0.0.0.0:7447`` for robots on other hosts.
+where the embedded router listens, e.g. ``tls/0.0.0.0:7447`` for robots on other hosts.
+``security`` (``orchestrator.security.RunSecurity``) adds the run's authentication, TLS
+and access control to the embedded router, or this session's own credential as a client.
 """
 
 from __future__ import annotations
 
+import json
 import socket
 from dataclasses import dataclass, field
 
@@ -59,9 +62,11 @@ class Router:
 
 
 def open_router(connect=(), listen=(), config_file: str | None = None,
-                attempts: int = 5) -> Router:
+                attempts: int = 5, security=None) -> Router:
     connect, listen = list(connect or ()), list(listen or ())
     if connect:
+        if security is not None and config_file is None:
+            config_file = str(security.client_config("orchestrator"))
         conf = make_config("client", connect, (), config_file, True)
         return Router(zenoh.open(conf), robot_endpoints=connect, listen=connect, embedded=False)
     last = None
@@ -70,6 +75,9 @@ def open_router(connect=(), listen=(), config_file: str | None = None,
         conf = make_config("router", (), eps, config_file, True)
         conf.insert_json5("scouting/delay", "0")
         conf.insert_json5("scouting/gossip/enabled", "false")
+        if security is not None:
+            for path, value in security.router_settings().items():
+                conf.insert_json5(path, json.dumps(value))
         try:
             session = zenoh.open(conf)
         except zenoh.ZError as exc:     # the port was taken in between: try another

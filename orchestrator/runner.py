@@ -74,7 +74,9 @@ from .nemesis import Nemesis
 from .results import (assignment, engine_comparison, fault_fields, final_paths, liveness,
                       optimum, resources, robot_rows, stable_after_convergence, summary, totals,
                       write_json)
-from .router import Router, open_router
+from . import security
+from .router import Router, free_tcp_port, open_router
+from .security import INSECURE_WARNING
 from .supervisor import Supervisor, robot_agent_command
 
 __all__ = ["Emulation", "EmulationSpec", "Interrupted", "parse_spawn", "robot_agent_command",
@@ -124,6 +126,8 @@ class EmulationSpec:
     period_s: float = 0.05                     # async activation / retransmission period
     settle_activations: int = 3                # async: quiet activations before "settled"
     optimal_time_limit_s: float | None = 60.0  # the summary's MILP optimum (None: no limit)
+    insecure: bool = False                     # no authentication, TLS or access control
+    credentials: Path | None = None            # a folder made by `swarm credentials` (None: new ones)
 
 
 def parse_spawn(text: str, n_robots: int) -> str | list[int]:
@@ -175,6 +179,7 @@ class Emulation:
         self.iterations = 0
         self.invalid_states = 0
         self.router: Router | None = None
+        self.security = None
         self.rrd_path: Path | None = None
         self._endpoints = None
         self.t0 = time.monotonic()
@@ -247,11 +252,13 @@ class Emulation:
         params = params_for(self.world, spec.params)
         self.params = params
         links = spec.links if spec.links is not None else ({} if self.faulty else None)
+        views = [robot_view(self.world, i, params) for i in range(self.n)]
+        self._neighbours = [list(v.neighbours) for v in views]
         self._views = [json.dumps({"run": self.run_id, "algorithm": spec.algorithm, "mode": spec.mode,
                                    "seed": spec.seed, "period_s": spec.period_s,
                                    "settle_activations": spec.settle_activations, "links": links,
-                                   "view": robot_view(self.world, i, params).to_dict()},
-                                  default=json_default) for i in range(self.n)]
+                                   "view": v.to_dict()},
+                                  default=json_default) for v in views]
 
     def _open_recorder(self) -> None:
         """Opened while the robots start (importing rerun costs ~0.6 s)."""
@@ -261,7 +268,22 @@ class Emulation:
                        serve=spec.serve, events=self.log)
 
     def _open_session(self) -> None:
-        self.router = open_router(self.spec.connect, self.spec.listen)
+        spec = self.spec
+        if spec.insecure:
+            self.security = None
+            self.say(INSECURE_WARNING)
+            listen = spec.listen
+        else:
+            # the default loopback port is chosen here: the router's policy names it
+            listen = spec.listen or ([] if spec.connect else [f"tcp/127.0.0.1:{free_tcp_port()}"])
+            self.security = security.prepare(self.keys, self._neighbours, self.folder / "credentials",
+                                             listen=listen, connect=spec.connect,
+                                             provisioned=spec.credentials)
+            for note in self.security.notes:
+                self.event(note, level="warning")
+        self.router = open_router(spec.connect, listen, security=self.security)
+        if self.security is not None:
+            self.security.write_clients(self.router.listen)
         s = self.router.session
         k = self.keys
         self._keep.append(s.declare_subscriber(f"{k.prefix}/robot/*/state",
@@ -278,13 +300,19 @@ class Emulation:
     def _spawn(self) -> None:
         spec = self.spec
         ids = list(range(self.n)) if spec.spawn == "all" else ([] if spec.spawn == "none" else list(spec.spawn))
-        self.supervisor.spawn_all(ids, self.router.robot_endpoints)
+        sec = self.security
+        self.supervisor.spawn_all(ids, self.router.robot_endpoints,
+                                  config_for=sec.robot_config if sec is not None else None)
         by_hand = [i for i in range(self.n) if i not in self.procs]
         if by_hand:
             ep = " ".join(f"--connect {e}" for e in self.router.listen)
             self.say(f"[run] start these robots by hand ({len(by_hand)}):")
+            if sec is not None:
+                self.say(f"[run] (each with its own credential from {sec.folder.resolve()}/; "
+                         "the file names the router, --connect overrides it)")
             for i in by_hand:
-                self.say(f"  robot-agent {ep} --run {self.run_id} --robot {i}")
+                how = f"--config {sec.robot_config(i).resolve()}" if sec is not None else ep
+                self.say(f"  robot-agent {how} --run {self.run_id} --robot {i}")
 
     def _publish(self, what: str, body: dict) -> None:
         self.ctl[what].put(json.dumps(body).encode())

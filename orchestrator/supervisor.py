@@ -49,13 +49,16 @@ class Supervisor:
         self.exit_codes: dict[int, int | None] = {}
         self.old_procs: list[tuple[int, subprocess.Popen]] = []   # replaced by a restart
         self._args = None
+        self._config_for = None
 
     def log_path(self, i: int) -> Path:
         return self.logs / f"robot-{i}.log"
 
-    def spawn_all(self, ids, endpoints: list[str]) -> None:
+    def spawn_all(self, ids, endpoints: list[str], config_for=None) -> None:
         """Start robots ``ids`` at once (start-up runs in parallel), connected to
-        ``endpoints``."""
+        ``endpoints``; ``config_for(i)``: robot i's Zenoh configuration file (its
+        credential), if any."""
+        self._config_for = config_for
         env = dict(os.environ)
         for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
             env[var] = "1"      # 120 processes must not each start a BLAS thread pool
@@ -66,7 +69,8 @@ class Supervisor:
 
     def spawn(self, i: int, mode: str = "wb") -> None:
         base, conn, env = self._args
-        cmd = base + conn + ["--run", self.run_id, "--robot", str(i), "--parent-pid", str(os.getpid())]
+        cfg = ["--config", str(self._config_for(i))] if self._config_for else []
+        cmd = base + cfg + conn + ["--run", self.run_id, "--robot", str(i), "--parent-pid", str(os.getpid())]
         logf = open(self.log_path(i), mode)
         try:
             self.procs[i] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=logf,

@@ -81,15 +81,22 @@ def make_config(mode: str | None = None, connect=(), listen=(), config_file: str
     if no_multicast_scouting:
         conf.insert_json5("scouting/multicast/enabled", "false")
     if not config_file:
+        for path, value in session_tuning().items():
+            conf.insert_json5(path, json.dumps(value))
+    return conf
+
+
+def session_tuning() -> dict:
+    """The emulator's session settings (also written into credential files)."""
+    return {
         # Bid frames are ~2 KB: shared memory buys nothing and maps ~17 MB per process.
-        conf.insert_json5("transport/shared_memory/enabled", "false")
-        conf.insert_json5("transport/link/tx/lease", str(LINK_LEASE_MS))
+        "transport/shared_memory/enabled": False,
+        "transport/link/tx/lease": LINK_LEASE_MS,
         # A put blocked on a full queue closes the session after this long (Zenoh's
         # default is 5 s): under overload that dropped and re-made sessions, and every
         # robot saw tokens vanish and come back. A full queue is slowness too.
-        conf.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
-                          str(LINK_LEASE_MS * 1000))
-    return conf
+        "transport/link/tx/queue/congestion_control/block/wait_before_close": LINK_LEASE_MS * 1000,
+    }
 
 
 def read_proc_status(pid: int | str = "self") -> dict[str, int]:
