@@ -90,6 +90,13 @@ def new_run_id(name: str) -> str:
     return f"{safe}-{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(3)}"
 
 
+def plausible_state(frame, mode: str, horizon: int) -> bool:
+    """A synchronous robot never completes an iteration past the horizon it was given:
+    a state beyond it is dropped (kept, it would hold memory for an iteration that never
+    completes)."""
+    return mode != "sync" or frame.final or frame.iteration <= horizon + 1
+
+
 class Interrupted(Exception):
     """SIGINT/SIGTERM to the orchestrator."""
 
@@ -371,6 +378,9 @@ class Emulation:
             try:
                 frame = wire.decode_state(payload, run=self.run_id, sender=i)
             except wire.WireError:
+                self.invalid_states += 1
+                return
+            if not plausible_state(frame, self.spec.mode, self.monitor.horizon):
                 self.invalid_states += 1
                 return
             self.monitor.state(i, frame, now)

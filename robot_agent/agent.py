@@ -89,8 +89,13 @@ EXIT_ERROR = 1
 EXIT_NO_VIEW = 3
 EXIT_ORCHESTRATOR_LOST = 4
 
-#: Frames further ahead than this are not buffered (no honest neighbour can be there).
-MAX_AHEAD = 100_000
+#: Sync frames more than this many iterations past max(own iteration, horizon) are dropped
+#: (no honest neighbour can be there: none runs past the horizon), so a flood of
+#: well-formed future frames costs no memory.
+MAX_AHEAD = 16
+#: Async frames more than this many rounds past the robot's own round are dropped (a
+#: restarted robot may be far behind honest neighbours, never this far).
+MAX_ROUNDS_AHEAD = 100_000
 #: Seconds a robot started by hand waits for a vanished orchestrator token or router
 #: before it gives up (a spawned robot waits as long as its parent runs).
 ORCHESTRATOR_GRACE_S = 30.0
@@ -489,7 +494,7 @@ class SyncRun:
     def keep(self, k: int, frame) -> str | None:
         """Buffer a decoded frame; the counter it is dropped under, or None when kept."""
         it = frame.iteration
-        if it > self.agent.iteration + MAX_AHEAD:
+        if it > max(self.agent.iteration, self.agent.horizon) + MAX_AHEAD:
             return "messages_invalid"
         if it > self.seen_iter.get(k, -1):
             self.seen_iter[k] = it
@@ -589,6 +594,8 @@ class AsyncRun:
         return self.settler.settled
 
     def keep(self, k: int, frame) -> str | None:
+        if frame.round > max(self.agent.machine.round, self.agent.iteration) + MAX_ROUNDS_AHEAD:
+            return "messages_invalid"
         return None if self.mailbox.put(k, frame.round, frame) else "messages_stale"
 
     def forget(self, k: int) -> None:

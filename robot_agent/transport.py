@@ -23,37 +23,11 @@ import time
 import zenoh
 from zenoh.handlers import Callback
 
+from .control import parse_control  # noqa: F401  (validated ctl payloads; agent imports it here)
 from .net import Keys, undeclare_all
 
 #: kinds of queued events: (kind, key, payload)
 BID, CTL, ORCH, SIGNAL, LIVE = 0, 1, 2, 3, 4
-
-
-def parse_control(key: str, payload: bytes, robot: int):
-    """A ``ctl/<what>`` payload as (what, value), or None when malformed or unknown:
-    ("links", link state dict), ("final", whether it lists ``robot``), ("start" or
-    "horizon", horizon int), ("stop", reason)."""
-    what = key.rsplit("/", 1)[-1]
-    try:
-        body = json.loads(payload) if payload else {}
-        if not isinstance(body, dict):
-            raise ValueError
-    except ValueError:
-        return None
-    if what == "links":
-        return what, body
-    if what == "final":
-        robots = body.get("robots", ())
-        return what, isinstance(robots, list) and robot in robots
-    try:
-        horizon = int(body.get("horizon", 0))
-    except (TypeError, ValueError):
-        return None
-    if what in ("start", "horizon"):
-        return what, horizon
-    if what == "stop":
-        return what, str(body.get("reason", "orchestrator"))
-    return None
 
 
 class Transport:

@@ -150,7 +150,8 @@ def test_max_iterations_is_a_timeout_with_the_engines_paths(tmp_path):
 
 
 class _Injecting(Emulation):
-    """Publishes malformed frames on robot 0's bid key from a foreign session."""
+    """Publishes malformed frames on robot 0's bid key from a second session holding
+    robot 0's credential (the router lets nobody else put there)."""
 
     injected = 0
 
@@ -160,7 +161,7 @@ class _Injecting(Emulation):
         other = good.replace(self.run_id.encode(), b"x" * len(self.run_id))
         frames = [b"garbage", good[:-3], good,          # good: robot 1's frame on robot 0's key
                   other, b"SWRM" + bytes(200), good[:5] + b"\x09" + good[6:]]
-        conf = make_config("client", self.router.robot_endpoints, (), None, True)
+        conf = make_config("client", self.router.robot_endpoints, (), str(self.security.robot_config(0)), True)
         with zenoh.open(conf) as s:
             for f in frames:
                 s.put(self.keys.bids(0), f, congestion_control=zenoh.CongestionControl.BLOCK)
@@ -299,7 +300,7 @@ def test_cli_robot_started_by_hand(tmp_path):
                             stderr=subprocess.PIPE, text=True)
     hand = None
     try:
-        m = _read_until(orch.stderr, r"robot-agent (--connect \S+) --run (\S+) --robot 4",
+        m = _read_until(orch.stderr, r"robot-agent (--config \S+) --run (\S+) --robot 4",
                         time.monotonic() + 30)
         hand = subprocess.Popen([sys.executable, "-m", "robot_agent", *m.group(1).split(),
                                  "--run", m.group(2), "--robot", "4"])
@@ -401,9 +402,9 @@ def test_a_robot_started_by_hand_leaves_when_its_orchestrator_is_gone_for_good(t
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     command = None
     for line in orch.stdout:
-        m = re.search(r"robot-agent --connect (\S+) --run (\S+) --robot 0", line)
+        m = re.search(r"robot-agent --config (\S+) --run (\S+) --robot 0", line)
         if m:
-            command = robot_agent_command() + ["--connect", m.group(1), "--run", m.group(2), "--robot", "0"]
+            command = robot_agent_command() + ["--config", m.group(1), "--run", m.group(2), "--robot", "0"]
             break
     assert command, "swarm run printed no robot command"
     robot = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
