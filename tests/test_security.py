@@ -373,3 +373,105 @@ def test_fuzz_frame_decoders(pos, byte, which, tail):
             decode(bytes(buf))
         except wire.WireError:
             pass
+
+
+# -- every rule of the policy, on a real router -------------------------------------------
+
+@pytest.fixture(params=["tcp", "tls"])
+def secured_router(request, tmp_path):
+    """The run's router (as `swarm run` opens it) for 3 robots on a line 0 - 1 - 2, and
+    a session factory for the run's identities."""
+    from orchestrator import security
+    from orchestrator.router import free_tcp_port, open_router
+    keys = Keys("acl-1")
+    listen = [f"{request.param}/127.0.0.1:{free_tcp_port()}"]
+    sec = security.prepare(keys, [[1], [0, 2], [1]], tmp_path / "credentials", listen=listen, connect=[])
+    router = open_router((), listen, security=sec)
+    sec.write_clients(router.robot_endpoints)
+    opened = []
+
+    def session(name):
+        s = zenoh.open(zenoh.Config.from_file(str(sec.client_config(name))))
+        opened.append(s)
+        return s
+    try:
+        yield keys, router.session, session
+    finally:
+        for s in opened:
+            s.close()
+        router.close()
+
+
+def _collect(session, key):
+    got = []
+    sub = session.declare_subscriber(key, lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
+    return got, sub
+
+
+def _tokens(session, key):
+    got = []
+    sub = session.liveliness().declare_subscriber(
+        key, lambda s: got.append((str(s.key_expr).rsplit("/", 1)[1], s.kind == zenoh.SampleKind.PUT)),
+        history=True)
+    return got, sub
+
+
+def test_every_rule_of_the_policy_holds_on_a_real_router(secured_router):
+    keys, orch, session = secured_router
+    r0, r1, r2, obs = session("robot-0"), session("robot-1"), session("robot-2"), session("observer")
+    at_orch, _s1 = _collect(orch, f"{keys.prefix}/**")
+    at_r0, _s2 = _collect(r0, keys.bids(1))
+    at_r0_ctl, _s3 = _collect(r0, keys.ctl("**"))
+    at_r2_all, _s4 = _collect(r2, f"{keys.prefix}/**")          # denied: not its keys
+    at_r2_b0, _s5 = _collect(r2, keys.bids(0))                  # denied: not a neighbour
+    at_r2_b1, _s7 = _collect(r2, keys.bids(1))                  # its neighbour: allowed
+    at_obs, _s6 = _collect(obs, f"{keys.prefix}/**")
+    views = orch.declare_queryable(keys.view("*"), lambda q: q.reply(q.key_expr, b"real"))
+    orch_token = orch.liveliness().declare_token(keys.orchestrator_alive)
+    tok_r0, _l1 = _tokens(r0, f"{keys.prefix}/alive/*")
+    tok_obs, _l2 = _tokens(obs, f"{keys.prefix}/alive/*")
+    tok_orch, _l3 = _tokens(orch, f"{keys.prefix}/alive/*")
+    time.sleep(0.5)
+    good = [r0.liveliness().declare_token(keys.alive(0)), r1.liveliness().declare_token(keys.alive(1))]
+    bad = [r2.liveliness().declare_token(keys.alive(0)), r2.liveliness().declare_token(keys.orchestrator_alive),
+           obs.liveliness().declare_token(keys.alive(2))]
+    evil = r2.declare_queryable(keys.view("*"), lambda q: q.reply(q.key_expr, b"evil"))
+    time.sleep(0.5)
+    r1.put(keys.bids(1), b"r1-bids")
+    r1.put(keys.state(1), b"r1-state")
+    for s, who in ((r2, "r2"), (obs, "obs")):                   # none of these may arrive
+        for k in (keys.bids(1), keys.state(1), keys.ctl("stop"), keys.ctl("start"), keys.ctl("links"),
+                  keys.bids(0), keys.state(0)):
+            s.put(k, f"{who}-forged".encode())
+    orch.put(keys.ctl("start"), b"orch-start")
+    time.sleep(1.0)
+
+    def payloads(got):
+        return {p for _, p in got}
+    # the orchestrator (the router's own session) gets robot 1's puts, nothing forged
+    assert payloads(at_orch) == {b"r1-bids", b"r1-state", b"orch-start"}
+    # robot 0 gets its neighbour's bids and control, nothing forged
+    assert payloads(at_r0) == {b"r1-bids"} and payloads(at_r0_ctl) == {b"orch-start"}
+    # robot 2's subscriptions beyond its rights were refused: from others it got only
+    # its neighbour's bids (its own puts come back to its own subscribers inside its
+    # session, never through the router)
+    assert payloads(at_r2_all) == {b"r2-forged", b"r1-bids"} and payloads(at_r2_b0) == {b"r2-forged"}
+    assert payloads(at_r2_b1) - {b"r2-forged"} == {b"r1-bids"}
+    # the observer sees the run and its own puts went nowhere else
+    assert payloads(at_obs) - {b"obs-forged"} == {b"r1-bids", b"r1-state", b"orch-start"}
+    # tokens: robot i declares only alive/i; nobody but the orchestrator holds its token
+    seen0 = {k for k, up in tok_r0 if up}
+    assert seen0 == {"orchestrator", "0", "1"}
+    assert {k for k, up in tok_obs if up} == {"orchestrator", "0", "1", "2"}    # 2: its own, local
+    assert {k for k, up in tok_orch if up} == {"orchestrator", "0", "1"}
+    good[0].undeclare()              # robot 0 goes: no token of robot 2's keeps it alive
+    time.sleep(0.5)
+    assert ("0", False) in tok_orch and ("0", False) in tok_obs
+    # views: robot i gets only its own, and only the orchestrator's answer
+    def ask(s, i):
+        return [r.ok.payload.to_bytes() for r in s.get(keys.view(i), timeout=2.0) if r.ok is not None]
+    assert ask(r0, 0) == [b"real"] and ask(r1, 1) == [b"real"]     # robot 2's queryable refused
+    assert b"real" in ask(r2, 2)
+    assert b"real" not in ask(r2, 0) and ask(obs, 1) == []   # (robot 2 may ask its own queryable)
+    for ent in good[1:] + bad + [evil, views, orch_token]:
+        ent.undeclare()
