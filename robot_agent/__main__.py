@@ -1,10 +1,15 @@
 """``robot-agent`` / ``python -m robot_agent``: run exactly one robot as one OS process.
 
-    robot-agent --connect tcp/HOST:PORT --run RUN --robot I
+    robot-agent --config RUN_FOLDER/credentials/robot-I.json5 --run RUN --robot I
+    robot-agent --connect tcp/HOST:PORT --run RUN --robot I       (a run with --insecure)
 
 The robot learns its view from the orchestrator of run RUN, so only the connection,
-the run id and the robot id are needed. Exit status: 0 after a stop command or a
-signal, 3 if the orchestrator never answered, 4 if the orchestrator went away.
+the run id and the robot id are needed; on a secured run (the default) ``--config``
+names the robot's credential, ``credentials/robot-<i>.json5`` in the run folder (it
+names the router too; ``--connect`` overrides that). Exit status: 0 after a stop command
+or a signal, 2 a bad argument or configuration file, 3 if the orchestrator never answered,
+4 if the orchestrator went away, 5 if no session could be opened (refused: no or a wrong
+credential; or unreachable).
 """
 
 from __future__ import annotations
@@ -14,6 +19,15 @@ import os
 import sys
 
 from .net import add_connection_args, make_config, valid_run_id
+
+
+#: the router refused the session (no or a wrong credential) or could not be reached
+EXIT_NO_SESSION = 5
+
+
+def _first_line(exc) -> str:
+    """Zenoh's message without its source location."""
+    return str(exc).splitlines()[0].split("  at /")[0].split(" at /root/")[0].strip()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,10 +53,19 @@ def main(argv: list[str] | None = None) -> int:
     if args.parent_pid is not None:
         from swarm.processes import die_with_parent
         die_with_parent(args.parent_pid)
+    import zenoh
     from .agent import serve
-    conf = make_config(args.mode, args.connect, args.listen, args.config, args.no_multicast_scouting)
-    rc = serve(conf, args.run, args.robot, view_timeout_s=args.view_timeout,
-               parent_pid=args.parent_pid)
+    try:
+        conf = make_config(args.mode, args.connect, args.listen, args.config, args.no_multicast_scouting)
+    except zenoh.ZError as exc:
+        print(f"robot-agent: error: --config {args.config}: {_first_line(exc)}", file=sys.stderr)
+        return 2
+    try:
+        rc = serve(conf, args.run, args.robot, view_timeout_s=args.view_timeout,
+                   parent_pid=args.parent_pid)
+    except zenoh.ZError as exc:     # refused (no or a wrong credential) or unreachable
+        print(f"robot-agent: error: zenoh: {_first_line(exc)}", file=sys.stderr)
+        return EXIT_NO_SESSION
     # The session is closed: skip the interpreter's teardown (numpy, zenoh modules), which
     # costs more CPU than the run itself at 120 robots on 2 cores.
     sys.stdout.flush()

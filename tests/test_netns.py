@@ -1,12 +1,14 @@
 """Across machines: robots on separate hosts, emulated with network namespaces.
 
 Two namespaces ("hosts"), each joined to the root namespace by a veth pair with its
-own /30 subnet. The orchestrator runs in the root namespace and listens on the two
-root-side addresses; robots 0-1 are spawned locally, robots 2-3 run inside host A and
-4-5 inside host B, started by hand with `robot-agent --connect tcp/<root side>:PORT`,
+own /30 subnet. The orchestrator runs in the root namespace and listens over TLS on the
+two root-side addresses; robots 0-1 are spawned locally, robots 2-3 run inside host A and
+4-5 inside host B, started by hand with the command `swarm run` prints, `robot-agent
+--config <run>/credentials/robot-<i>.json5` (their own credential: certificate, key,
+password), plus `--connect tls/<root side>:PORT` for the address their host reaches,
 exactly as a user would on other machines. The run must converge and equal the
-in-process engine. Skipped cleanly where namespaces cannot be made (not root, no
-iproute2, no permission).
+in-process engine; a robot of host A without a credential is refused. Skipped cleanly
+where namespaces cannot be made (not root, no iproute2, no permission).
 """
 
 from __future__ import annotations
@@ -73,29 +75,36 @@ def test_robots_on_other_hosts_join_the_same_run(hosts, tmp_path):
                         '[network]\ngraph = "ring"\n')
     out = tmp_path / "out"
     ports = {name: _free_port(root) for name, (root, _) in HOSTS.items()}
-    listen = [a for name, (root, _) in HOSTS.items() for a in ("--listen", f"tcp/{root}:{ports[name]}")]
+    listen = [a for name, (root, _) in HOSTS.items() for a in ("--listen", f"tls/{root}:{ports[name]}")]
     orch = subprocess.Popen([sys.executable, "-m", "swarm.cli", "run", str(scenario), "--out", str(out),
                              "--spawn", "0-1", "--no-record", *listen],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     hand = []
     try:
         deadline = time.monotonic() + 60
-        run_id = None
-        while time.monotonic() < deadline and run_id is None:
+        configs, run_id = {}, None
+        while time.monotonic() < deadline and len(configs) < 4:
             line = orch.stderr.readline()
             if not line:
                 break
-            m = re.search(r"robot-agent .*--run (\S+) --robot \d+", line)
+            m = re.search(r"robot-agent --config (\S+) --run (\S+) --robot (\d+)", line)
             if m:
-                run_id = m.group(1)
-        assert run_id, "the orchestrator did not print the hand-start command"
+                configs[int(m.group(3))], run_id = m.group(1), m.group(2)
+        assert sorted(configs) == [2, 3, 4, 5], "the orchestrator did not print the hand-start commands"
+        root_a = HOSTS["a"][0]
+        stranger = subprocess.run(
+            ["ip", "netns", "exec", hosts["a"], sys.executable, "-m", "robot_agent", "--connect",
+             f"tls/{root_a}:{ports['a']}", "--run", run_id, "--robot", "2", "--view-timeout", "3"],
+            capture_output=True, text=True, timeout=60)
+        assert stranger.returncode == 5, stranger.stderr      # no credential: no session
         for name, robots in (("a", (2, 3)), ("b", (4, 5))):
             root_addr = HOSTS[name][0]
             for i in robots:
                 hand.append(subprocess.Popen(
                     ["ip", "netns", "exec", hosts[name], sys.executable, "-m", "robot_agent",
-                     "--connect", f"tcp/{root_addr}:{ports[name]}", "--run", run_id,
-                     "--robot", str(i)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                     "--config", configs[i], "--connect", f"tls/{root_addr}:{ports[name]}",
+                     "--run", run_id, "--robot", str(i)],
+                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         stdout, stderr = orch.communicate(timeout=120)
         assert orch.returncode == 0, stdout + stderr
         for p in hand:
