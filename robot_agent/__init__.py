@@ -16,6 +16,10 @@ Keys (``robot_agent.net.Keys``), all under ``swarm/<run>/`` with a unique run id
     ctl/links          {"down": [[a, b], ...], "retune": [["A->B", {...}], ...]}: the
                        nemesis' complete link state (partitions, timed link changes)
 
+Who may put, declare or query each key is enforced by the run's router (default-deny
+access control over per-run credentials: ``orchestrator.acl``, ``orchestrator.credentials``);
+a robot still validates every payload (``robot_agent.control``, ``swarm.wire``).
+
 Wire format: ``swarm.wire`` (binary: 28-byte header + raw little-endian arrays;
 float64 bit-exact; validated on receipt, bad frames dropped and counted).
 
