@@ -33,6 +33,14 @@ from robot_agent.net import Keys
 from .credentials import OBSERVER, ORCHESTRATOR, robot_name
 
 
+def any_run() -> Keys:
+    """The keys of every run (``swarm/*/...``): for a router configured ahead of runs
+    (``swarm credentials``), whose run ids are not known yet."""
+    keys = Keys("any")
+    keys.run, keys.prefix = "*", "swarm/*"
+    return keys
+
+
 def _rule(rid: str, flow: str, messages, keys) -> dict:
     return {"id": rid, "permission": "allow", "flows": [flow], "messages": list(messages),
             "key_exprs": sorted(set(keys))}

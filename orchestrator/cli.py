@@ -116,10 +116,13 @@ def cmd_credentials(args) -> int:
     if (folder / credentials.CA_CERT).exists() and not args.force:
         raise UserError(f"{folder}: already holds credentials (--force replaces them)")
     t0 = time.monotonic()
-    credentials.provision(folder, args.robots, args.connect)
+    creds = credentials.provision(folder, args.robots, args.connect)
+    from .security import provisioned_router_config
+    router = provisioned_router_config(creds, args.robots, args.connect)
     print(f"credentials for {args.robots} robots, the orchestrator and an observer in {folder}/ "
           f"({time.monotonic() - t0:.2f} s); keep {credentials.CA_KEY} private, give each robot "
-          f"host its robot-<i>.json5, run `swarm run ... --credentials {folder}`")
+          f"host its robot-<i>.json5, run `swarm run ... --credentials {folder}`; a router of "
+          f"your own (--connect) loads {router}")
     return 0
 
 

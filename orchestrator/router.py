@@ -14,11 +14,13 @@ from __future__ import annotations
 
 import json
 import socket
+import time
 from dataclasses import dataclass, field
 
 import zenoh
 
 from robot_agent.net import make_config
+from swarm.errors import UserError
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:
@@ -61,14 +63,30 @@ class Router:
             pass
 
 
+def _open_retrying(conf, wait_s: float) -> zenoh.Session:
+    """A client session to the user's router, retried for ``wait_s`` (the router may be
+    (re)starting with the configuration this run wrote for it)."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            return zenoh.open(conf)
+        except zenoh.ZError as exc:
+            if time.monotonic() > deadline:
+                msg = str(exc).splitlines()[0].split("  at /")[0]
+                raise UserError(f"--connect: cannot open a session with your router: {msg} (a secured "
+                                "run's router must load its router.json5, see the warning above)") from None
+            time.sleep(1.0)
+
+
 def open_router(connect=(), listen=(), config_file: str | None = None,
-                attempts: int = 5, security=None) -> Router:
+                attempts: int = 5, security=None, connect_wait_s: float = 0.0) -> Router:
     connect, listen = list(connect or ()), list(listen or ())
     if connect:
         if security is not None and config_file is None:
             config_file = str(security.client_config("orchestrator"))
         conf = make_config("client", connect, (), config_file, True)
-        return Router(zenoh.open(conf), robot_endpoints=connect, listen=connect, embedded=False)
+        return Router(_open_retrying(conf, connect_wait_s), robot_endpoints=connect, listen=connect,
+                      embedded=False)
     last = None
     for _ in range(attempts):
         eps = listen or [f"tcp/127.0.0.1:{free_tcp_port()}"]

@@ -287,8 +287,10 @@ class Emulation:
                                              listen=listen, connect=spec.connect,
                                              provisioned=spec.credentials)
             for note in self.security.notes:
+                self.say(f"swarm: warning: {note}")
                 self.event(note, level="warning")
-        self.router = open_router(spec.connect, listen, security=self.security)
+        self.router = open_router(spec.connect, listen, security=self.security,
+                                  connect_wait_s=30.0 if self.security is not None else 0.0)
         if self.security is not None:
             self.security.write_clients(self.router.listen)
         s = self.router.session

@@ -115,14 +115,32 @@ def prepare(keys: Keys, neighbours: list, folder: Path, *, listen, connect,
                                         bind_certificates=tls), tls)
     if connect:
         path = write_router_config(sec, router_eps)
-        sec.notes.append(f"--connect: this run's protection depends on your router loading {path} "
-                         "(TLS listener, user dictionary, access control); a router without it "
-                         "lets anyone who reaches it read, forge and stop the run")
+        ahead = f" (or {provisioned / 'router.json5'}, made ahead with these credentials)" if provisioned else ""
+        sec.notes.append(f"--connect: this run's protection depends on your router loading {path.resolve()}"
+                         f"{ahead}: TLS listener, user dictionary, access control; a router without "
+                         "it lets anyone who reaches it read, forge and stop the run")
     return sec
 
 
+def provisioned_router_config(creds: credentials.Credentials, n_robots: int, connect) -> Path:
+    """``DIR/router.json5`` for ``swarm credentials``: the router robots will connect to,
+    configured before any run exists, so its policy names every run (``swarm/*/...``)
+    and, the world being unknown, lets robot i receive any robot's bids (it still puts,
+    declares and asks only as robot i)."""
+    keys = acl.any_run()
+    nbrs = [[k for k in range(n_robots) if k != i] for i in range(n_robots)]
+    router_eps = [e.replace(credentials.endpoint_host(e), "0.0.0.0", 1) for e in connect]
+    authority, _ = credentials.load_provisioned(creds.folder)
+    rkey, rcert = authority.issue(credentials.ROUTER, server_names=credentials.server_names(
+        router_eps + list(connect)))
+    creds.router_key_pem, creds.router_cert_pem = rkey, rcert
+    tls = all(e.startswith("tls/") for e in connect)
+    sec = RunSecurity(creds, acl.policy(keys, nbrs, orchestrator=True, bind_certificates=tls), tls)
+    return write_router_config(sec, router_eps)
+
+
 def write_router_config(sec: RunSecurity, listen) -> Path:
-    """``credentials/router.json5``: a complete configuration for the user's router."""
+    """``router.json5`` beside the credentials: a complete configuration for the user's router."""
     conf: dict = {"mode": "router", "listen": {"endpoints": list(listen)},
                   "scouting": {"multicast": {"enabled": False}}}
     for path, value in sec.router_settings().items():

@@ -475,3 +475,37 @@ def test_every_rule_of_the_policy_holds_on_a_real_router(secured_router):
     assert b"real" not in ask(r2, 0) and ask(obs, 1) == []   # (robot 2 may ask its own queryable)
     for ent in good[1:] + bad + [evil, views, orch_token]:
         ent.undeclare()
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+def test_a_run_through_your_own_router_configured_ahead(tmp_path):
+    """`swarm credentials DIR` writes DIR/router.json5; a router started with it serves
+    `swarm run --connect ... --credentials DIR` and refuses a stranger."""
+    from orchestrator.router import free_tcp_port
+    ep = f"tls/127.0.0.1:{free_tcp_port()}"
+    d = tmp_path / "creds"
+    assert _swarm("credentials", str(d), "--robots", "4", "--connect", ep).returncode == 0
+    router = subprocess.Popen([sys.executable, "-c", "import sys, time, zenoh\n"
+                               "with zenoh.open(zenoh.Config.from_file(sys.argv[1])):\n"
+                               "    print('up', flush=True); time.sleep(120)", str(d / "router.json5")],
+                              stdout=subprocess.PIPE, text=True, env=ENV)
+    try:
+        assert router.stdout.readline().strip() == "up"
+        stranger = zenoh.Config()
+        stranger.insert_json5("mode", '"client"')
+        stranger.insert_json5("connect/endpoints", json.dumps([ep]))
+        with pytest.raises(zenoh.ZError):
+            zenoh.open(stranger)
+        sc = tmp_path / "s.toml"
+        sc.write_text(SCENARIO)
+        p = _swarm("run", str(sc), "--out", str(tmp_path / "o"), "--no-record", "--quiet",
+                   "--connect", ep, "--credentials", str(d))
+        assert p.returncode == 0, p.stderr
+        assert "depends on your router loading" in p.stderr
+        assert (tmp_path / "o" / "credentials" / "router.json5").exists()
+        res = json.loads((tmp_path / "o" / "results.json").read_text())
+        assert res["status"] == "converged" and res["matches_engine"]
+    finally:
+        router.kill()
+        router.wait()
