@@ -111,6 +111,7 @@ def main(argv=None) -> int:
     rounds = 0
     t_end = time.monotonic() + a.duration
     first = True
+    flooded = False
     while time.monotonic() < t_end:
         put(keys.ctl("start"), b'{"horizon": 1}')
         put(keys.ctl("stop"), b'{"reason": "attacker"}')
@@ -133,10 +134,16 @@ def main(argv=None) -> int:
             for bad in (b"garbage", _forged_state(a.run, a.alg, me, 2**32 - 1, a.tasks),
                         _forged_state(a.run, a.alg, (me + 1) % a.robots, 1, a.tasks)):
                 put(keys.state(me), bad)
-            if first and a.flood:
+            robots_up = {k for k, how in report["liveliness"] if how == "get" and k[6:].isdigit()}
+            if a.flood and not flooded and len(robots_up) >= a.robots:     # every robot listens now
+                pub = session.declare_publisher(keys.bids(me), congestion_control=zenoh.CongestionControl.BLOCK)
                 for it in range(a.flood):
-                    session.put(keys.bids(me), _forged_bids(a.run, a.alg, me, a.tasks, a.robots, 1000 + it),
-                                congestion_control=zenoh.CongestionControl.BLOCK)
+                    pub.put(_forged_bids(a.run, a.alg, me, a.tasks, a.robots, 1000 + it, value=0.0))
+                pub.undeclare()
+                flooded = True
+                report["flooded"] = a.flood
+                time.sleep(2.0)            # let the robots drain what is queued
+                print("flooded", flush=True)
         for i in range(a.robots):
             try:
                 for r in session.get(keys.view(i), timeout=0.3):

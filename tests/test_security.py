@@ -30,7 +30,7 @@ from orchestrator.acl import policy
 from orchestrator.runner import Emulation, EmulationSpec
 from robot_agent.control import parse_control
 from robot_agent.net import Keys
-from swarm import algorithms, generate, wire
+from swarm import algorithms, generate, generate_mt, wire
 from swarm.engine import run_sync
 from swarm.links import LinkTable
 
@@ -45,6 +45,7 @@ class _Attacked(Emulation):
 
     attack = None          # emu -> extra attacker arguments
     duration = 6.0
+    wait_for = None        # a line of the attacker's to wait for before the start
 
     def _spawn(self):
         ep = self.router.robot_endpoints[0]
@@ -61,22 +62,32 @@ class _Attacked(Emulation):
 
     def _watch(self):
         time.sleep(1.5)
+        if self.wait_for:            # e.g. until a flood is through
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline and self.attacker.stdout.readline().strip() != self.wait_for:
+                pass
         super()._watch()
 
 
-def _attacked_run(tmp_path, attack, *, listen=(), robots=6, graph="ring", seed=3):
-    world = generate(robots, robots, seed=seed, graph=graph)
-    eng = run_sync(world, "acalm")
-    cls = type("Attacked", (_Attacked,), {"attack": staticmethod(attack)})
-    spec = EmulationSpec(name="sec", algorithm="acalm", out_dir=tmp_path / "run", record=False,
-                         progress=False, timeout_s=60.0, listen=list(listen))
+def _attacked_run(tmp_path, attack, *, listen=(), robots=6, graph="ring", seed=3, alg="acalm",
+                  mode="sync", duration=6.0, variant="st", wait_for=None):
+    world = (generate(robots, robots, seed=seed, graph=graph) if variant == "st"
+             else generate_mt(robots, seed=seed, graph=graph))
+    cls = type("Attacked", (_Attacked,), {"attack": staticmethod(attack), "duration": duration,
+                                          "wait_for": wait_for})
+    spec = EmulationSpec(name="sec", algorithm=alg, out_dir=tmp_path / "run", record=False,
+                         progress=False, timeout_s=90.0, listen=list(listen), mode=mode)
     emu = cls(world, spec)
     res = emu.execute()
-    emu.attacker.wait(timeout=60)
+    emu.attacker.wait(timeout=120)
     report = json.loads(emu.report.read_text())
     assert res["status"] == "converged", res["reason"]
-    assert res["paths"] == [list(p) for p in eng.paths] and res["iterations"] == eng.iterations
-    assert res["matches_engine"] is True
+    if mode == "sync":
+        eng = run_sync(world, alg)
+        assert res["paths"] == [list(p) for p in eng.paths] and res["iterations"] == eng.iterations
+        assert res["matches_engine"] is True
+    else:
+        assert res["conflict_free"] and res["all_tasks_owned_by_live"]
     return emu, res, report
 
 
@@ -146,6 +157,63 @@ def test_an_insider_with_robot_3s_credential_gets_nothing_else_and_changes_nothi
     # and nothing it forged as another robot arrived anywhere
     assert all(res["robots"][k]["messages_invalid"] == 0 for k in range(emu.n)
                if k not in nbrs)
+
+
+def _insider(emu):
+    return ["--config", str(emu.security.robot_config(3)), "--as-robot", "3"]
+
+
+@pytest.mark.heavy
+@pytest.mark.multiprocess
+@pytest.mark.parametrize("alg,graph,variant", [("cbaa", "random", "st"), ("gcaa", "complete", "st"),
+                                               ("acalm", "disk", "st"), ("cbba", "ring", "mt")])
+def test_an_insider_changes_nothing_over_more_worlds(alg, graph, variant, tmp_path):
+    emu, res, report = _attacked_run(tmp_path, _insider, listen=_loopback_tls(), robots=12,
+                                     graph=graph, seed=5, alg=alg, variant=variant, duration=10.0)
+    assert set(report["received"]) <= _allowed_for_robot(3, emu._neighbours[3])
+    assert report["views"] == [3]
+
+
+@pytest.mark.heavy
+@pytest.mark.multiprocess
+@pytest.mark.parametrize("alg", ["acalm", "cbba"])
+def test_an_insider_changes_nothing_in_async_mode(alg, tmp_path):
+    emu, res, report = _attacked_run(tmp_path, _insider, robots=8, graph="ring", seed=2, alg=alg,
+                                     mode="async", variant="st" if alg != "cbba" else "mt")
+    assert set(report["received"]) <= _allowed_for_robot(3, emu._neighbours[3])
+
+
+@pytest.mark.heavy
+@pytest.mark.multiprocess
+def test_outsiders_on_a_wildcard_tls_listener_cannot_connect(tmp_path):
+    from orchestrator.router import free_tcp_port
+    foreign = tmp_path / "foreign"
+
+    def attack(emu):
+        C.write(C.issue(emu.n, "foreign", ()), foreign, emu.router.robot_endpoints)
+        return ["--config", str(foreign / "observer.json5")]
+    _, res, report = _attacked_run(tmp_path, attack, listen=[f"tls/0.0.0.0:{free_tcp_port('0.0.0.0')}"],
+                                   robots=10, graph="random")
+    assert report["connected"] is False
+
+
+@pytest.mark.heavy
+@pytest.mark.multiprocess
+def test_a_future_iteration_flood_leaves_robot_memory_as_it_was(tmp_path):
+    """100 000 well-formed bid frames for iterations far ahead, on the insider's own key,
+    before the start: its neighbours drop and count them, and their peak RSS stays within
+    10 % of the same run without the flood."""
+    world = generate(6, 6, seed=3, graph="ring")
+    spec = EmulationSpec(name="calm", algorithm="acalm", out_dir=tmp_path / "calm", record=False,
+                         progress=False, timeout_s=60.0)
+    calm = Emulation(world, spec).execute()
+    emu, res, report = _attacked_run(tmp_path, lambda emu: _insider(emu) + ["--flood", "100000"],
+                                     duration=60.0, wait_for="flooded")
+    assert report.get("flooded") == 100_000
+    nbrs = emu._neighbours[3]
+    for k in nbrs:
+        assert res["robots"][k]["messages_invalid"] >= 100_000
+        assert res["robots"][k]["peak_rss_kb"] <= 1.10 * calm["robots"][k]["peak_rss_kb"]
 
 
 @pytest.mark.multiprocess
