@@ -82,7 +82,8 @@ from swarm.convergence import Mailbox, Settler, settle_keys
 from swarm.links import LinkTable
 
 from .net import read_proc_status
-from .transport import BID, CTL, LIVE, ORCH, SIGNAL, Transport, parse_control
+from .control import parse_control
+from .transport import BID, CTL, LIVE, ORCH, SIGNAL, Transport
 
 EXIT_OK = 0
 EXIT_ERROR = 1

@@ -23,7 +23,6 @@ import time
 import zenoh
 from zenoh.handlers import Callback
 
-from .control import parse_control  # noqa: F401  (validated ctl payloads; agent imports it here)
 from .net import Keys, undeclare_all
 
 #: kinds of queued events: (kind, key, payload)

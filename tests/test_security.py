@@ -577,3 +577,18 @@ def test_a_run_through_your_own_router_configured_ahead(tmp_path):
     finally:
         router.kill()
         router.wait()
+
+
+def test_the_orchestrator_keeps_only_states_of_the_robot_the_key_names_within_the_horizon():
+    from orchestrator.runner import plausible_state
+    frame = wire.encode_state(run="r", alg="acalm", sender=3, iteration=6, round=6, path=[0],
+                              counters={}, ckey=b"k")
+    with pytest.raises(wire.WireError):
+        wire.decode_state(frame, run="r", sender=5)           # robot 3's frame on robot 5's key
+    f = wire.decode_state(frame, run="r", sender=3)
+    assert plausible_state(f, "sync", horizon=5)            # iteration t + 1 <= horizon + 1
+    assert not plausible_state(f, "sync", horizon=4)
+    assert plausible_state(f, "async", horizon=0)           # async states carry activations
+    far = wire.decode_state(wire.encode_state(run="r", alg="acalm", sender=3, iteration=2**32 - 1,
+                                              round=0, path=[], counters={}), run="r", sender=3)
+    assert not plausible_state(far, "sync", horizon=10**6)
