@@ -50,7 +50,10 @@ def _run(scenario: str, robots: int, extra: list[str], folder: Path) -> dict:
                        env={"PYTHONPATH": str(ROOT), **__import__("os").environ})
     res = json.loads((folder / "results.json").read_text())
     if p.returncode != 0 or res["status"] != "converged":
-        raise SystemExit(f"run failed ({p.returncode}): {res.get('reason')}\n{p.stderr[-2000:]}")
+        logs = "".join(f"--- {f.name}\n" + "".join(f.read_text().splitlines(True)[-15:])
+                       for f in sorted((folder / "logs").glob("robot-*.log"))
+                       if "Traceback" in f.read_text() or "error" in f.read_text())
+        raise SystemExit(f"run failed ({p.returncode}): {res.get('reason')}\n{p.stderr[-2000:]}\n{logs[-6000:]}")
     return res
 
 
