@@ -75,7 +75,7 @@ from .results import (assignment, engine_comparison, fault_fields, final_paths, 
                       optimum, resources, robot_rows, stable_after_convergence, summary, totals,
                       write_json)
 from . import security
-from .router import Router, free_tcp_port, open_router
+from .router import Router, open_router
 from .security import INSECURE_WARNING
 from .supervisor import Supervisor, robot_agent_command
 
@@ -276,13 +276,13 @@ class Emulation:
 
     def _open_session(self) -> None:
         spec = self.spec
+        listen = spec.listen
         if spec.insecure:
             self.security = None
             self.say(INSECURE_WARNING)
-            listen = spec.listen
         else:
-            # the default loopback port is chosen here: the router's policy names it
-            listen = spec.listen or ([] if spec.connect else [f"tcp/127.0.0.1:{free_tcp_port()}"])
+            # nothing here depends on the default loopback port: the router picks it, and
+            # the client configurations are written once it listens
             self.security = security.prepare(self.keys, self._neighbours, self.folder / "credentials",
                                              listen=listen, connect=spec.connect,
                                              provisioned=spec.credentials)
