@@ -8,8 +8,8 @@ the run id and the robot id are needed; on a secured run (the default) ``--confi
 names the robot's credential, ``credentials/robot-<i>.json5`` in the run folder (it
 names the router too; ``--connect`` overrides that). Exit status: 0 after a stop command
 or a signal, 2 a bad argument or configuration file, 3 if the orchestrator never answered,
-4 if the orchestrator went away, 5 if no session could be opened (refused: no or a wrong
-credential; or unreachable).
+4 if the orchestrator went away, 5 on a Zenoh error, above all a session that could not
+be opened (refused: no or a wrong credential; or an unreachable router).
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ import sys
 from .net import add_connection_args, make_config, valid_run_id
 
 
-#: the router refused the session (no or a wrong credential) or could not be reached
+#: a Zenoh error: mostly the router refused the session (no or a wrong credential) or
+#: could not be reached
 EXIT_NO_SESSION = 5
 
 

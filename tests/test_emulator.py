@@ -408,7 +408,10 @@ def test_a_robot_started_by_hand_leaves_when_its_orchestrator_is_gone_for_good(t
             break
     assert command, "swarm run printed no robot command"
     robot = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    time.sleep(3.0)
+    for line in orch.stdout:          # both robots in the run (a busy host may take a while)
+        if "robots 2/2" in line:
+            break
+    time.sleep(1.0)
     os.kill(orch.pid, 9)
     orch.wait()
     t0 = time.monotonic()
