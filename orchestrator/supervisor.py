@@ -190,13 +190,16 @@ class Supervisor:
         self.old_procs: list[tuple[int, RobotProcess]] = []   # replaced by a restart
         self._conn: list[str] = []
         self.launcher: Launcher | None = None
+        self._config_for = None
 
     def log_path(self, i: int) -> Path:
         return self.logs / f"robot-{i}.log"
 
-    def spawn_all(self, ids, endpoints: list[str]) -> None:
+    def spawn_all(self, ids, endpoints: list[str], config_for=None) -> None:
         """Start robots ``ids`` at once (start-up runs in parallel), connected to
-        ``endpoints``."""
+        ``endpoints``; ``config_for(i)``: robot i's Zenoh configuration file (its
+        credential), if any."""
+        self._config_for = config_for
         env = dict(os.environ)
         for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
             env[var] = "1"      # 120 processes must not each start a BLAS thread pool
@@ -208,7 +211,8 @@ class Supervisor:
 
     def _request(self, i: int, append: bool) -> int:
         # niceness: the router lives in this process and must not starve behind robots
-        argv = self._conn + ["--run", self.run_id, "--robot", str(i)]
+        cfg = ["--config", str(self._config_for(i))] if self._config_for else []
+        argv = cfg + self._conn + ["--run", self.run_id, "--robot", str(i)]
         return self.launcher.request(argv, self.log_path(i), append, self.nice)
 
     def spawn(self, i: int, append: bool = False) -> None:

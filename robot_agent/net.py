@@ -36,6 +36,16 @@ class Keys:
     def alive(self, i) -> str:
         return f"{self.prefix}/alive/{i}"
 
+    def bid_subscriptions(self, robot: int, neighbours, n_robots: int) -> list[str]:
+        """The key expressions robot ``robot`` subscribes to for its neighbours' bids:
+        ``robot/*/bids`` when it hears every other robot (one subscriber, drained in
+        batches), else one key per neighbour (a wildcard would bring every robot's bids).
+        The router's access policy allows exactly these."""
+        others = set(neighbours) - {robot}
+        if n_robots > 1 and len(others) == n_robots - 1:
+            return [self.bids("*")]
+        return [self.bids(k) for k in neighbours]
+
     def ctl(self, what: str) -> str:
         return f"{self.prefix}/ctl/{what}"
 
@@ -92,15 +102,22 @@ def make_config(mode: str | None = None, connect=(), listen=(), config_file: str
     if no_multicast_scouting:
         conf.insert_json5("scouting/multicast/enabled", "false")
     if not config_file:
+        for path, value in session_tuning().items():
+            conf.insert_json5(path, json.dumps(value))
+    return conf
+
+
+def session_tuning() -> dict:
+    """The emulator's session settings (also written into credential files)."""
+    return {
         # Bid frames are ~2 KB: shared memory buys nothing and maps ~17 MB per process.
-        conf.insert_json5("transport/shared_memory/enabled", "false")
-        conf.insert_json5("transport/link/tx/lease", str(LINK_LEASE_MS))
+        "transport/shared_memory/enabled": False,
+        "transport/link/tx/lease": LINK_LEASE_MS,
         # A put blocked on a full queue closes the session after this long (Zenoh's
         # default is 5 s): under overload that dropped and re-made sessions, and every
         # robot saw tokens vanish and come back. A full queue is slowness too.
-        conf.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
-                          str(LINK_LEASE_MS * 1000))
-    return conf
+        "transport/link/tx/queue/congestion_control/block/wait_before_close": LINK_LEASE_MS * 1000,
+    }
 
 
 def read_proc_status(pid: int | str = "self") -> dict[str, int]:

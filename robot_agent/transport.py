@@ -34,33 +34,6 @@ PUMP_GATHER_S = 0.001
 BID, CTL, ORCH, SIGNAL, LIVE = 0, 1, 2, 3, 4
 
 
-def parse_control(key: str, payload: bytes, robot: int):
-    """A ``ctl/<what>`` payload as (what, value), or None when malformed or unknown:
-    ("links", link state dict), ("final", whether it lists ``robot``), ("start" or
-    "horizon", horizon int), ("stop", reason)."""
-    what = key.rsplit("/", 1)[-1]
-    try:
-        body = json.loads(payload) if payload else {}
-        if not isinstance(body, dict):
-            raise ValueError
-    except ValueError:
-        return None
-    if what == "links":
-        return what, body
-    if what == "final":
-        robots = body.get("robots", ())
-        return what, isinstance(robots, list) and robot in robots
-    try:
-        horizon = int(body.get("horizon", 0))
-    except (TypeError, ValueError):
-        return None
-    if what in ("start", "horizon"):
-        return what, horizon
-    if what == "stop":
-        return what, str(body.get("reason", "orchestrator"))
-    return None
-
-
 class Transport:
     def __init__(self, session: zenoh.Session, run: str, robot: int):
         self.session = session
@@ -164,13 +137,14 @@ class Transport:
         would, instead of waiting for it while every other robot's traffic queues behind
         (asynchronous robots rebroadcast every period: a lost copy only delays)."""
         s, keys = self.session, self.keys
-        if len(set(neighbours) - {self.robot}) == n_robots - 1 and n_robots > 1:
-            sub = s.declare_subscriber(keys.bids("*"), zenoh.handlers.FifoChannel(1 << 16))
+        subscriptions = keys.bid_subscriptions(self.robot, neighbours, n_robots)
+        if subscriptions == [keys.bids("*")]:
+            sub = s.declare_subscriber(subscriptions[0], zenoh.handlers.FifoChannel(1 << 16))
             self._keep.append(sub)
             threading.Thread(target=self._pump, args=(sub.handler,), name="bids", daemon=True).start()
         else:
-            for k in neighbours:
-                self._keep.append(s.declare_subscriber(keys.bids(k), Callback(self._bid_callback(k), indirect=False)))
+            for k, key in zip(neighbours, subscriptions):
+                self._keep.append(s.declare_subscriber(key, Callback(self._bid_callback(k), indirect=False)))
         congestion = zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP
         self.bid_pub = s.declare_publisher(keys.bids(self.robot), congestion_control=congestion,
                                            priority=priority("bids"))
