@@ -436,7 +436,7 @@ def test_fuzz_frame_decoders(pos, byte, which, tail):
         buf = buf[: pos % len(buf)] + tail              # truncated, with garbage after
     for decode in (lambda b: wire.decode_bids(b, run="r", alg="acalm", sender=1, schema=schema),
                    lambda b: wire.decode_state(b, run="r", sender=1),
-                   wire.BidDecoder(run="r", alg="acalm", sender=1, schema=schema)):
+                   lambda b: wire.BidLayout(run="r", alg="acalm", schema=schema).check(b, 1)):
         try:
             decode(bytes(buf))
         except wire.WireError:

@@ -247,7 +247,7 @@ class RobotMachine:
 
     def consensus_bids(self, bids: Bids) -> None:
         """``consensus`` on messages already stacked, sorted by sender (a robot process
-        stacks its neighbours' frames straight from the wire, ``swarm.wire.BidDecoder``)."""
+        stacks its neighbours' frames straight from the wire, ``swarm.wire.BidLayout``)."""
         self.state = self.algorithm.consensus(self.state, Inbox(bids, np.ones((1, len(bids)), dtype=bool)))
 
     def assignment(self) -> tuple[int, ...]:
