@@ -107,6 +107,11 @@ def make_config(mode: str | None = None, connect=(), listen=(), config_file: str
     return conf
 
 
+#: connections the router keeps pending at once, and how long a connection may take
+CONNECT_BACKLOG = 2000
+CONNECT_WAIT_MS = 60_000
+
+
 def session_tuning() -> dict:
     """The emulator's session settings (also written into credential files)."""
     return {
@@ -117,6 +122,14 @@ def session_tuning() -> dict:
         # default is 5 s): under overload that dropped and re-made sessions, and every
         # robot saw tokens vanish and come back. A full queue is slowness too.
         "transport/link/tx/queue/congestion_control/block/wait_before_close": LINK_LEASE_MS * 1000,
+        # Hundreds of robots connect within a second or two (the launcher forks them at
+        # once), each with an authenticated, maybe TLS, handshake: the router keeps them
+        # all pending (Zenoh's default refuses beyond 100), a handshake may take a while on
+        # a busy host, and a client retries its connection for a minute before giving up.
+        "transport/unicast/accept_pending": CONNECT_BACKLOG,
+        "transport/unicast/accept_timeout": CONNECT_WAIT_MS,
+        "transport/unicast/open_timeout": CONNECT_WAIT_MS,
+        "connect/timeout_ms": CONNECT_WAIT_MS,
     }
 
 
