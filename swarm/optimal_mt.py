@@ -67,6 +67,7 @@ import scipy.sparse as sp
 from scipy.optimize import linprog
 
 from .milp import OptimalResult, pulp_solver, solver_name
+from .optimal_mt_routes import solve_routes
 from .world import World
 
 Paths = list[tuple[int, ...]]
@@ -633,15 +634,78 @@ def _paths_from_arcs(world: World, arcs: _Arcs, on: np.ndarray) -> Paths:
 
 def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
              threads: int | None = None, heuristic_s: float | None = None,
-             prune: bool = True, seed=0) -> OptimalResult:
-    """The exact MT-SR-IA optimum (eq. 3.23-3.29) as a layered MILP; see the module doc.
+             prune: bool = True, seed=0, method: str = "routes") -> OptimalResult:
+    """The exact MT-SR-IA optimum (eq. 3.23-3.29); see the module doc.
 
     ``time_limit`` bounds the whole call (heuristic, LP and MILP); ``warm_start`` is an
     optional feasible allocation (one path per robot) used as an incumbent; ``threads`` is
     passed to the solver. ``heuristic_s`` (default: 0.2 s, or less under a tight time limit)
-    is the heuristic's time budget; ``prune=False`` skips the LP, the restricted MILP
-    and reduced-cost fixing (the plain layered MILP).
+    is the heuristic's time budget. ``method`` is "routes" (set partitioning: column
+    generation and route enumeration, ``swarm.optimal_mt_routes``; the default, much faster
+    on capacity-tight worlds) or "arcs" (the layered MILP of this module); ``prune=False``
+    means the plain layered MILP (no LP, restricted MILP or reduced-cost fixing).
     """
+    if method not in ("routes", "arcs"):
+        raise ValueError(f"method: expected 'routes' or 'arcs', got {method!r}")
+    if method == "routes":
+        try:
+            import highspy  # noqa: F401  (the route method drives HiGHS directly)
+        except ImportError:
+            method = "arcs"
+    if method == "arcs" or not prune:
+        return _solve_arcs(world, time_limit=time_limit, warm_start=warm_start, threads=threads,
+                           heuristic_s=heuristic_s, prune=prune, seed=seed)
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    deadline = None if time_limit is None else t0 + float(time_limit)
+    R, T, L = world.n_robots, world.n_tasks, world.max_tasks
+    extra: dict = {"n_robots": R, "n_tasks": T, "max_tasks": L}
+    inc_paths, inc_cost = _incumbent(world, extra, time_limit, heuristic_s, warm_start, seed)
+    out = solve_routes(world, inc_paths, deadline=deadline, threads=threads)
+    paths, status, lb = out.pop("paths"), out.pop("status"), out.pop("lower_bound")
+    cost = world.team_cost(paths)
+    out.pop("cost")
+    solver = out.pop("solver")
+    extra.update(out)
+    extra["incumbent_cost"] = inc_cost
+    extra["lower_bound"] = lb if status != "optimal" else max(lb, cost) if math.isfinite(lb) else cost
+    extra["cpu_s"] = time.process_time() - c0
+    gap = 0.0 if status == "optimal" else \
+        (max(0.0, (cost - lb) / max(abs(cost), 1e-12)) if math.isfinite(lb) else 1.0)
+    if status != "optimal":
+        extra["lower_bound"] = lb if math.isfinite(lb) else 0.0
+        if not math.isfinite(lb):
+            gap = max(0.0, min(1.0, gap))
+    return OptimalResult(paths=list(paths), cost=cost, status=status, solver=solver,
+                         solve_s=time.perf_counter() - t0, gap=gap, objective=cost if status == "optimal"
+                         else float("nan"), extra=extra)
+
+
+def _incumbent(world: World, extra: dict, time_limit, heuristic_s, warm_start, seed):
+    """The heuristic's allocation, or ``warm_start`` (validated) when it is cheaper."""
+    if heuristic_s is None:
+        heuristic_s = 0.2 if time_limit is None else min(0.2, 0.1 * float(time_limit))
+    th = time.perf_counter()
+    h_paths, h_cost = heuristic_mt(world, time_budget=heuristic_s, seed=seed)
+    extra["heuristic_cost"] = h_cost
+    extra["heuristic_s"] = time.perf_counter() - th
+    inc_paths, inc_cost = h_paths, h_cost
+    if warm_start is not None:
+        ws = [tuple(int(j) for j in p) for p in warm_start]
+        problems = world.check_paths(ws)
+        if problems:
+            raise ValueError(f"warm_start is not a feasible allocation: {problems[0]}")
+        ws_cost = world.team_cost(ws)
+        extra["warm_start_cost"] = ws_cost
+        if ws_cost < inc_cost:
+            inc_paths, inc_cost = ws, ws_cost
+    return inc_paths, inc_cost
+
+
+def _solve_arcs(world: World, *, time_limit: float | None = None, warm_start=None,
+                threads: int | None = None, heuristic_s: float | None = None,
+                prune: bool = True, seed=0) -> OptimalResult:
+    """The layered MILP (the module doc), ``solve_mt(method="arcs")``."""
     t0 = time.perf_counter()
     c0 = time.process_time()
     deadline = None if time_limit is None else t0 + float(time_limit)

@@ -135,12 +135,15 @@ def test_pruning_is_exact_on_medium_worlds():
     # fixing) must agree with the plain layered MILP over all arcs.
     for seed in range(3):
         w = generate(5, 13, side=20.0, variant="mt", max_tasks=3, seed=100 + seed)
-        fast = solve_mt(w)
+        fast = solve_mt(w, method="arcs")
         plain = solve_mt(w, prune=False)
-        assert fast.status == plain.status == "optimal"
+        routes = solve_mt(w)
+        assert fast.status == plain.status == routes.status == "optimal"
         assert fast.cost == pytest.approx(plain.cost, abs=1e-6)
+        assert routes.cost == pytest.approx(plain.cost, abs=1e-6)
         assert fast.extra["arcs"] <= fast.extra["arcs_full"]
         assert_sound(w, fast)
+        assert_sound(w, routes)
 
 
 def test_a_proven_optimum_is_the_solution_handed_back():
@@ -199,8 +202,12 @@ def test_optimal_dispatches_mt_and_reports_extra():
     res = optimal(w)
     assert res.status == "optimal" and res.optimal
     assert res.solver in ("highs", "cbc", "highs-lp")
-    for key in ("heuristic_cost", "arcs_full", "arcs"):
+    for key in ("heuristic_cost", "method", "lower_bound"):
         assert key in res.extra
+    arcs = optimal(w, method="arcs")
+    for key in ("heuristic_cost", "arcs_full", "arcs"):
+        assert key in arcs.extra
+    assert arcs.cost == pytest.approx(res.cost, abs=1e-6)
     assert res.extra["heuristic_cost"] >= res.cost - 1e-9
     assert math.isfinite(res.objective)
     assert res.objective == pytest.approx(res.cost, abs=1e-6)
@@ -284,10 +291,10 @@ def test_cbc_fallback(monkeypatch):
     monkeypatch.setattr(mod, "pulp_solver", lambda time_limit=None, threads=None: pulp.PULP_CBC_CMD(msg=False))
     for seed in range(3):
         w = generate(3, 6, side=10.0, variant="mt", max_tasks=3, seed=seed)
-        res = mod.solve_mt(w, heuristic_s=0.0)
-        assert res.status == "optimal"
+        res = mod.solve_mt(w, heuristic_s=0.0, method="arcs")
+        assert res.status == "optimal" and res.solver in ("cbc", "highs-lp")
         assert res.cost == pytest.approx(brute_force_mt(w)[1], abs=1e-6)
     w = generate(8, 20, side=20.0, variant="mt", max_tasks=3, seed=4)
-    res = mod.solve_mt(w)
+    res = mod.solve_mt(w, method="arcs")
     assert res.status == "optimal"
     assert res.cost == pytest.approx(solve_mt(w).cost, abs=1e-6)
