@@ -4,7 +4,12 @@ Every robot i drives an open path from its own position through at most L_t task
 return), path cost eq. 3.26, every task is executed exactly once (eq. 3.24) and the team
 cost eq. 3.29 is minimised; robots may stay idle.
 
-Formulation: a *layered* (position-indexed) MILP. Node (j, l) means "task j is the l-th
+The default method ("routes") is the set partitioning over routes of
+``swarm.optimal_mt_routes`` (column generation, subset-row cuts, route enumeration; much
+faster on capacity-tight worlds); this module holds the entry point, the heuristic that
+gives both methods their incumbent, brute force, and the "arcs" method described here.
+
+Formulation of the "arcs" method: a *layered* (position-indexed) MILP. Node (j, l) means "task j is the l-th
 task of some path", l = 1..K with K = min(L_t, N_t). Its arcs are
 
 * a_ij:      robot i -> (j, 1)               cost d_ij           (first task of robot i)
