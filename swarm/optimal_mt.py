@@ -665,6 +665,10 @@ def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
     deadline = None if time_limit is None else t0 + float(time_limit)
     R, T, L = world.n_robots, world.n_tasks, world.max_tasks
     extra: dict = {"n_robots": R, "n_tasks": T, "max_tasks": L}
+    if R * L < T:
+        return OptimalResult(paths=[() for _ in range(R)], cost=float("nan"), status="infeasible",
+                             solver="none", solve_s=time.perf_counter() - t0, gap=float("nan"),
+                             extra=extra)
     inc_paths, inc_cost = _incumbent(world, extra, time_limit, heuristic_s, warm_start, seed)
     out = solve_routes(world, inc_paths, deadline=deadline, threads=threads)
     paths, status, lb = out.pop("paths"), out.pop("status"), out.pop("lower_bound")

@@ -559,7 +559,8 @@ def solve_routes(world: World, inc_paths: Paths, *, deadline: float | None = Non
     scale = max(1.0, abs(inc_cost))
     tol = RC_TOL * scale
     info: dict = {"method": "routes"}
-    lower = -math.inf
+    # with no negative arc cost, 0 bounds every allocation (early Lagrangian bounds may not)
+    lower = 0.0 if (costs.first >= 0).all() and (costs.step >= 0).all() else -math.inf
 
     def left():
         return math.inf if deadline is None else deadline - time.perf_counter()
@@ -622,7 +623,8 @@ def solve_routes(world: World, inc_paths: Paths, *, deadline: float | None = Non
     # 2. the routes a better solution could use, and the MILP over them. The threshold
     # starts at a small delta: routes with reduced cost <= delta hold every solution of
     # cost <= lower + delta, so a MILP optimum under lower + delta is the optimum; else its
-    # solution is the incumbent and the threshold becomes UB - lower (complete by itself).
+    # solution is the incumbent and the threshold grows (doubles, or to UB - lower, where the
+    # enumeration is complete by itself, once the incumbent is within 3 delta).
     pi, mu, sigma, least = duals
     delta = DELTA0 * max(abs(lower), 1.0)
     info["routes"] = 0
@@ -642,7 +644,7 @@ def solve_routes(world: World, inc_paths: Paths, *, deadline: float | None = Non
         info["enumerate_s"] += time.perf_counter() - te
         if en is None:
             info["enumeration"] = "cut short"
-            return result("time_limit", "highs")
+            return result("time_limit" if left() <= 0.05 else "not_solved", "highs")
         robot = [int(i) for i in er]
         paths = [tuple(int(j) for j in row if j >= 0) for row in et]
         have = set(zip(robot, paths))
@@ -676,4 +678,5 @@ def solve_routes(world: World, inc_paths: Paths, *, deadline: float | None = Non
         if complete or inc_cost <= lower + d:
             lower = max(lower, inc_cost)
             return result("optimal", "highs")
-        delta = math.inf           # the first MILP gave a good incumbent: now all routes
+        # complete when the incumbent is close, else a doubled delta (a better incumbent)
+        delta = math.inf if inc_cost - lower <= 3.0 * delta else 2.0 * delta
