@@ -92,7 +92,8 @@ class _Costs:
 
 def _price(costs: _Costs, pi: np.ndarray, mu: np.ndarray, K: int):
     """Exact pricing for K <= 4: every robot's least reduced cost over all elementary routes
-    of 1..K tasks, and candidate routes (robot, tasks padded with -1, reduced cost).
+    of 1..K tasks, the candidates' reduced costs ``vals`` (R, n), and ``tasks(i, c)``, the
+    paths (m, K; -1 pads) of candidates c of robots i (built only for those asked for).
 
     Length 4, middle arc (b, c): the prefix a (a != b, c) is one of the two best of P2[., b]
     that differ from c (the three best of P2[., b] contain them), and the suffix d (d != a, b,
@@ -104,14 +105,13 @@ def _price(costs: _Costs, pi: np.ndarray, mu: np.ndarray, K: int):
     rows = np.arange(R)[:, None, None]
     P1 = costs.first - pi[None, :]                              # (R, T)
     Dt = costs.step - pi[None, None, :]                         # (R, T, T)
-    out_r, out_t, out_v = [], [], []
+    out_t, out_v = [], []
 
     def emit(val, tasks):
         """val (R, ...) reduced costs; tasks: list of index arrays broadcastable to val."""
         val = val - mu.reshape((R,) + (1,) * (val.ndim - 1))
         out_v.append(val.reshape(R, -1))
-        out_t.append(np.stack([np.broadcast_to(t, val.shape).reshape(R, -1) for t in tasks]
-                              + [np.full((R, val[0].size), -1)] * (K - len(tasks)), axis=-1))
+        out_t.append((val.shape, [np.broadcast_to(t, val.shape) for t in tasks]))
 
     ar = np.arange(T)
     emit(P1, [ar[None, :]])
@@ -150,9 +150,23 @@ def _price(costs: _Costs, pi: np.ndarray, mu: np.ndarray, K: int):
             best_d = np.where(better, d, best_d)
         emit(best_v, [best_a, b, c, best_d])
     vals = np.concatenate(out_v, axis=1)                         # (R, n)
-    tasks = np.concatenate(out_t, axis=1)                        # (R, n, K)
     vals = np.where(np.isnan(vals), np.inf, vals)
     least = vals.min(axis=1)
+    offsets = np.cumsum([0] + [v.shape[1] for v in out_v])
+
+    def tasks(i, c):
+        i, c = np.atleast_1d(np.asarray(i)), np.atleast_1d(np.asarray(c))
+        out = np.full((len(c), K), -1)
+        blk = np.searchsorted(offsets, c, side="right") - 1
+        for b_, (shape, ts) in enumerate(out_t):
+            sel = np.flatnonzero(blk == b_)
+            if len(sel) == 0:
+                continue
+            idx = np.unravel_index(c[sel] - offsets[b_], shape[1:])
+            for q, t in enumerate(ts):
+                out[sel, q] = t[(i[sel],) + idx]
+        return out
+
     return least, vals, tasks
 
 
@@ -304,20 +318,24 @@ class _Master:
 
     def add_cuts(self, cuts: list[tuple[int, ...]]) -> None:
         """Subset-row cuts over task triples S: sum_r [|r & S| >= 2] x_r <= 1."""
-        base = self.T + self.R + len(self.cuts)
-        sets = [set(p) for p in self.path]
-        starts, idx = [], []
-        for S in cuts:
-            starts.append(len(idx))
-            idx.extend(c for c, ps in enumerate(sets) if len(ps.intersection(S)) >= 2)
+        import scipy.sparse as sp
+        first = len(self.cuts)
         for q, S in enumerate(cuts):
             self.cuts.append(tuple(S))
             for t in S:
-                self.cut_of[t].append(base - self.T - self.R + q)
+                self.cut_of[t].append(first + q)
         n = len(cuts)
-        self.h.addRows(n, np.full(n, -self.hs.kHighsInf), np.ones(n), len(idx),
-                       np.asarray(starts, dtype=np.int32), np.asarray(idx, dtype=np.int32),
-                       np.ones(len(idx)))
+        lens = np.array([len(p) for p in self.path])
+        A = sp.csr_matrix((np.ones(int(lens.sum())), (np.repeat(np.arange(len(lens)), lens),
+                           np.concatenate([list(p) for p in self.path]))), shape=(len(lens), self.T))
+        cr = np.repeat(np.arange(n), [len(S) for S in cuts])
+        C = sp.csr_matrix((np.ones(len(cr)), (np.concatenate([list(S) for S in cuts]), cr)),
+                          shape=(self.T, n))
+        M = (A @ C).T.tocsr()                                       # (cuts, columns)
+        M.data = (M.data >= 2).astype(float)
+        M.eliminate_zeros()
+        self.h.addRows(n, np.full(n, -self.hs.kHighsInf), np.ones(n), M.nnz,
+                       M.indptr[:-1].astype(np.int32), M.indices.astype(np.int32), M.data)
 
     def solve_lp(self, time_limit: float | None):
         h = self.h
@@ -496,10 +514,10 @@ def _pricing(master: _Master, costs: _Costs, pi, mu, sigma, K: int, tol: float, 
     if K <= 4:
         least, vals, tasks = _price(costs, pi, mu, K)
         if not cuts:
-            return least, _candidates(vals, tasks, np.zeros_like(vals), tol), True
+            return least, _candidates(vals, tasks, 0.0, tol), True
         ii, cc = np.nonzero(vals < -tol)
         pen = np.zeros_like(vals)
-        pen[ii, cc] = master.penalty(tasks[ii, cc], sigma)
+        pen[ii, cc] = master.penalty(tasks(ii, cc), sigma)
         found = _candidates(vals, tasks, pen, tol)
         if found:
             return least, found, False
@@ -530,9 +548,10 @@ def _candidates(vals, tasks, pen, tol):
         v = full[i]
         cand = np.flatnonzero(v < -tol)
         cand = cand[np.argsort(v[cand], kind="stable")][:4 * COLS_PER_ROBOT]
+        rows = tasks(np.full(len(cand), i), cand)
         seen = set()
-        for c in cand:
-            p = tuple(int(j) for j in tasks[i, c] if j >= 0)
+        for c, row in zip(cand, rows):
+            p = tuple(int(j) for j in row if j >= 0)
             s = tuple(sorted(p))
             if s in seen:
                 continue

@@ -66,8 +66,10 @@ def test_closed_form_pricing_is_exact(seed):
         assert least == pytest.approx(want, abs=1e-9)
         # the candidates are real routes with the reduced cost they claim
         for i in range(w.n_robots):
-            for c in np.flatnonzero(np.isfinite(vals[i]))[:50]:
-                p = [int(j) for j in tasks[i, c] if j >= 0]
+            cs = np.flatnonzero(np.isfinite(vals[i]))
+            cs = np.concatenate([cs[:30], cs[-30:]])
+            for c, row in zip(cs, tasks(np.full(len(cs), i), cs)):
+                p = [int(j) for j in row if j >= 0]
                 assert len(set(p)) == len(p) <= K
                 assert vals[i, c] == pytest.approx(costs.path_cost(i, p) - pi[p].sum() - mu[i], abs=1e-9)
 
