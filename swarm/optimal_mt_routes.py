@@ -6,25 +6,29 @@ K = min(L_t, N_t) tasks, a column covering its tasks at its path cost. The maste
     min sum_r c_r x_r   s.t.  sum_{r covers k} x_r = 1 (every task k),
                               sum_{r of robot i} x_r <= 1 (every robot i),  x binary
 
-has a far tighter LP relaxation than the layered arc model (each column is elementary and
-within capacity by construction), so on capacity-tight worlds the LP gap is ~0.1-1 %.
+is tighter than the layered arc model (each column is elementary and within capacity by
+construction); on capacity-tight 20 x 80 worlds its LP is ~1-4 % below the optimum, and
+subset-row cuts bring that to ~0.2-1.6 %.
 
 1. Column generation on the LP (HiGHS through highspy, warm-started between rounds), from
-   the incumbent's routes. Pricing is exact: with task duals pi and robot duals mu <= 0,
-   the least reduced cost c_r - pi(r) - mu_i of every robot over *all* elementary routes is
-   found in closed form for K <= 4 (``_price``: the best prefix a -> b and suffix c -> d of
-   every middle arc (b, c), kept top-3, which is enough to repair any clash of a, b, c, d),
-   and by labelling for K > 4. Because the pricing is exact, every round gives a valid
-   Lagrangian bound  L = sum pi + sum mu + sum_i min(0, least reduced cost of robot i),
-   whichever duals the LP returned (they are recomputed here, not trusted).
-2. An incumbent: the caller's (heuristic / warm start), improved by the MILP over the
-   generated columns (a heuristic: its bound is not used).
+   the incumbent's routes (the caller's: heuristic or warm start). Pricing is exact: with
+   task duals pi and robot duals mu <= 0, the least reduced cost c_r - pi(r) - mu_i of every
+   robot over *all* elementary routes is found in closed form for K <= 4 (``_price``: the
+   best prefix a -> b and suffix c -> d of every middle arc (b, c), kept top-3, which is
+   enough to repair any clash of a, b, c, d), and by labelling for K > 4. Because the
+   pricing is exact, every round gives a valid Lagrangian bound
+   L = sum pi + sum mu + sum sigma + sum_i min(0, least reduced cost of robot i),
+   whichever duals the LP returned (reduced costs are recomputed here, not trusted).
+2. Subset-row cuts over task triples S (sum of the routes holding >= 2 of S <= 1), a few
+   rounds until they stall; their duals sigma <= 0 add a penalty to a route's reduced cost,
+   so pricing then enumerates the routes of negative arc part and adds the penalty.
 3. Route enumeration (exact): a solution of cost <= UB that uses route r of robot i has
    rc_r <= UB - L + min(0, least rc of i) (the other robots' terms are >= their minima).
-   Every route under that threshold is enumerated by labelling with a completion bound,
-   keeping the best order per (robot, task set); the set partitioning MILP over them (plus
-   the incumbent's routes) is solved by HiGHS with the incumbent as a start. Its optimum,
-   or the incumbent when nothing beats it, is the optimum.
+   The routes under a threshold are enumerated by labelling with a completion bound,
+   keeping the best order per (robot, task set), and the set partitioning MILP over them
+   (plus the incumbent's routes, the cuts as rows) is solved by HiGHS from the incumbent.
+   The threshold starts small (delta): a MILP optimum <= L + delta is the optimum; else it
+   is the new incumbent and the threshold grows to UB - L, where the list is complete.
 
 Costs are kept per robot (``first[i, k]``: robot i to task k; ``step[i, j, k]``: task j to k
 driven by robot i; ``inf`` forbids an arc), so per-robot speeds and capabilities only change
@@ -568,7 +572,8 @@ def solve_routes(world: World, inc_paths: Paths, *, deadline: float | None = Non
     """Column generation (with subset-row cuts) + route enumeration from the incumbent
     ``inc_paths`` (feasible).
 
-    Returns a dict: paths, cost, status ("optimal" / "time_limit"), lower_bound, solver,
+    Returns a dict: paths, cost, status ("optimal" / "time_limit" / "not_solved": the route list
+    outgrew MAX_LABELS with time left), lower_bound, solver,
     and counters (CG rounds, columns, cuts, enumerated routes, times)."""
     costs = costs or _Costs.of(world)
     R, T = costs.R, costs.T
