@@ -53,22 +53,31 @@ duration = 60.0
 LOST = re.compile(r"^robot (\d+) \[([0-9.]+)\]: robot (\d+) lost \(liveliness\)")
 
 
+def _ppid_and_cmd(entry: Path):
+    stat = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+    # a forked robot's title (setproctitle) is one string: split on spaces too
+    return int(stat[1]), (entry / "cmdline").read_bytes().replace(b"\0", b" ").split()
+
+
 def children(pid: int) -> list[int]:
-    out = []
+    """The robot processes of ``swarm run`` ``pid``: children of its launcher."""
+    parents, robots = {pid}, []
+    table = {}
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
             try:
-                stat = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-                cmd = (entry / "cmdline").read_bytes().split(b"\0")
+                table[int(entry.name)] = _ppid_and_cmd(entry)
             except OSError:
                 continue
-            if int(stat[1]) == pid and any(b"robot" in c for c in cmd):
-                out.append(int(entry.name))
-    return out
+    parents |= {p for p, (pp, _) in table.items() if pp == pid}       # the launcher
+    for p, (pp, cmd) in table.items():
+        if pp in parents and b"robot-agent" in cmd:
+            robots.append(p)
+    return robots
 
 
 def robot_id(pid: int) -> int | None:
-    cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").split()
     return int(cmd[cmd.index(b"--robot") + 1]) if b"--robot" in cmd else None
 
 
