@@ -18,7 +18,7 @@ import argparse
 import os
 import sys
 
-from .net import add_connection_args, make_config, valid_run_id
+from .net import add_connection_args, make_config, retry_connecting, valid_run_id
 
 
 #: a Zenoh error: mostly the router refused the session (no or a wrong credential) or
@@ -61,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     except zenoh.ZError as exc:
         print(f"robot-agent: error: --config {args.config}: {_first_line(exc)}", file=sys.stderr)
         return 2
+    if args.parent_pid is not None:
+        retry_connecting(conf)
     try:
         rc = serve(conf, args.run, args.robot, view_timeout_s=args.view_timeout,
                    parent_pid=args.parent_pid)

@@ -124,13 +124,19 @@ def session_tuning() -> dict:
         "transport/link/tx/queue/congestion_control/block/wait_before_close": LINK_LEASE_MS * 1000,
         # Hundreds of robots connect within a second or two (the launcher forks them at
         # once), each with an authenticated, maybe TLS, handshake: the router keeps them
-        # all pending (Zenoh's default refuses beyond 100), a handshake may take a while on
-        # a busy host, and a client retries its connection for a minute before giving up.
+        # all pending (Zenoh's default refuses beyond 100) and a handshake may take a
+        # while on a busy host (a spawned robot also retries: ``retry_connecting``).
         "transport/unicast/accept_pending": CONNECT_BACKLOG,
         "transport/unicast/accept_timeout": CONNECT_WAIT_MS,
         "transport/unicast/open_timeout": CONNECT_WAIT_MS,
-        "connect/timeout_ms": CONNECT_WAIT_MS,
     }
+
+
+def retry_connecting(conf) -> None:
+    """A robot the orchestrator spawned retries its connection for CONNECT_WAIT_MS (the
+    router is busy accepting hundreds); one started by hand fails at once, with a clear
+    line, rather than waiting silently."""
+    conf.insert_json5("connect/timeout_ms", str(CONNECT_WAIT_MS))
 
 
 def read_proc_status(pid: int | str = "self") -> dict[str, int]:
