@@ -320,9 +320,12 @@ def test_cli_robot_started_by_hand(tmp_path):
 def test_cli_sigint_and_missing_robot_leave_nothing_behind(tmp_path):
     sc_path = _scenario(tmp_path, robots=5)
     out = tmp_path / "out"
+    # SIGINT as a terminal delivers it, also when this suite runs in the background (where
+    # the shell starts it with SIGINT ignored, and children inherit that)
     orch = subprocess.Popen(SWARM + ["run", str(sc_path), "--out", str(out), "--spawn", "0-3",
                                      "--no-record", "--ready-timeout", "60"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         m = _read_until(orch.stderr, r"--run (\S+) --robot 4", time.monotonic() + 30)
         run_id = m.group(1)

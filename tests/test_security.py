@@ -105,8 +105,8 @@ def test_an_outsider_without_credentials_cannot_connect_and_changes_nothing(tmp_
     assert all(r["messages_invalid"] == 0 for r in res["robots"])
 
 
+@pytest.mark.heavy
 @pytest.mark.multiprocess
-@pytest.mark.slow
 def test_an_outsider_with_another_authoritys_credential_cannot_connect_over_tls(tmp_path):
     foreign = tmp_path / "foreign"
 
@@ -120,8 +120,8 @@ def test_an_outsider_with_another_authoritys_credential_cannot_connect_over_tls(
     assert all(r["messages_invalid"] == 0 for r in res["robots"])
 
 
+@pytest.mark.heavy
 @pytest.mark.multiprocess
-@pytest.mark.slow
 def test_an_outsider_with_another_authoritys_credential_cannot_connect_on_loopback(tmp_path):
     """On the default loopback TCP router the password is what authenticates."""
     foreign = tmp_path / "foreign"
@@ -287,8 +287,8 @@ def test_a_run_writes_its_credentials_private_and_complete(tmp_path):
     assert len(keys) == len(names)                     # one key per identity
 
 
+@pytest.mark.heavy
 @pytest.mark.multiprocess
-@pytest.mark.slow
 def test_provisioned_credentials_serve_a_run_and_robots_started_by_hand(tmp_path):
     """`swarm credentials DIR` ahead of the run; a hand-started robot uses its file."""
     from orchestrator.router import free_tcp_port
@@ -545,8 +545,8 @@ def test_every_rule_of_the_policy_holds_on_a_real_router(secured_router):
         ent.undeclare()
 
 
+@pytest.mark.heavy
 @pytest.mark.multiprocess
-@pytest.mark.slow
 def test_a_run_through_your_own_router_configured_ahead(tmp_path):
     """`swarm credentials DIR` writes DIR/router.json5; a router started with it serves
     `swarm run --connect ... --credentials DIR` and refuses a stranger."""
