@@ -345,7 +345,7 @@ def test_cli_sigint_and_missing_robot_leave_nothing_behind(tmp_path):
     assert res["status"] == "interrupted" and res["converged"] is False
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 def test_cli_ready_timeout_names_missing_robots(tmp_path):
     sc_path = _scenario(tmp_path, robots=4)
     out = tmp_path / "out"
@@ -364,7 +364,7 @@ class _Pausing(Emulation):
             os.kill(self.procs[2].pid, signal.SIGSTOP)
 
 
-@pytest.mark.slow
+@pytest.mark.heavy
 def test_hung_robot_is_a_timeout_that_names_it_and_leaves_nothing(tmp_path):
     world = generate(6, 6, seed=2, graph="ring")
     assert run_sync(world, "acalm").iterations > 3

@@ -160,6 +160,7 @@ def test_sigkill_of_swarm_run_ends_every_robot_even_a_stopped_one(tmp_path):
             parent.wait()
 
 
+@pytest.mark.heavy
 def test_sigkill_of_the_robot_launcher_fails_the_run_clearly_and_leaves_no_robot(tmp_path):
     """The launcher forks every robot; killed, it takes them along (they die with it) and
     the run fails at once with a reason that names it, not a hang."""
