@@ -85,3 +85,21 @@ def new_variable(prob: pulp.LpProblem, name: str, *, low=None, up=None, cat: str
     if add is not None:
         return add(name, low, up, cat=cat)
     return pulp.LpVariable(name, low, up, cat=cat)
+
+
+def highs_outcome(h, out: dict) -> bool:
+    """What a HiGHS MIP run ended with (``h``: a ``highspy.Highs`` after ``run``), into
+    ``out``: ``highs_status``, ``nodes``, ``proven``, ``lb`` (its dual bound, when finite).
+    Returns whether it holds a primal solution to read back."""
+    import math
+
+    import highspy
+    ms = h.getModelStatus()
+    info = h.getInfo()
+    out["highs_status"] = h.modelStatusToString(ms)
+    out["nodes"] = int(getattr(info, "mip_node_count", -1))
+    out["proven"] = ms == highspy.HighsModelStatus.kOptimal
+    db = getattr(info, "mip_dual_bound", None)
+    if db is not None and math.isfinite(db):
+        out["lb"] = float(db)
+    return info.primal_solution_status >= 2 and ms != highspy.HighsModelStatus.kInfeasible

@@ -71,7 +71,7 @@ import pulp
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
-from .milp import OptimalResult, pulp_solver, solver_name
+from .milp import OptimalResult, highs_outcome, pulp_solver, solver_name
 from .optimal_mt_routes import solve_routes
 from .world import World
 
@@ -730,22 +730,7 @@ def _solve_arcs(world: World, *, time_limit: float | None = None, warm_start=Non
                              extra=extra)
 
     # 1. incumbent
-    if heuristic_s is None:
-        heuristic_s = 0.2 if time_limit is None else min(0.2, 0.1 * float(time_limit))
-    th = time.perf_counter()
-    h_paths, h_cost = heuristic_mt(world, time_budget=heuristic_s, seed=seed)
-    extra["heuristic_cost"] = h_cost
-    extra["heuristic_s"] = time.perf_counter() - th
-    inc_paths, inc_cost = h_paths, h_cost
-    if warm_start is not None:
-        ws = [tuple(int(j) for j in p) for p in warm_start]
-        problems = world.check_paths(ws)
-        if problems:
-            raise ValueError(f"warm_start is not a feasible allocation: {problems[0]}")
-        ws_cost = world.team_cost(ws)
-        extra["warm_start_cost"] = ws_cost
-        if ws_cost < inc_cost:
-            inc_paths, inc_cost = ws, ws_cost
+    inc_paths, inc_cost = _incumbent(world, extra, time_limit, heuristic_s, warm_start, seed)
 
     # 2. arcs, LP bound (with cuts), restricted MILP for a better incumbent, pruning
     arcs = _Arcs(world)
@@ -872,17 +857,8 @@ def _solve_mip(world: World, arcs: _Arcs, inc_mask: np.ndarray, time_limit: floa
 
     has_sol = False
     if name == "highs":
-        import highspy
         h = prob.solverModel
-        ms = h.getModelStatus()
-        info = h.getInfo()
-        out["highs_status"] = h.modelStatusToString(ms)
-        out["nodes"] = int(getattr(info, "mip_node_count", -1))
-        out["proven"] = ms == highspy.HighsModelStatus.kOptimal
-        db = getattr(info, "mip_dual_bound", None)
-        if db is not None and math.isfinite(db):
-            out["lb"] = float(db)
-        has_sol = info.primal_solution_status >= 2 and ms != highspy.HighsModelStatus.kInfeasible
+        has_sol = highs_outcome(h, out)
     else:
         out["proven"] = prob.status == pulp.LpStatusOptimal and prob.sol_status == pulp.LpSolutionOptimal
         has_sol = prob.sol_status in (pulp.LpSolutionOptimal, pulp.LpSolutionIntegerFeasible)

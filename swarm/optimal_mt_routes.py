@@ -43,6 +43,7 @@ import time
 
 import numpy as np
 
+from .milp import highs_outcome
 from .world import World
 
 Paths = list[tuple[int, ...]]
@@ -468,15 +469,7 @@ def _solve_sp(R: int, T: int, robot, paths, cost, start: Paths | None, costs: _C
             h.setSolution(n, np.arange(n, dtype=np.int32), val)
     h.run()
     out["mip_s"] = time.perf_counter() - t0
-    ms = h.getModelStatus()
-    info = h.getInfo()
-    out["highs_status"] = h.modelStatusToString(ms)
-    out["nodes"] = int(getattr(info, "mip_node_count", -1))
-    out["proven"] = ms == highspy.HighsModelStatus.kOptimal
-    db = getattr(info, "mip_dual_bound", None)
-    if db is not None and math.isfinite(db):
-        out["lb"] = float(db)
-    if info.primal_solution_status >= 2 and ms != highspy.HighsModelStatus.kInfeasible:
+    if highs_outcome(h, out):
         x = np.asarray(h.getSolution().col_value)
         got: list[tuple[int, ...]] = [() for _ in range(R)]
         ok = True
@@ -491,7 +484,7 @@ def _solve_sp(R: int, T: int, robot, paths, cost, start: Paths | None, costs: _C
         elif out["proven"]:
             raise RuntimeError("set partitioning MILP returned an infeasible allocation")
     if out["proven"]:
-        proved = float(info.objective_function_value)
+        proved = float(h.getInfo().objective_function_value)
         if out["paths"] is None or abs(out["cost"] - proved) > 1e-6 * max(1.0, abs(proved)):
             out["stale_start_solution"] = True
             left = None if time_limit is None else time_limit - (time.perf_counter() - t0)
