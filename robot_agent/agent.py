@@ -249,11 +249,8 @@ class RobotAgent:
     # -- events ---------------------------------------------------------------------
     def _handle(self, ev) -> None:
         kind, key, payload = ev
-        if kind == BID:
-            if self.links is None:
-                self._on_bid(key, payload[0])
-            else:
-                self._on_copy(key, payload[0], payload[1])
+        if kind == BID:     # over ideal links ``_handle_pending`` takes copies straight in
+            self._on_copy(key, payload[0], payload[1])
         elif kind == CTL:
             self._on_control(key, payload)
         elif kind == LIVE:

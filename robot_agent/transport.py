@@ -1,16 +1,19 @@
 """A robot's Zenoh side: subscriptions, publishers, liveliness, the view query.
 
-Callbacks run on Zenoh's own threads (``indirect=False``: no Python thread per
-subscriber) and only enqueue raw bytes on ``pending``; decoding, validation and the
-algorithm run on the robot's main thread (``robot_agent.agent``), which sleeps on
-``wake``. Bid copies wake it only once ``wake_at`` items are queued (the bids it still
-misses); control events always wake it.
+Received samples only get enqueued on ``pending`` (raw bytes); decoding, validation and
+the algorithm run on the robot's main thread (``robot_agent.agent``), which sleeps on
+``wake``. A robot that hears every other robot drains one FIFO subscriber on
+``robot/*/bids`` from a thread, in batches (``_pump``); otherwise callbacks run on
+Zenoh's own threads (``indirect=False``: no Python thread per subscriber). Bid copies
+wake the main thread only once ``wake_at`` items are queued (the bids it still misses);
+control events always wake it.
 
 Order of declaration (``listen_control``, then ``declare_robot``): ``ctl/**`` and the
-orchestrator's token first, so a stop during start-up is seen; then one subscriber per
-neighbour on ``robot/<k>/bids`` (or one on ``robot/*/bids``), the bid and state publishers
-(``CongestionControl.BLOCK``; asynchronous bids ``DROP``), every robot's token ``alive/*``, and last this robot's
-own token: once the orchestrator has seen every token, every subscription is in place.
+orchestrator's token first, so a stop during start-up is seen; then the bid
+subscriptions (``Keys.bid_subscriptions``), the bid and state publishers
+(``CongestionControl.BLOCK``; asynchronous bids ``DROP``), every robot's token
+``alive/*``, and last this robot's own token: once the orchestrator has seen every
+token, every subscription is in place.
 """
 
 from __future__ import annotations

@@ -339,29 +339,18 @@ class BidLayout:
         self._record = np.dtype({"names": names, "formats": formats, "offsets": offsets,
                                  "itemsize": self.size})
 
-    def _fits(self, buf, sender: int) -> bool:
-        if len(buf) != self.size or buf[8:12] != sender.to_bytes(4, "little"):
-            return False
-        for a, b, t in self.spans:
-            if buf[a:b] != t:
-                return False
-        return True
-
     def decode(self, buf: bytes, sender: int) -> Frame:
         """The frame (arrays viewed in place, read-only), as ``decode_bids`` would give."""
-        if self._fits(buf, sender):
-            _, rnd, iteration = self._srt.unpack_from(buf, 8)
-            arrays = {name: np.frombuffer(buf, dtype=dt, count=count, offset=off).reshape(shape)
-                      for name, dt, count, off, shape in self.fields}
-            return Frame(kind=KIND_BIDS, version=MESSAGE_VERSION, sender=sender, round=rnd,
-                         iteration=iteration, flags=0, run=self.run, alg=self.alg, arrays=arrays)
-        return decode_bids(buf, run=self.run, alg=self.alg, sender=sender, schema=self.schema,
-                           max_bytes=self.max_bytes)
+        rnd, iteration, buf = self.check(buf, sender)
+        arrays = {name: np.frombuffer(buf, dtype=dt, count=count, offset=off).reshape(shape)
+                  for name, dt, count, off, shape in self.fields}
+        return Frame(kind=KIND_BIDS, version=MESSAGE_VERSION, sender=sender, round=rnd,
+                     iteration=iteration, flags=0, run=self.run, alg=self.alg, arrays=arrays)
 
     def check(self, buf: bytes, sender: int) -> tuple[int, int, bytes]:
         """(round, iteration, the frame in the template's layout) of a valid bid frame
         from ``sender``; raises ``WireError`` as ``decode_bids`` does."""
-        if len(buf) == self.size:       # ``_fits``, inline: this runs for every copy
+        if len(buf) == self.size:       # the fixed bytes, then sender, round, iteration
             for a, b, t in self.spans:
                 if buf[a:b] != t:
                     break
