@@ -289,25 +289,27 @@ class RobotAgent:
             log(self.robot, f"robot {k} back (liveliness): revived")
 
     def _on_bid(self, k: int, payload: bytes) -> None:
-        c = self.counters
-        try:
-            if k not in self._senders:
-                raise wire.WireError(f"not a neighbour: {k}")
-            rnd, iteration, frame = self.layout.check(payload, k)
-        except wire.WireError:
-            c["messages_invalid"] += 1
-            c["messages_dropped"] += 1
-            return
-        if k in self.dead:          # late copies from a robot known to have crashed
-            c["messages_stale"] += 1
-            c["messages_dropped"] += 1
-            return
-        dropped = self.logic.keep(k, rnd, iteration, frame)
-        if dropped:
-            c[dropped] += 1
-            c["messages_dropped"] += 1
-        else:
-            c["messages_received"] += 1
+        self._on_bids([k], [payload])
+
+    def _on_bids(self, ks: list[int], payloads: list[bytes]) -> None:
+        """Bid copies from senders ``ks`` reached this robot: checked together
+        (``BidLayout.check_many``), then kept for their round or counted as dropped."""
+        c, senders, dead, keep = self.counters, self._senders, self.dead, self.logic.keep
+        checked = self.layout.check_many(payloads, ks)
+        for k, got in zip(ks, checked):
+            if k not in senders or isinstance(got, wire.WireError):
+                c["messages_invalid"] += 1
+                c["messages_dropped"] += 1
+            elif k in dead:
+                c["messages_stale"] += 1
+                c["messages_dropped"] += 1
+            else:
+                dropped = keep(k, *got)
+                if dropped:
+                    c[dropped] += 1
+                    c["messages_dropped"] += 1
+                else:
+                    c["messages_received"] += 1
 
     def _on_control(self, key: str, payload: bytes) -> None:
         control = parse_control(key, payload, self.robot)
@@ -358,14 +360,23 @@ class RobotAgent:
             self.exit_code = EXIT_ORCHESTRATOR_LOST
 
     def _handle_pending(self) -> None:
+        """Handle queued events in order; without a link model, runs of bid copies go
+        straight in together (``_on_bids``)."""
         pending, handle = self.pending, self._handle
-        on_bid = self._on_bid if self.links is None else None    # no link model: straight in
+        direct = self.links is None
+        ks, payloads = [], []
         while pending:
             ev = pending.popleft()
-            if ev[0] == BID and on_bid is not None:
-                on_bid(ev[1], ev[2][0])
-            else:
-                handle(ev)
+            if ev[0] == BID and direct:
+                ks.append(ev[1])
+                payloads.append(ev[2][0])
+                continue
+            if ks:
+                self._on_bids(ks, payloads)
+                ks, payloads = [], []
+            handle(ev)
+        if ks:
+            self._on_bids(ks, payloads)
         if self.timers:
             self._fire_timers()
 

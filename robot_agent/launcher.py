@@ -134,6 +134,13 @@ def serve() -> None:
             if isinstance(req, dict):
                 out(_spawn(req))
 
+#: Zenoh's runtimes in each robot, all on one worker thread: a robot's traffic is a few
+#: frames per round, and with 120 or more robots per core every extra thread a copy
+#: passes through is one more wake-up of a process whose caches are cold (an
+#: ``ZENOH_RUNTIME`` already set is kept).
+ROBOT_ZENOH_RUNTIME = ("(rx: (handover: app), tx: (handover: app), acc: (handover: app), "
+                       "net: (handover: app), app: (worker_threads: 1))")
+
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m robot_agent.launcher", description=__doc__.splitlines()[0])
@@ -141,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"   # no BLAS thread pool: it would be a thread at fork time
+    os.environ.setdefault("ZENOH_RUNTIME", ROBOT_ZENOH_RUNTIME)
     from swarm.processes import die_with_parent
     die_with_parent(args.parent_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # Ctrl-C is the orchestrator's to handle

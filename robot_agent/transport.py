@@ -110,16 +110,18 @@ class Transport:
         A Python callback per sample costs ~25 us of CPU on Zenoh's thread (it takes the
         GIL from a thread Python does not know); draining a channel from a Python thread
         costs a few, and a batch takes the GIL once."""
-        pending, wake, mono, me = self.pending, self.wake, time.monotonic, self.robot
+        pending, wake, mono = self.pending, self.wake, time.monotonic
+        sender_of = {self.keys.bids(k): k for k in self._heard}
+        sender_of[self.keys.bids(self.robot)] = None        # its own bids, looped back
         try:
             while True:
                 sample = handler.recv()
+                t = mono()      # a batch is drained within microseconds: one arrival time
                 batch = []
                 while sample is not None:
-                    tail = str(sample.key_expr).rsplit("/", 2)
-                    k = int(tail[1]) if len(tail) == 3 and tail[1].isdigit() else -1
-                    if k != me:
-                        batch.append((BID, k, (sample.payload.to_bytes(), mono())))
+                    k = sender_of.get(str(sample.key_expr), -1)     # -1: not a robot's key
+                    if k is not None:
+                        batch.append((BID, k, (sample.payload.to_bytes(), t)))
                     sample = handler.try_recv()
                 pending.extend(batch)
                 if len(pending) >= self.wake_at:
@@ -141,6 +143,11 @@ class Transport:
         (asynchronous robots rebroadcast every period: a lost copy only delays)."""
         s, keys = self.session, self.keys
         subscriptions = keys.bid_subscriptions(self.robot, neighbours, n_robots)
+        # Each heard key declared: the router sends its numeric id and this session
+        # routes the sample through the key's cached route, instead of both sides
+        # parsing and matching the key string of every copy.
+        self._heard = [k for k in neighbours if k != self.robot]
+        self._keyexprs = [s.declare_keyexpr(keys.bids(k)) for k in self._heard]
         if subscriptions == [keys.bids("*")]:
             sub = s.declare_subscriber(subscriptions[0], zenoh.handlers.FifoChannel(1 << 16))
             self._keep.append(sub)
@@ -149,9 +156,11 @@ class Transport:
             for k, key in zip(neighbours, subscriptions):
                 self._keep.append(s.declare_subscriber(key, Callback(self._bid_callback(k), indirect=False)))
         congestion = zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP
-        self.bid_pub = s.declare_publisher(keys.bids(self.robot), congestion_control=congestion,
+        # Declared key expressions travel as small numeric ids, and the router caches each
+        # one's routes and access decisions instead of parsing and matching every sample.
+        self.bid_pub = s.declare_publisher(s.declare_keyexpr(keys.bids(self.robot)), congestion_control=congestion,
                                            priority=priority("bids"))
-        self.state_pub = s.declare_publisher(keys.state(self.robot), priority=priority("state"),
+        self.state_pub = s.declare_publisher(s.declare_keyexpr(keys.state(self.robot)), priority=priority("state"),
                                              congestion_control=zenoh.CongestionControl.BLOCK)
         self._keep += [self.bid_pub, self.state_pub]
         # Every robot's token, not only the neighbours': a crash anywhere frees tasks.

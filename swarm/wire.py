@@ -338,6 +338,11 @@ class BidLayout:
             offsets.append(off)
         self._record = np.dtype({"names": names, "formats": formats, "offsets": offsets,
                                  "itemsize": self.size})
+        self._header = np.dtype({"names": ["sender", "round", "iteration"],
+                                 "formats": ["<u4", "<i8", "<u4"], "offsets": [8, 12, 20],
+                                 "itemsize": self.size})
+        self._fixed_at = np.concatenate([np.arange(a, b) for a, b, _ in self.spans])
+        self._fixed = np.frombuffer(tmpl, np.uint8)[self._fixed_at]
 
     def decode(self, buf: bytes, sender: int) -> Frame:
         """The frame (arrays viewed in place, read-only), as ``decode_bids`` would give."""
@@ -361,6 +366,34 @@ class BidLayout:
         f = decode_bids(buf, run=self.run, alg=self.alg, sender=sender, schema=self.schema,
                         max_bytes=self.max_bytes)
         return f.round, f.iteration, self.encode(sender, f.round, f.iteration, f.arrays)
+
+    def check_many(self, bufs: list[bytes], senders: list[int]) -> list:
+        """``check`` of many frames at once: per frame (round, iteration, frame), or the
+        ``WireError`` it raises. Frames in the template's layout are compared with it in
+        one numpy operation; the others go through ``check`` one by one."""
+        n = len(bufs)
+        if not n:
+            return []
+        size = self.size
+        if n >= 4 and all(len(b) == size for b in bufs):    # else numpy costs more
+            joined = b"".join(bufs)
+            head = np.frombuffer(joined, dtype=self._header)
+            rows = np.frombuffer(joined, np.uint8).reshape(n, size)
+            good = ((rows[:, self._fixed_at] == self._fixed).all(axis=1)
+                    & (head["sender"] == np.asarray(senders))).tolist()
+            rounds, iterations = head["round"].tolist(), head["iteration"].tolist()
+        else:
+            good = [False] * n
+        out = []
+        for i, ok in enumerate(good):
+            if ok:
+                out.append((rounds[i], iterations[i], bufs[i]))
+                continue
+            try:
+                out.append(self.check(bufs[i], senders[i]))
+            except WireError as exc:
+                out.append(exc)
+        return out
 
     def encode(self, sender: int, round_: int, iteration: int, fields: Mapping) -> bytes:
         """``encode_bids`` of a message with these fields, without the generic encoder's

@@ -162,3 +162,40 @@ def test_idle_path_and_compactness():
     assert wire.decode_state(buf, run="r").path() == ()
     m = message(y=[0.5] * 120, z=list(range(120)))
     assert len(wire.encode_bids(m, 0)) < 2 * 8 * 120 + 64
+
+
+def test_checking_many_frames_at_once_agrees_with_checking_each(rng):
+    """``check_many`` (one numpy comparison for frames in the layout) accepts and rejects
+    exactly what ``check`` does, with the same results and errors: mutated frames of the
+    right size (the batch path), every bad frame, another field order, wrong senders."""
+    layout = wire.BidLayout(run="run-1", alg="acalm", schema=SCHEMA)
+    good = wire.encode_bids(message(), 0)
+    frames, senders = [], []
+    for i in range(300):
+        b = bytearray(good)
+        if i % 3:
+            for _ in range(int(rng.integers(1, 3))):
+                b[int(rng.integers(len(b)))] = int(rng.integers(256))
+        frames.append(bytes(b))
+        senders.append(3 if i % 7 else 4)
+    for _, buf, _ in _bad_frames():
+        frames.append(buf)
+        senders.append(3)
+    frames.append(wire.encode(wire.KIND_BIDS, run="run-1", alg="acalm", sender=3, round=1,
+                              iteration=2, arrays={"z": Z, "y": Y}))
+    senders.append(3)
+
+    def one(buf, sender):
+        try:
+            return layout.check(buf, sender)
+        except wire.WireError as exc:
+            return str(exc)
+
+    def shown(got):
+        return str(got) if isinstance(got, wire.WireError) else got
+
+    for batch in (frames, frames[:300]):        # mixed sizes, and all of one size
+        together = [shown(g) for g in layout.check_many(batch, senders[:len(batch)])]
+        assert together == [one(b, s) for b, s in zip(batch, senders)]
+    kinds = {type(g) for g in layout.check_many(frames[:300], senders[:300])}
+    assert kinds == {tuple, wire.WireError}         # both outcomes were exercised

@@ -24,6 +24,10 @@ def bid_schema(n_tasks: int) -> dict:
 
 def _lexbest(e, y, z, axis: int):
     """Best (highest epoch e, then highest y, then lowest z) along ``axis``."""
+    if not e.any():     # no task was ever released (the usual case): the epochs tie
+        ybest = y.max(axis=axis)
+        top = y == np.expand_dims(ybest, axis)
+        return np.zeros(ybest.shape, e.dtype), ybest, np.where(top, z, NO_ROBOT).min(axis=axis)
     ebest = e.max(axis=axis)
     same_e = e == np.expand_dims(ebest, axis)
     ybest = np.where(same_e, y, -np.inf).max(axis=axis)
