@@ -33,6 +33,11 @@ from .net import Keys, priority, undeclare_all
 PUMP_BATCH = 32
 PUMP_GATHER_S = 0.001
 
+#: copies a synchronous robot's channel holds (every copy counts: it blocks beyond), and
+#: the rounds of copies per neighbour an asynchronous robot's ring keeps (older ones go)
+FIFO_COPIES = 1 << 16
+RING_ROUNDS = 4
+
 #: kinds of queued events: (kind, key, payload)
 BID, CTL, ORCH, SIGNAL, LIVE = 0, 1, 2, 3, 4
 
@@ -140,7 +145,9 @@ class Transport:
         runs wait for every frame); otherwise with ``DROP``, so that on an overloaded
         host the router drops copies to a robot that cannot keep up, as a lossy link
         would, instead of waiting for it while every other robot's traffic queues behind
-        (asynchronous robots rebroadcast every period: a lost copy only delays)."""
+        (asynchronous robots rebroadcast every period: a lost copy only delays), and
+        the pump's channel is a ring that drops the oldest copies of a robot that falls
+        behind, not a FIFO that stalls its Zenoh thread."""
         s, keys = self.session, self.keys
         subscriptions = keys.bid_subscriptions(self.robot, neighbours, n_robots)
         # Each heard key declared: the router sends its numeric id and this session
@@ -149,7 +156,12 @@ class Transport:
         self._heard = [k for k in neighbours if k != self.robot]
         self._keyexprs = [s.declare_keyexpr(keys.bids(k)) for k in self._heard]
         if subscriptions == [keys.bids("*")]:
-            sub = s.declare_subscriber(subscriptions[0], zenoh.handlers.FifoChannel(1 << 16))
+            # A full FIFO channel blocks Zenoh's receiving thread (keep-alives and all) until
+            # the pump drains it; a ring drops its oldest copy instead, which a robot that
+            # rebroadcasts every period repeats, as a lossy link would lose it.
+            handler = (zenoh.handlers.FifoChannel(FIFO_COPIES) if lossless
+                       else zenoh.handlers.RingChannel(RING_ROUNDS * max(1, len(self._heard))))
+            sub = s.declare_subscriber(subscriptions[0], handler)
             self._keep.append(sub)
             threading.Thread(target=self._pump, args=(sub.handler,), name="bids", daemon=True).start()
         else:
