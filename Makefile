@@ -17,8 +17,9 @@ venv: $(BIN)/.installed
 demo: venv
 	$(BIN)/swarm run scenarios/demo.toml
 
+# Two pytest workers (pytest-xdist): most tests wait on robot processes, not on a core.
 test: venv
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2
 
 # The long checks the default run leaves out; pytest's exit 5 (nothing collected) is a failure.
 test-heavy: venv

@@ -195,11 +195,15 @@ def test_sync_restart_over_lossy_links_over_more_worlds(seed, tmp_path):
 
 def test_unscheduled_death_still_fails(tmp_path):
     class Killing(Emulation):
+        killed = False
+
         def _evaluate(self):
             super()._evaluate()
-            if self.status is None and 3 in self.procs and self.latest and self.procs[3].poll() is None:
+            # once: its exit is reported a moment later, by which time the pid is gone
+            if self.status is None and 3 in self.procs and self.latest and not self.killed:
                 import os
                 os.kill(self.procs[3].pid, signal.SIGKILL)
+                self.killed = True
 
     world = generate(6, 6, seed=1)
     spec = EmulationSpec(name="f", algorithm="acalm", out_dir=tmp_path / "kill", record=False,
@@ -292,6 +296,7 @@ def _applied_link_states(log_path: Path) -> list[dict]:
     return out
 
 
+@pytest.mark.heavy
 def test_overlapping_partitions_mean_the_same_in_the_engine_and_in_robot_processes(tmp_path):
     """halves from 0 to 5 s and isolate:0 from 2 to 8 s: every robot process applies the
     same sequence of link states to its receive links as the in-process engine's links at

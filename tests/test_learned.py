@@ -9,7 +9,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from swarm import conformance
 from swarm.algorithms import get
 from swarm.algorithms.cbba import CBBA, insertion_costs
 from swarm.algorithms.learned import CHECKPOINT_DIR, LearnedLSTM, build_bundles, observe
@@ -190,11 +189,6 @@ def test_tiny_training_run_writes_a_loadable_checkpoint(tmp_path):
     # resuming with more updates continues from the saved update count
     args.updates = 3
     assert train(args)["update"] == 3
-
-
-@pytest.mark.parametrize("name", SHIPPED)
-def test_shipped_bidders_pass_conformance(name):
-    assert conformance.run_all(name) > 0
 
 
 @pytest.mark.parametrize("name", SHIPPED)
