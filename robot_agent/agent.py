@@ -83,6 +83,7 @@ from swarm.convergence import Mailbox, Settler, settle_keys
 from swarm.links import LinkTable
 
 from .net import read_proc_status
+from .pacing import Pacer
 from .control import parse_control
 from .transport import BID, CTL, LIVE, ORCH, SIGNAL, Transport
 
@@ -224,6 +225,7 @@ class RobotAgent:
         """One copy from neighbour k reached this robot: through the link model."""
         c = self.counters
         c["messages_link_in"] += 1
+        self.logic.arrived()
         times = self.links.link(k, self.robot).transmit(t_arrived - self.t_origin)
         if not times:
             c["messages_lost"] += 1
@@ -296,6 +298,8 @@ class RobotAgent:
         (``BidLayout.check_many``), then kept for their round or counted as dropped."""
         c, senders, dead, keep = self.counters, self._senders, self.dead, self.logic.keep
         checked = self.layout.check_many(payloads, ks)
+        if self.links is None:
+            self.logic.arrived(len(ks))
         for k, got in zip(ks, checked):
             if k not in senders or isinstance(got, wire.WireError):
                 c["messages_invalid"] += 1
@@ -385,6 +389,7 @@ class RobotAgent:
         items are needed at least (wake-up threshold), default 1. Meanwhile delayed
         copies are delivered on time and, over lossy links, frames retransmitted."""
         lossy = self.links is not None
+        resending = lossy and self.logic.resends
         net = self.net
         while True:
             self._handle_pending()
@@ -392,7 +397,7 @@ class RobotAgent:
                 raise Stop
             if done():
                 return
-            if lossy:
+            if resending:
                 self.logic.resend()
             net.wake_at = max(1, missing()) if (missing is not None and not lossy) else 1
             self._wake.clear()
@@ -401,7 +406,7 @@ class RobotAgent:
                 now = time.monotonic()
                 if deadline is not None:
                     wait = min(wait, deadline - now)
-                if lossy:
+                if resending:
                     wait = min(wait, self.next_resend - now)
                 if self.timers:
                     wait = min(wait, self.timers[0][0] - (now - self.t_origin))
@@ -511,6 +516,7 @@ class SyncRun:
     """The local synchroniser (module doc): per-iteration buffers of neighbours' frames."""
 
     settled = False
+    resends = True      # over lossy links, frames a neighbour may still wait for
 
     def __init__(self, agent: RobotAgent):
         self.agent = agent
@@ -529,6 +535,9 @@ class SyncRun:
         slot[k] = frame
         return None
 
+    def arrived(self, copies: int = 1) -> None:
+        pass        # a synchronous robot keeps its neighbours' pace
+
     def forget(self, k: int) -> None:
         pass
 
@@ -542,12 +551,12 @@ class SyncRun:
         live neighbour has not been heard at a later iteration (it may still be waiting
         for it)."""
         a = self.agent
-        if not a.sent_frames:
-            return
         now = time.monotonic()
         if now < a.next_resend:
             return
-        a.next_resend = now + a.period_s
+        a.next_resend = now + a.period_s     # also with nothing sent yet: no busy wait
+        if not a.sent_frames:
+            return
         live = a.live_neighbours()
         for r, frame in sorted(a.sent_frames.items()):
             if any(self.seen_iter.get(k, -1) <= r for k in live):
@@ -609,10 +618,13 @@ class AsyncRun:
     """``swarm.async_engine``'s semantics on a wall clock: act every period on what has
     arrived (``Mailbox``), settle locally (``Settler``)."""
 
+    resends = False     # it broadcasts every period anyway
+
     def __init__(self, agent: RobotAgent, settle_activations: int):
         self.agent = agent
         self.settler = Settler(settle_activations)
         self.mailbox = Mailbox(agent.lockstep)    # frames not yet acted on
+        self.pacer = Pacer(agent.period_s)
 
     @property
     def settled(self) -> bool:
@@ -623,6 +635,9 @@ class AsyncRun:
             return "messages_invalid"
         return None if self.mailbox.put(k, rnd, frame) else "messages_stale"
 
+    def arrived(self, copies: int = 1) -> None:
+        self.pacer.arrived(copies)
+
     def forget(self, k: int) -> None:
         self.mailbox.forget(k)
         self.settler.reset()
@@ -632,7 +647,7 @@ class AsyncRun:
         self.settler.forget(k)
 
     def resend(self) -> None:
-        pass      # asynchronous robots broadcast every period anyway
+        pass
 
     def _broadcast(self) -> None:
         a = self.agent
@@ -682,9 +697,11 @@ class AsyncRun:
         while True:
             a._wait(lambda: time.monotonic() >= next_act, deadline=next_act)
             now = time.monotonic()
+            live = a.live_neighbours()
+            period = self.pacer.next_period(now, len(live))
+            a.counters["period_ms_max"] = max(a.counters["period_ms_max"], round(1000 * period))
             next_act = max(next_act + period, now + 0.2 * period)
             a.counters["activations"] += 1
-            live = a.live_neighbours()
             take = self.mailbox.take(live, m.round)
             if take is not None:
                 for k in take:

@@ -67,11 +67,14 @@ _DTYPES = {ord("d"): np.dtype("<f8"), ord("q"): np.dtype("<i8")}
 #: Order of the ``counters`` array of a state frame.
 STATE_COUNTERS = ("messages_sent", "messages_received", "messages_dropped", "messages_invalid",
                   "messages_stale", "pid", "vmhwm_kb", "vmrss_kb", "cpu_ready_ms", "cpu_ms",
-                  "messages_lost", "messages_link_in", "messages_resent", "activations")
+                  "messages_lost", "messages_link_in", "messages_resent", "activations",
+                  "period_ms_max")
 #: ``messages_dropped`` = invalid + stale + lost: every copy not used. ``messages_lost``:
 #: copies the emulated link (``swarm.links``) discarded, out of ``messages_link_in`` copies
 #: that reached the receiver's link model. ``messages_resent``: retransmissions (included
-#: in ``messages_sent``).
+#: in ``messages_sent``). ``period_ms_max``: the longest activation period an asynchronous
+#: robot kept (its scenario's, stretched while the host could not carry it:
+#: ``robot_agent.pacing``).
 
 
 class WireError(ValueError):
