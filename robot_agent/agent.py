@@ -225,7 +225,6 @@ class RobotAgent:
         """One copy from neighbour k reached this robot: through the link model."""
         c = self.counters
         c["messages_link_in"] += 1
-        self.logic.arrived()
         times = self.links.link(k, self.robot).transmit(t_arrived - self.t_origin)
         if not times:
             c["messages_lost"] += 1
@@ -298,8 +297,6 @@ class RobotAgent:
         (``BidLayout.check_many``), then kept for their round or counted as dropped."""
         c, senders, dead, keep = self.counters, self._senders, self.dead, self.logic.keep
         checked = self.layout.check_many(payloads, ks)
-        if self.links is None:
-            self.logic.arrived(len(ks))
         for k, got in zip(ks, checked):
             if k not in senders or isinstance(got, wire.WireError):
                 c["messages_invalid"] += 1
@@ -365,22 +362,28 @@ class RobotAgent:
 
     def _handle_pending(self) -> None:
         """Handle queued events in order; without a link model, runs of bid copies go
-        straight in together (``_on_bids``)."""
+        straight in together (``_on_bids``). Every copy that arrived counts towards the
+        robot's pace, before the link model (whose losses are the experiment's)."""
         pending, handle = self.pending, self._handle
         direct = self.links is None
         ks, payloads = [], []
+        arrived = 0
         while pending:
             ev = pending.popleft()
-            if ev[0] == BID and direct:
-                ks.append(ev[1])
-                payloads.append(ev[2][0])
-                continue
+            if ev[0] == BID:
+                arrived += 1
+                if direct:
+                    ks.append(ev[1])
+                    payloads.append(ev[2][0])
+                    continue
             if ks:
                 self._on_bids(ks, payloads)
                 ks, payloads = [], []
             handle(ev)
         if ks:
             self._on_bids(ks, payloads)
+        if arrived:
+            self.logic.arrived(arrived)
         if self.timers:
             self._fire_timers()
 
@@ -535,7 +538,7 @@ class SyncRun:
         slot[k] = frame
         return None
 
-    def arrived(self, copies: int = 1) -> None:
+    def arrived(self, copies: int) -> None:
         pass        # a synchronous robot keeps its neighbours' pace
 
     def forget(self, k: int) -> None:
@@ -635,7 +638,7 @@ class AsyncRun:
             return "messages_invalid"
         return None if self.mailbox.put(k, rnd, frame) else "messages_stale"
 
-    def arrived(self, copies: int = 1) -> None:
+    def arrived(self, copies: int) -> None:
         self.pacer.arrived(copies)
 
     def forget(self, k: int) -> None:
@@ -645,9 +648,6 @@ class AsyncRun:
     def revive(self, k: int) -> None:
         self.mailbox.forget(k)
         self.settler.forget(k)
-
-    def resend(self) -> None:
-        pass
 
     def _broadcast(self) -> None:
         a = self.agent

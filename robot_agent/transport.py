@@ -2,8 +2,9 @@
 
 Received samples only get enqueued on ``pending`` (raw bytes); decoding, validation and
 the algorithm run on the robot's main thread (``robot_agent.agent``), which sleeps on
-``wake``. A robot that hears every other robot drains one FIFO subscriber on
-``robot/*/bids`` from a thread, in batches (``_pump``); otherwise callbacks run on
+``wake``. A robot that hears every other robot drains one subscriber on
+``robot/*/bids`` (a FIFO in synchronous runs, a ring in asynchronous ones) from a
+thread, in batches (``_pump``); otherwise callbacks run on
 Zenoh's own threads (``indirect=False``: no Python thread per subscriber). Bid copies
 wake the main thread only once ``wake_at`` items are queued (the bids it still misses);
 control events always wake it.
