@@ -9,8 +9,9 @@
 * overhead: ``swarm run scenarios/st_120.toml`` (robot and task counts set by
   ``--robots``) as a subprocess, secured the default way (loopback TCP, user-password
   authentication, access control), secured over TLS on loopback (mutual TLS too), and
-  ``--insecure``, interleaved ``--tries`` times; medians of time to ready, time to
-  converge and wall per iteration, and the secured runs' overhead on them;
+  ``--insecure``, interleaved ``--tries`` times, with the recording on as users run it
+  (``--no-record`` leaves it out); medians of time to ready, time to converge, wall per
+  iteration and command to summary, and the secured runs' overhead on them;
 * flood: a run in which a session holding robot 3's credential puts 100 000 well-formed
   bid frames for iterations far ahead on robot 3's own key before the start, against
   the same run without; the peak RSS (VmHWM) of robot 3's neighbours in both.
@@ -44,11 +45,14 @@ def bench_credentials(n: int = 120, tries: int = 5) -> list[float]:
 
 
 def _run(scenario: str, robots: int, extra: list[str], folder: Path) -> dict:
-    cmd = [sys.executable, "-m", "swarm.cli", "run", scenario, "--out", str(folder), "--no-record",
+    cmd = [sys.executable, "-m", "swarm.cli", "run", scenario, "--out", str(folder),
            "--quiet", "--set", f"world.robots={robots}", "--set", f"world.tasks={robots}", *extra]
+    t0 = time.monotonic()
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=ROOT,
                        env={"PYTHONPATH": str(ROOT), **__import__("os").environ})
+    command_s = time.monotonic() - t0
     res = json.loads((folder / "results.json").read_text())
+    res["command_s"] = command_s
     if p.returncode != 0 or res["status"] != "converged":
         logs = "".join(f"--- {f.name}\n" + "".join(f.read_text().splitlines(True)[-15:])
                        for f in sorted((folder / "logs").glob("robot-*.log"))
@@ -57,7 +61,7 @@ def _run(scenario: str, robots: int, extra: list[str], folder: Path) -> dict:
     return res
 
 
-def bench_overhead(scenario: str, robots: int, tries: int) -> dict:
+def bench_overhead(scenario: str, robots: int, tries: int, record: bool = True) -> dict:
     from orchestrator.router import free_tcp_port
     modes = {"insecure": lambda: ["--insecure"], "secured (tcp loopback)": lambda: [],
              "secured (tls loopback)": lambda: ["--listen", f"tls/127.0.0.1:{free_tcp_port()}"]}
@@ -65,14 +69,15 @@ def bench_overhead(scenario: str, robots: int, tries: int) -> dict:
     with tempfile.TemporaryDirectory() as d:
         for t in range(tries):
             for m, extra in modes.items():
-                res = _run(scenario, robots, extra(), Path(d) / f"{t}-{len(got[m])}-{m[:8].strip()}")
+                res = _run(scenario, robots, extra() + ([] if record else ["--no-record"]),
+                           Path(d) / f"{t}-{len(got[m])}-{m[:8].strip()}")
                 got[m].append(res)
                 print(f"  try {t + 1} {m:24s} ready {res['ready_s']:.2f} s, converge {res['converge_s']:.3f} s, "
-                      f"{res['iterations']} iterations", flush=True)
+                      f"{res['iterations']} iterations, command {res['command_s']:.1f} s", flush=True)
     table = {}
     for m, runs in got.items():
         table[m] = {k: statistics.median(r[k] for r in runs)
-                    for k in ("ready_s", "converge_s", "wall_per_iteration_s", "wall_s")}
+                    for k in ("ready_s", "converge_s", "wall_per_iteration_s", "command_s")}
     return table
 
 
@@ -124,21 +129,23 @@ def main(argv=None) -> int:
     p.add_argument("--scenario", default=str(ROOT / "scenarios" / "st_120.toml"))
     p.add_argument("--frames", type=int, default=100_000)
     p.add_argument("--only", choices=("credentials", "overhead", "flood"), default=None)
+    p.add_argument("--no-record", action="store_true", help="overhead runs without the recording")
     a = p.parse_args(argv)
     if a.only in (None, "credentials"):
         ts = bench_credentials()
         print(f"credentials for 120 robots: median {statistics.median(ts):.3f} s, max {max(ts):.3f} s "
               f"({len(ts)} tries)")
     if a.only in (None, "overhead"):
-        print(f"overhead: {a.scenario} with {a.robots} robots, {a.tries} tries each, interleaved")
-        t = bench_overhead(a.scenario, a.robots, a.tries)
+        print(f"overhead: {a.scenario} with {a.robots} robots, {a.tries} tries each, interleaved, "
+              f"recording {'off' if a.no_record else 'on'}")
+        t = bench_overhead(a.scenario, a.robots, a.tries, record=not a.no_record)
         base = t["insecure"]
-        print(f"  {'mode':24s} {'ready s':>8s} {'converge s':>11s} {'s/iter':>8s} {'wall s':>8s}  overhead (converge, wall)")
+        print(f"  {'mode':24s} {'ready s':>8s} {'converge s':>11s} {'s/iter':>8s} {'command s':>10s}  overhead (converge, command)")
         for m, row in t.items():
             over = (f"{100 * (row['converge_s'] / base['converge_s'] - 1):+.1f} %, "
-                    f"{100 * (row['wall_s'] / base['wall_s'] - 1):+.1f} %") if m != "insecure" else ""
+                    f"{100 * (row['command_s'] / base['command_s'] - 1):+.1f} %") if m != "insecure" else ""
             print(f"  {m:24s} {row['ready_s']:8.2f} {row['converge_s']:11.3f} "
-                  f"{row['wall_per_iteration_s']:8.4f} {row['wall_s']:8.2f}  {over}")
+                  f"{row['wall_per_iteration_s']:8.4f} {row['command_s']:10.2f}  {over}")
     if a.only in (None, "flood"):
         f = bench_flood(a.frames)
         for name, row in f.items():
