@@ -2,7 +2,8 @@
 
 Registered in the ``swarm`` command through the ``swarm.commands`` entry point. Exit
 status: 0 converged, 1 timeout or failure (results.json is written all the same), 2 a
-bad scenario or argument (one line ``swarm: error: ...``), 130 interrupted.
+bad scenario or argument (one line ``swarm: error: ...``), 130 interrupted (Ctrl-C), 143
+terminated (SIGTERM).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import time
 from pathlib import Path
 
 from swarm.errors import UserError
+from swarm.options import count, seconds
 
 
 def cmd_run(args) -> int:
@@ -34,6 +36,10 @@ def cmd_run(args) -> int:
         spawn = parse_spawn(args.spawn, world.n_robots)
     except ValueError as exc:
         raise UserError(str(exc)) from None
+    from swarm import limits
+    limits.check_world(world.n_robots, world.n_tasks, f"{source}: [world]")
+    here = {"all": world.n_robots, "none": 0}.get(spawn, len(spawn) if isinstance(spawn, list) else 0)
+    limits.check_robot_processes(here, f"{source}: [world] robots")
     from .security import check_endpoints
     check_endpoints(args.listen, args.connect, args.insecure)
     if args.credentials is not None and args.insecure:
@@ -56,7 +62,10 @@ def cmd_run(args) -> int:
     emu = Emulation(world, spec)
     emu.t0 = t0
 
+    terminated = []
+
     def on_term(signum, _frame):
+        terminated.append(signum)
         raise KeyboardInterrupt
     old = signal.signal(signal.SIGTERM, on_term)
     try:
@@ -66,7 +75,7 @@ def cmd_run(args) -> int:
     print(summary(res))
     print(f"results: {emu.folder / 'results.json'}")
     if res["status"] == "interrupted":
-        return 130
+        return 143 if terminated else 130     # 128 + the signal, as shells report it
     return 0 if res["status"] == "converged" else 1
 
 
@@ -96,10 +105,10 @@ def register(subparsers) -> None:
                         "loopback); prints a warning")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a scenario value, e.g. --set world.robots=30 (repeatable)")
-    p.add_argument("--timeout", type=float, default=None, help="override [run] timeout_s")
-    p.add_argument("--ready-timeout", type=float, default=None,
+    p.add_argument("--timeout", type=seconds, default=None, help="override [run] timeout_s")
+    p.add_argument("--ready-timeout", type=seconds, default=None,
                    help="seconds to wait for every robot (default 30 + 0.5 per robot)")
-    p.add_argument("--window", type=int, default=5,
+    p.add_argument("--window", type=count(1, 1000), default=5,
                    help="iterations robots may run ahead of the convergence check (default 5)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
     p.set_defaults(func=cmd_run)
@@ -108,8 +117,6 @@ def register(subparsers) -> None:
 
 def cmd_credentials(args) -> int:
     from . import credentials
-    if args.robots < 1:
-        raise UserError("--robots must be >= 1")
     from .security import check_endpoints
     check_endpoints((), args.connect, False)
     folder = Path(args.folder)
@@ -132,7 +139,7 @@ def register_credentials(subparsers) -> None:
                                           "robot, the orchestrator and an observer, for "
                                           "`swarm run --credentials DIR`.")
     p.add_argument("folder", help="folder to write (created, mode 0700)")
-    p.add_argument("--robots", type=int, required=True, help="number of robot credentials")
+    p.add_argument("--robots", type=count(1, 100_000), required=True, help="number of robot credentials")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", required=True,
                    help="the endpoint robots will connect to, e.g. tls/orchestrator-host:7447")
     p.add_argument("--force", action="store_true", help="replace credentials already in the folder")

@@ -17,8 +17,10 @@ import sys
 from importlib.metadata import entry_points
 
 
-from . import algorithms
+from . import algorithms, limits
 from .errors import UserError
+from .graphs import GRAPH_KINDS
+from .options import Parser, count, number, one_of, output_file, seconds, seed
 from .jsonable import json_default
 from .metrics import percent_optimality
 from .world import World, generate, generate_mt
@@ -31,9 +33,11 @@ __all__ = ["UserError", "build_parser", "main"]
 
 def _load_world(path: str) -> World:
     try:
-        return World.load(path)
+        world = World.load(path)
     except ValueError as exc:
         raise UserError(str(exc)) from None
+    limits.check_world(world.n_robots, world.n_tasks, path)
+    return world
 
 
 def _print_json(obj) -> None:
@@ -43,9 +47,6 @@ def _print_json(obj) -> None:
 def cmd_solve(args) -> int:
     from . import solve
     world = _load_world(args.world)
-    if args.algorithm not in algorithms.names():
-        raise UserError(f"unknown algorithm {args.algorithm!r}; expected one of "
-                        f"{', '.join(algorithms.names())}")
     try:
         result = solve(world, args.algorithm, seed=args.seed, max_iterations=args.max_iterations)
     except ValueError as exc:
@@ -75,7 +76,13 @@ def cmd_optimal(args) -> int:
 
 
 def cmd_generate(args) -> int:
+    if len(args.side) > 2:
+        raise UserError("--side: one side, or LOW HIGH")
+    if len(args.side) == 2 and args.side[0] > args.side[1]:
+        raise UserError(f"--side: LOW {args.side[0]:g} is above HIGH {args.side[1]:g}")
     side = tuple(args.side) if len(args.side) == 2 else args.side[0]
+    tasks = args.tasks if args.tasks is not None else args.robots * (4 if args.variant == "mt" else 1)
+    limits.check_world(args.robots, tasks, "--robots")
     try:
         if args.variant == "mt" and args.tasks is None:
             world = generate_mt(args.robots, seed=args.seed, side=side,
@@ -96,6 +103,7 @@ def cmd_generate(args) -> int:
 def cmd_demo(args) -> int:
     """Solve one generated world with every algorithm and compare with the optimum."""
     from . import optimal, solve
+    limits.check_world(args.robots, args.robots, "--robots")
     world = generate(args.robots, args.robots, side=15.0, variant="st", seed=args.seed)
     opt = optimal(world)
     rows = []
@@ -113,38 +121,45 @@ def cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="swarm", description=__doc__.splitlines()[0])
+    parser = Parser(prog="swarm", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("solve", help="run one algorithm on a world file")
     p.add_argument("--world", required=True, help="World JSON file")
-    p.add_argument("--algorithm", "-a", default="acalm", help=f"one of {', '.join(algorithms.names())}")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-iterations", type=int, default=None)
+    p.add_argument("--algorithm", "-a", default="acalm", type=one_of(algorithms.names, "algorithm"),
+                   help=f"one of {', '.join(algorithms.names())}")
+    p.add_argument("--seed", type=seed, default=0, help="the algorithm's random seed (default 0)")
+    p.add_argument("--max-iterations", type=count(1), default=None,
+                   help="iteration cap; a run that reaches it is a timeout")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_solve)
 
     p = sub.add_parser("optimal", help="the exact MILP optimum of a world file")
-    p.add_argument("--world", required=True)
-    p.add_argument("--time-limit", type=float, default=None, help="seconds")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--world", required=True, help="World JSON file")
+    p.add_argument("--time-limit", type=seconds, default=None,
+                   help="seconds the MILP solver may take (default: no limit)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_optimal)
 
     p = sub.add_parser("generate", help="write a random world as JSON")
-    p.add_argument("--robots", type=int, required=True)
-    p.add_argument("--tasks", type=int, default=None, help="default: = robots (st), 2-4 per robot (mt)")
-    p.add_argument("--variant", choices=("st", "mt"), default="st")
-    p.add_argument("--max-tasks", type=int, default=None, help="L_t (default 1 for st, 4 for mt)")
-    p.add_argument("--side", type=float, nargs="+", default=[15.0], help="square side, or LOW HIGH")
-    p.add_argument("--graph", default="complete", help="complete, disk, ring, line, random")
-    p.add_argument("--comm-range", type=float, default=None, help="disk graph range")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", "-o", default=None, help="file to write (default: stdout)")
+    p.add_argument("--robots", type=count(1), required=True, help="number of robots")
+    p.add_argument("--tasks", type=count(1), default=None, help="default: = robots (st), 2-4 per robot (mt)")
+    p.add_argument("--variant", choices=("st", "mt"), default="st",
+                   help="st: one task per robot; mt: several (default st)")
+    p.add_argument("--max-tasks", type=count(1), default=None, help="tasks one robot may take (default 1 for st, 4 for mt)")
+    p.add_argument("--side", type=number(0.0, above=True), nargs="+", default=[15.0],
+                   help="square side, or LOW HIGH to draw it per world (default 15)")
+    p.add_argument("--graph", default="complete", choices=GRAPH_KINDS, help="communication graph (default complete)")
+    p.add_argument("--comm-range", type=number(0.0, above=True), default=None,
+                   help="disk graph radius (default: the smallest that keeps the robots connected)")
+    p.add_argument("--seed", type=seed, default=0, help="world seed (default 0)")
+    p.add_argument("--out", "-o", type=output_file, default=None, help="file to write (default: stdout)")
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("demo", help="every algorithm on one generated world, against the optimum")
-    p.add_argument("--robots", type=int, default=15)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--robots", type=count(1), default=15, help="robots (and tasks) of the world (default 15)")
+    p.add_argument("--seed", type=seed, default=0, help="world seed (default 0)")
     p.set_defaults(func=cmd_demo)
 
     for module in CORE_COMMAND_MODULES:
@@ -158,6 +173,14 @@ def build_parser() -> argparse.ArgumentParser:
     for ep in entry_points(group="swarm.commands"):
         ep.load()(sub)
     return parser
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("swarm-auction")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def main(argv: list[str] | None = None) -> int:

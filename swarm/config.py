@@ -71,12 +71,16 @@ class Checker:
             self.keys(label, value, allowed)
         return value
 
-    def sections(self, data: dict, allowed: tuple[str, ...]) -> None:
-        """The file's top level holds only the ``allowed`` sections."""
+    def sections(self, data: dict, allowed: tuple[str, ...], other_kinds: dict | None = None) -> None:
+        """The file's top level holds only the ``allowed`` sections. ``other_kinds`` maps
+        a section that marks another kind of file to what to do with it instead."""
         if not isinstance(data, dict):
             self.fail("", f"expected a table at top level, got {show(data)}")
         bad = [k for k in data if k not in allowed]
         if bad:
+            for section, hint in (other_kinds or {}).items():
+                if section in bad:
+                    raise self.error(f"{self.source}: has a [{section}] section, so it is {hint}")
             kind = "section" if isinstance(data[bad[0]], (dict, list)) else "top-level key"
             raise self.error(f"{self.source}: unknown {kind} {bad[0]!r} "
                              f"(expected sections: {', '.join(f'[{s}]' for s in allowed)})")

@@ -35,6 +35,7 @@ from .engine import DEFAULT_MAX_ITERATIONS
 from .errors import UserError
 from .files import FolderBusy, folder_lock, write_json_atomic
 from .metrics import percent_optimality
+from .options import count
 from .processes import worker_pool
 from .results import RESULT_COLUMNS, format_rows, optimum_path, read_results, world_hash
 from .world import VARIANTS
@@ -132,7 +133,7 @@ def parse_sweep(data: dict, source: str = "sweep") -> Sweep:
     from .cli import UserError
 
     c = config.Checker(source, UserError)
-    c.sections(data, SECTIONS)
+    c.sections(data, SECTIONS, {"run": f"a run scenario: `swarm run {source}`, not `swarm sweep`"})
     if "sweep" not in data:
         c.fail("[sweep]", "missing section")
     s = c.table(data, "sweep", SWEEP_KEYS)
@@ -441,8 +442,8 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("sweep", help="run a paired experiment sweep (TOML) into a results table")
     p.add_argument("sweep", metavar="SWEEP.toml")
     p.add_argument("--out", "-o", default=None, help="output folder (default runs/<sweep name>/)")
-    p.add_argument("--workers", "-j", type=int, default=None, help="processes (default: CPU count)")
-    p.add_argument("--worlds", type=int, default=None, help="worlds per size (overrides the file)")
+    p.add_argument("--workers", "-j", type=count(1), default=None, help="processes (default: CPU count)")
+    p.add_argument("--worlds", type=count(1), default=None, help="worlds per size (overrides the file)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_sweep)
 

@@ -19,8 +19,9 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import UserError
+from . import algorithms, limits
 from .metrics import percent_optimality
+from .options import count, number, one_of, probability, seconds, seed
 from .processes import worker_pool
 
 FIELDS = ("algorithm", "drop", "delay_ms", "crash", "run", "seed", "converged", "time_s",
@@ -104,10 +105,7 @@ def plot(summary: list[dict], path: Path) -> None:
 
 def cmd_faults(args) -> int:
     from tqdm import tqdm
-    from . import algorithms
-    for a in args.algorithms:
-        if a not in algorithms.names():
-            raise UserError(f"unknown algorithm {a!r}; expected one of {', '.join(algorithms.names())}")
+    limits.check_world(args.robots, args.robots * (4 if args.variant == "mt" else 1), "--robots")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [{"algorithm": a, "drop": d, "delay_ms": args.delay_ms, "crash": args.crash,
@@ -144,16 +142,19 @@ def cmd_faults(args) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("faults", help="fault-injection experiments on the asynchronous engine")
-    p.add_argument("--algorithms", nargs="+", default=["cbaa", "gcaa", "acalm"])
-    p.add_argument("--variant", choices=("st", "mt"), default="st")
-    p.add_argument("--robots", type=int, default=15)
-    p.add_argument("--runs", type=int, default=50, help="seeded worlds per algorithm and drop rate")
-    p.add_argument("--drops", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6])
-    p.add_argument("--delay-ms", type=float, default=20.0, help="mean link delay (jitter = half)")
+    p.add_argument("--algorithms", nargs="+", default=["cbaa", "gcaa", "acalm"],
+                   type=one_of(algorithms.names, "algorithm"), help="algorithms to compare (default cbaa gcaa acalm)")
+    p.add_argument("--variant", choices=("st", "mt"), default="st", help="world kind (default st)")
+    p.add_argument("--robots", type=count(2), default=15, help="robots (and tasks) per world (default 15)")
+    p.add_argument("--runs", type=count(1), default=50, help="seeded worlds per algorithm and drop rate")
+    p.add_argument("--drops", type=probability, nargs="+", default=[0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6],
+                   help="message drop probabilities (default 0 to 0.6)")
+    p.add_argument("--delay-ms", type=number(0.0), default=20.0, help="mean link delay (jitter = half)")
     p.add_argument("--crash", action="store_true", help="crash one robot at t = 0.2 s in every run")
-    p.add_argument("--activation", type=float, default=0.9, help="per-tick activation probability")
-    p.add_argument("--max-time-s", type=float, default=120.0)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=None)
-    p.add_argument("--out", default="runs/faults")
+    p.add_argument("--activation", type=number(0.0, 1.0, above=True), default=0.9,
+                   help="per-tick activation probability (default 0.9)")
+    p.add_argument("--max-time-s", type=seconds, default=120.0, help="emulated seconds before a run times out")
+    p.add_argument("--seed", type=seed, default=0, help="first world seed (default 0)")
+    p.add_argument("--workers", type=count(1), default=None, help="processes (default: CPU count)")
+    p.add_argument("--out", default="runs/faults", help="output folder (default runs/faults)")
     p.set_defaults(func=cmd_faults)

@@ -294,10 +294,12 @@ def write_report(table: Path, out: Path, *, sweep_dir: Path | None = None, refer
             meta = {}
     variant = rows[0]["variant"]
     name = rows[0]["sweep"]
+    present = sorted({r["algorithm"] for r in rows})
+    if reference is not None and reference not in present:
+        raise UserError(f"--reference: {reference!r} is not in {table} (it holds {', '.join(present)})")
     if reference is None:
         reference = meta.get("reference")
     if reference is None:
-        present = {r["algorithm"] for r in rows}
         reference = next((a for a in ("acalm", "cbba") if a in present), None)
     an = stats.analyse(rows, reference)
     ref = an["reference"]

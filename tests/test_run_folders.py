@@ -64,4 +64,5 @@ def test_a_folder_in_use_is_refused(tmp_path):
     finally:
         first.send_signal(signal.SIGTERM)
         first.communicate(timeout=60)
+    assert first.returncode == 143      # 128 + SIGTERM, as a shell reports it
     assert json.loads((out / "results.json").read_text())["status"] == "interrupted"

@@ -12,6 +12,7 @@ import dataclasses
 import inspect
 
 from ..errors import UserError
+from ..options import count, number, seconds
 
 
 def _field_docs(cls) -> dict[str, str]:
@@ -52,7 +53,10 @@ def cmd_train(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
+    from .. import limits
     from .evaluate import run_evaluation
+    for n in args.sizes:
+        limits.check_world(n, 4 * n, "--sizes")
     try:
         run_evaluation(args)
     except ValueError as exc:
@@ -66,19 +70,18 @@ def register(subparsers) -> None:
     docs = _field_docs(Args)
     for f in dataclasses.fields(Args):
         default = f.default
-        kind = {bool: _bool, int: int, float: float, str: str}[type(default)] if not isinstance(default, bool) else _bool
-        if isinstance(default, float) and not isinstance(default, bool):
-            kind = float
+        # counts and sizes are never negative; every float is finite (check_args does the rest)
+        kind = {bool: _bool, int: count(0), float: number(), str: str}[type(default)]
         p.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=kind, default=default,
                        help=f"{docs.get(f.name, '')} (default {default:.4g})" if isinstance(default, float)
                        else f"{docs.get(f.name, '')} (default {default})")
     p.set_defaults(func=cmd_train)
 
     p = subparsers.add_parser("evaluate", help="paired evaluation of CBBA and the learned bidders")
-    p.add_argument("--sizes", type=int, nargs="+", default=[5, 10, 15, 20], help="robot counts")
-    p.add_argument("--worlds", type=int, nargs="+", default=[500],
+    p.add_argument("--sizes", type=count(2), nargs="+", default=[5, 10, 15, 20], help="robot counts")
+    p.add_argument("--worlds", type=count(1), nargs="+", default=[500],
                    help="validation worlds per size (one number for all sizes, or one per size)")
-    p.add_argument("--workers", "-j", type=int, default=2, help="processes")
+    p.add_argument("--workers", "-j", type=count(1), default=2, help="processes")
     p.add_argument("--algorithms", nargs="+", default=None,
                    help="default: cbba, learned-nam, learned-lstm (+ st/hybrid if shipped)")
     p.add_argument("--checkpoint", action="append", default=[], metavar="ALG=PATH",
@@ -88,10 +91,10 @@ def register(subparsers) -> None:
     p.add_argument("--baselines", nargs="+", default=["cbba"],
                    help="algorithms every other one is paired against (the first: top-level keys)")
     p.add_argument("--cache", default=None, help="optimum cache folder (default runs/learn_cache)")
-    p.add_argument("--max-iterations", type=int, default=100, help="auction iteration cap (timeout)")
+    p.add_argument("--max-iterations", type=count(1), default=100, help="auction iteration cap (timeout)")
     p.add_argument("--solve-missing", action="store_true",
                    help="solve optima not in the cache (slow for 15-20 robots); else worlds without a cached optimum get no percent optimality")
-    p.add_argument("--time-limit", type=float, default=30.0, help="MILP time limit with --solve-missing")
+    p.add_argument("--time-limit", type=seconds, default=30.0, help="MILP time limit with --solve-missing")
     p.add_argument("--out", "-o", default="runs/evaluate", help="output folder")
     p.add_argument("--quiet", "-q", action="store_true")
     p.set_defaults(func=cmd_evaluate)
