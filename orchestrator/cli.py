@@ -38,7 +38,7 @@ def cmd_run(args) -> int:
         raise UserError(str(exc)) from None
     from swarm import limits
     limits.check_world(world.n_robots, world.n_tasks, f"{source}: [world]")
-    here = {"all": world.n_robots, "none": 0}.get(spawn, len(spawn) if isinstance(spawn, list) else 0)
+    here = len(spawn) if isinstance(spawn, list) else {"all": world.n_robots, "none": 0}[spawn]
     limits.check_robot_processes(here, f"{source}: [world] robots")
     from .security import check_endpoints
     check_endpoints(args.listen, args.connect, args.insecure)

@@ -592,6 +592,10 @@ class Emulation:
         res.update(resources(robots))
         res.update(optimal_cost=None, percent_optimality=None, engine=None, matches_engine=None)
         if compare:
+            if spec.progress:       # an MT optimum can take its whole limit: say why we wait
+                limit = f"up to {spec.optimal_time_limit_s:g} s" if spec.optimal_time_limit_s else "no time limit"
+                self.say(f"[run] {self.run_id}: solving the exact optimum for the summary ({limit}, "
+                         "[run] optimal_time_limit_s)")
             res.update(optimum(w, res, spec.optimal_time_limit_s))
             # the synchronous engine is no reference for asynchronous runs or crashes
             compare = spec.mode != "async" and not self.nemesis.node_faults

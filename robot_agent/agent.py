@@ -85,7 +85,7 @@ from swarm.links import LinkTable
 from .net import read_proc_status
 from .pacing import Pacer
 from .control import parse_control
-from .transport import BID, CTL, LIVE, ORCH, SIGNAL, Transport
+from .transport import BID, BIDS, CTL, LIVE, ORCH, SIGNAL, Transport
 
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -252,6 +252,9 @@ class RobotAgent:
         kind, key, payload = ev
         if kind == BID:     # over ideal links ``_handle_pending`` takes copies straight in
             self._on_copy(key, payload[0], payload[1])
+        elif kind == BIDS:
+            for k, frame in zip(key, payload[0]):
+                self._on_copy(k, frame, payload[1])
         elif kind == CTL:
             self._on_control(key, payload)
         elif kind == LIVE:
@@ -296,21 +299,20 @@ class RobotAgent:
         """Bid copies from senders ``ks`` reached this robot: checked together
         (``BidLayout.check_many``), then kept for their round or counted as dropped."""
         c, senders, dead, keep = self.counters, self._senders, self.dead, self.logic.keep
-        checked = self.layout.check_many(payloads, ks)
-        for k, got in zip(ks, checked):
-            if k not in senders or isinstance(got, wire.WireError):
-                c["messages_invalid"] += 1
-                c["messages_dropped"] += 1
-            elif k in dead:
-                c["messages_stale"] += 1
-                c["messages_dropped"] += 1
-            else:
+        received = 0
+        for k, got in zip(ks, self.layout.check_many(payloads, ks)):
+            if got.__class__ is tuple and k in senders and k not in dead:     # the usual case
                 dropped = keep(k, *got)
-                if dropped:
-                    c[dropped] += 1
-                    c["messages_dropped"] += 1
-                else:
-                    c["messages_received"] += 1
+                if dropped is None:
+                    received += 1
+                    continue
+            elif k not in senders or isinstance(got, wire.WireError):
+                dropped = "messages_invalid"
+            else:
+                dropped = "messages_stale"
+            c[dropped] += 1
+            c["messages_dropped"] += 1
+        c["messages_received"] += received
 
     def _on_control(self, key: str, payload: bytes) -> None:
         control = parse_control(key, payload, self.robot)
@@ -370,7 +372,16 @@ class RobotAgent:
         arrived = 0
         while pending:
             ev = pending.popleft()
-            if ev[0] == BID:
+            kind = ev[0]
+            if kind == BIDS:
+                n = len(ev[1])
+                arrived += n
+                self.net.taken += n
+                if direct:
+                    ks += ev[1]
+                    payloads += ev[2][0]
+                    continue
+            elif kind == BID:
                 arrived += 1
                 if direct:
                     ks.append(ev[1])
@@ -528,12 +539,19 @@ class SyncRun:
 
     def keep(self, k: int, rnd: int, it: int, frame: bytes) -> str | None:
         """Buffer a checked frame; the counter it is dropped under, or None when kept."""
-        if it > max(self.agent.iteration, self.agent.horizon) + MAX_AHEAD:
+        a = self.agent
+        now = a.iteration
+        if it > (now if now > a.horizon else a.horizon) + MAX_AHEAD:
             return "messages_invalid"
-        if it > self.seen_iter.get(k, -1):
-            self.seen_iter[k] = it
-        slot = self.buffer.setdefault(it, {}) if it >= self.agent.iteration else None
-        if slot is None or k in slot:       # a past iteration, or a duplicate
+        seen = self.seen_iter
+        if it > seen.get(k, -1):
+            seen[k] = it
+        if it < now:                        # a past iteration
+            return "messages_stale"
+        slot = self.buffer.get(it)
+        if slot is None:
+            slot = self.buffer[it] = {}
+        elif k in slot:                     # a duplicate
             return "messages_stale"
         slot[k] = frame
         return None

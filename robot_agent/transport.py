@@ -39,8 +39,9 @@ PUMP_GATHER_S = 0.001
 FIFO_COPIES = 1 << 16
 RING_ROUNDS = 4
 
-#: kinds of queued events: (kind, key, payload)
-BID, CTL, ORCH, SIGNAL, LIVE = 0, 1, 2, 3, 4
+#: kinds of queued events: (kind, key, payload); BID is one copy (sender, (frame, arrival
+#: time)), BIDS a batch the pump took at once (senders, (frames, arrival time))
+BID, CTL, ORCH, SIGNAL, LIVE, BIDS = 0, 1, 2, 3, 4, 5
 
 
 class Transport:
@@ -51,6 +52,8 @@ class Transport:
         self.pending: collections.deque = collections.deque()
         self.wake = threading.Event()
         self.wake_at = 1
+        # copies the pump queued and the main thread took (each written by one thread)
+        self.pumped = self.taken = 0
         self.bid_pub = self.state_pub = self.token = None
         self._keep = []            # declared entities, kept alive until close
 
@@ -123,16 +126,19 @@ class Transport:
             while True:
                 sample = handler.recv()
                 t = mono()      # a batch is drained within microseconds: one arrival time
-                batch = []
+                senders, frames = [], []
                 while sample is not None:
                     k = sender_of.get(str(sample.key_expr), -1)     # -1: not a robot's key
                     if k is not None:
-                        batch.append((BID, k, (sample.payload.to_bytes(), t)))
+                        senders.append(k)
+                        frames.append(sample.payload.to_bytes())
                     sample = handler.try_recv()
-                pending.extend(batch)
-                if len(pending) >= self.wake_at:
+                if senders:         # one event per batch: the main thread takes it whole
+                    self.pumped += len(senders)
+                    pending.append((BIDS, senders, (frames, t)))
+                if self.pumped - self.taken >= self.wake_at:
                     wake.set()
-                if len(batch) < PUMP_BATCH:     # let copies gather: one wake-up for many
+                if len(senders) < PUMP_BATCH:     # let copies gather: one wake-up for many
                     time.sleep(PUMP_GATHER_S)
         except Exception:       # the subscriber was undeclared: the session is closing
             return
