@@ -99,7 +99,10 @@ def run_one(n: int, algorithm: str, scenario: str, seed: int, record: bool, out:
     cmd = [sys.executable, "-m", "swarm.cli", "run", scenario, "--out", str(out), "--quiet",
            "--set", f"world.robots={n}", "--set", f"world.tasks={n}",
            "--set", f"algorithm.name=\"{algorithm}\"", "--set", f"run.seed={seed}",
-           "--set", f"network.graph=\"{graph}\""]
+           "--set", f"network.graph=\"{graph}\"",
+           # the scenario's 300 s is too short for 500 robots on a sparse disk graph (about
+           # 500 iterations of about 1.4 s here); the bound is 15 minutes
+           "--set", f"run.timeout_s={max(300, 2 * n)}"]
     if comm_range is not None:
         cmd += ["--set", f"network.comm_range={comm_range}"]
     for o in overrides:

@@ -44,6 +44,9 @@ def cmd_run(args) -> int:
     check_endpoints(args.listen, args.connect, args.insecure)
     if args.credentials is not None and args.insecure:
         raise UserError("--credentials and --insecure exclude each other")
+    serve = args.serve or sc.record.serve or args.serve_for is not None
+    if serve and args.no_record:
+        raise UserError("--serve serves the recording: it cannot go with --no-record")
     params = dict(sc.algorithm.params)
     params.setdefault("seed", sc.run.seed)     # as `swarm solve --seed`
     run_id = new_run_id(sc.run.name)
@@ -54,7 +57,7 @@ def cmd_run(args) -> int:
                        timeout_s=args.timeout if args.timeout is not None else sc.run.timeout_s,
                        ready_timeout_s=args.ready_timeout, window=args.window, spawn=spawn,
                        connect=args.connect, listen=args.listen, out_dir=folder, run_id=run_id, rrd=rrd,
-                       serve=args.serve or sc.record.serve, record=not args.no_record,
+                       serve=serve, record=not args.no_record,
                        scenario_toml=dump_toml(resolved_dict(sc)), progress=not args.quiet,
                        links=None if sc.links.ideal else sc.links.config(), faults=list(sc.faults),
                        period_s=sc.run.period_ms / 1000.0, optimal_time_limit_s=sc.run.optimal_time_limit_s,
@@ -76,7 +79,29 @@ def cmd_run(args) -> int:
     print(f"results: {emu.folder / 'results.json'}")
     if res["status"] == "interrupted":
         return 143 if terminated else 130     # 128 + the signal, as shells report it
-    return 0 if res["status"] == "converged" else 1
+    code = 0 if res["status"] == "converged" else 1
+    if serve and emu.feed.url:
+        keep_serving(emu.feed.url, args.serve_for)
+    return code
+
+
+def keep_serving(url: str, seconds: float | None) -> None:
+    """The web viewer lives in this process: keep it up after the run, until Ctrl-C (or
+    SIGTERM) or for ``seconds``."""
+    until = "Ctrl-C" if seconds is None else f"{seconds:g} s (or Ctrl-C)"
+    print(f"serving the recording at {url} for {until}", flush=True)
+    deadline = None if seconds is None else time.monotonic() + seconds
+
+    def on_term(signum, _frame):
+        raise KeyboardInterrupt
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        while deadline is None or time.monotonic() < deadline:
+            time.sleep(0.2 if deadline is None else max(0.0, min(0.2, deadline - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def register(subparsers) -> None:
@@ -86,7 +111,11 @@ def register(subparsers) -> None:
     p.add_argument("--world", default=None, help="World JSON file replacing the scenario's world")
     p.add_argument("--out", default=None, help="run folder (default runs/<name>-<timestamp>)")
     p.add_argument("--rrd", default=None, help="recording path (default <run folder>/recording.rrd)")
-    p.add_argument("--serve", action="store_true", help="also serve the recording to a web viewer")
+    p.add_argument("--serve", action="store_true",
+                   help="also serve the recording to a web viewer, live, and keep serving it after the "
+                        "run until Ctrl-C")
+    p.add_argument("--serve-for", type=seconds, default=None, metavar="SECONDS",
+                   help="like --serve, but stop serving this long after the run")
     p.add_argument("--no-record", action="store_true", help="write no .rrd recording")
     p.add_argument("--spawn", default="all",
                    help="robots to start here: all (default), none, or ids like 0,2,5-7; "

@@ -48,6 +48,11 @@ class RecordingFeed:
     def on(self) -> bool:
         return self.recorder is not None
 
+    @property
+    def url(self) -> str | None:
+        """The web viewer's address while the recording is served."""
+        return getattr(self.recorder, "url", None)
+
     def open(self, path: Path, world, run_id: str, *, algorithm: str, serve: bool,
              events: list[dict]) -> None:
         try:
@@ -83,6 +88,15 @@ class RecordingFeed:
             counters[i] = {k: c.get(k, 0) for k in COUNTERS}
         try:
             self.recorder.log_iteration(t, wall_s, paths, winning_bids=wb, counters=counters)
+        except Exception as exc:
+            self.say(f"[run] recording: {exc}")
+            self.recorder = None
+
+    def robot_status(self, crashed, paused, wall_s: float) -> None:
+        if self.recorder is None:
+            return
+        try:
+            self.recorder.log_robot_status(crashed, paused, wall_time_s=wall_s)
         except Exception as exc:
             self.say(f"[run] recording: {exc}")
             self.recorder = None

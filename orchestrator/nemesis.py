@@ -126,6 +126,8 @@ class Nemesis:
             emu.signal_robot(i, signal.SIGCONT)
         if change.links:
             emu.publish_links(self.link_state())
+        if change.crashed or change.revived or change.paused or change.resumed:
+            emu.show_robots(self.faults_state.crashed, self.faults_state.paused)
 
     def _do(self, a, t: float) -> None:
         f, kind = a.fault, a.kind

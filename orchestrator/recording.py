@@ -62,6 +62,11 @@ def _free_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
+def shows_comm_graph(world: "World") -> bool:
+    """Rerun's graph view reads well for sparse graphs; a complete graph is a hairball."""
+    return not world.is_complete_graph and world.n_robots <= 200
+
+
 def default_blueprint(world: "World | None" = None):
     """The layout a recording opens on: the world (2D) on the left; winning bids, message
     counters / team cost (tabs) and the event log on the right. With ``world`` the 2D
@@ -75,9 +80,12 @@ def default_blueprint(world: "World | None" = None):
         pad = 0.05 * float(max((hi - lo).max(), 1.0))
         bounds = rrb.VisualBounds2D(x_range=[float(lo[0] - pad), float(hi[0] + pad)],
                                     y_range=[float(lo[1] - pad), float(hi[1] + pad)])
+    world_view = rrb.Spatial2DView(name="World", origin="world", visual_bounds=bounds)
+    if world is not None and shows_comm_graph(world):      # the links as a graph, beside the map
+        world_view = rrb.Tabs(world_view, rrb.GraphView(name="Comm graph", origin="comm_graph"))
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial2DView(name="World", origin="world", visual_bounds=bounds),
+            world_view,
             rrb.Vertical(
                 rrb.TimeSeriesView(name="Winning bids", origin="bids"),
                 rrb.Tabs(
@@ -211,6 +219,12 @@ class Recorder:
         strips = np.stack([w.robots[iu], w.robots[ku]], axis=1) if len(iu) else np.zeros((0, 2, 2))
         rec.log("world/comm", rr.LineStrips2D(strips, colors=[[110, 110, 130, 90]],
                                               radii=0.25 * self._radius), static=True)
+        if shows_comm_graph(w):
+            ids = [f"r{i}" for i in range(w.n_robots)]
+            rec.log("comm_graph", rr.GraphNodes(ids, positions=w.robots * np.array([1.0, -1.0]), labels=ids,
+                                                colors=self._colors), static=True)
+            rec.log("comm_graph", rr.GraphEdges([(ids[a], ids[b]) for a, b in zip(iu, ku)],
+                                                graph_type="undirected"), static=True)
         desc = (f"{self.run_name}: {w.n_robots} robots, {w.n_tasks} tasks, variant {w.variant}, "
                 f"L_t {w.max_tasks}, {'complete' if w.is_complete_graph else 'partial'} comm graph "
                 f"({len(iu)} edges)" + (f", algorithm {self.algorithm}" if self.algorithm else ""))
@@ -311,6 +325,26 @@ class Recorder:
         strips = np.stack([w.robots[iu], w.robots[ku]], axis=1) if len(iu) else np.zeros((0, 2, 2))
         self.rec.log("world/links_up", rr.LineStrips2D(strips, colors=[[90, 200, 255, 160]],
                                                        radii=0.5 * self._radius))
+
+    @_locked
+    def log_robot_status(self, crashed, paused, *, iteration: int | None = None,
+                         wall_time_s: float | None = None) -> None:
+        """Crashed and paused robots marked on the map from now on (``world/robot_status``:
+        a black cross for crashed, an orange ring for paused, labelled); both empty clears it."""
+        if self._closed:
+            return
+        rr, w = self._rr, self.world
+        self._set_time(iteration, wall_time_s)
+        crashed, paused = sorted(crashed), sorted(set(paused) - set(crashed))
+        if not crashed and not paused:
+            self.rec.log("world/robot_status", rr.Clear(recursive=False))
+            return
+        ids = crashed + paused
+        self.rec.log("world/robot_status", rr.Points2D(
+            w.robots[ids], radii=3.5 * self._radius,
+            colors=[[20, 20, 20]] * len(crashed) + [[255, 150, 0]] * len(paused),
+            labels=[f"r{i} crashed" for i in crashed] + [f"r{i} paused" for i in paused],
+            show_labels=True))
 
     @_locked
     def log_event(self, text: str, *, level: str = "INFO", iteration: int | None = None,

@@ -177,6 +177,35 @@ def engine_comparison(world: World, spec, res: dict) -> dict:
         return {"engine_error": str(exc)}
 
 
+def allocation_figure(world: World, res: dict, folder: Path) -> Path | None:
+    """``allocation.png`` beside results.json: the final routes, cost and percent
+    optimality, so every run leaves a picture without opening Rerun."""
+    if res.get("paths") is None or world.n_robots > 1000:
+        return None
+    from swarm.plots import route_figure
+    pct = res.get("percent_optimality")
+    how = f"{pct:.1f} % optimal" if pct is not None else "optimum not proven"
+    cost = res.get("cost")
+    title = (f"{res['run']}: {res['algorithm']}, {res['status']}\n"
+             f"cost {cost:.2f} ({how}), {res['iterations']} iterations" if cost is not None and math.isfinite(cost)
+             else f"{res['run']}: {res['algorithm']}, {res['status']}")
+    lost = [i for i in range(world.n_robots) if i not in set(res.get("live_robots") or range(world.n_robots))]
+    return route_figure(world, res["paths"], title, folder, "allocation", lost=lost, formats=("png",))[0]
+
+
+def _engine_verdict(res: dict) -> str:
+    """Whether the run matches the in-process engine, or why that is not asked."""
+    if res["matches_engine"] is not None:
+        return "yes" if res["matches_engine"] else "NO"
+    if res["mode"] == "async":
+        return "not compared (asynchronous: robots act on their own clocks, no synchronous reference)"
+    if res.get("engine_error"):
+        return f"not compared ({res['engine_error']})"
+    if res["status"] != "converged":
+        return "not compared (the run did not converge)"
+    return "not compared (crashed or restarted robots: the synchronous engine has no such reference)"
+
+
 def summary(res: dict) -> str:
     lines = []
     eng = res.get("engine") or {}
@@ -196,7 +225,7 @@ def summary(res: dict) -> str:
             ("wall (s)", fmt(res["wall_s"], "{:.2f}"), "")]
     lines.append(f"  {'':<14} {'emulator':>12} {'in-process':>12}")
     lines += [f"  {a:<14} {b:>12} {c:>12}" for a, b, c in rows]
-    lines.append(f"  matches in-process engine: {res['matches_engine']}")
+    lines.append(f"  matches in-process engine: {_engine_verdict(res)}")
     robots = res["robots"]
     tot = lambda k: sum(r[k] or 0 for r in robots)
     rss = res.get("robot_peak_rss_kb")

@@ -71,9 +71,9 @@ from .history import History
 from .monitor import (STATUS_CONVERGED, STATUS_FAILED, STATUS_INTERRUPTED, STATUS_TIMEOUT,
                       Monitor, Note, Verdict)
 from .nemesis import Nemesis
-from .results import (assignment, engine_comparison, fault_fields, final_paths, liveness,
-                      optimum, resources, robot_rows, stable_after_convergence, summary, totals,
-                      write_json)
+from .results import (allocation_figure, assignment, engine_comparison, fault_fields, final_paths,
+                      liveness, optimum, resources, robot_rows, stable_after_convergence, summary,
+                      totals, write_json)
 from . import security
 from .router import Router, open_router
 from .security import INSECURE_WARNING
@@ -352,6 +352,9 @@ class Emulation:
 
     def signal_robot(self, i: int, sig) -> None:
         self.supervisor.signal(i, sig)
+
+    def show_robots(self, crashed, paused) -> None:
+        self.feed.robot_status(crashed, paused, time.monotonic() - self.t0)
 
     def publish_links(self, state: dict) -> None:
         self._publish("links", state)
@@ -655,6 +658,11 @@ class Emulation:
             if spec.progress and getattr(self.out, "isatty", lambda: False)():
                 print(file=self.out)
         res = self.results(compare=not interrupted and error is None)
+        try:        # a picture of the outcome must never cost the outcome itself
+            png = allocation_figure(self.world, res, self.folder)
+            res["allocation"] = str(png) if png else None
+        except Exception as exc:
+            res["allocation_error"] = f"{type(exc).__name__}: {exc}"
         self.feed.close()
         self.history.close()
         write_json(self.folder / "results.json", res)

@@ -18,6 +18,8 @@ import argparse
 import os
 import sys
 
+from swarm.options import Parser, count, seconds
+
 from .net import add_connection_args, make_config, retry_connecting, valid_run_id
 
 
@@ -32,13 +34,14 @@ def _first_line(exc) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="robot-agent", description=__doc__.splitlines()[0])
+    p = Parser(prog="robot-agent", description="Run one robot as one OS process: it joins a run's "
+               "Zenoh router, asks the orchestrator for its view and bids until told to stop.")
     add_connection_args(p)
     p.add_argument("--run", required=True, help="run id (as printed by `swarm run`)")
-    p.add_argument("--robot", type=int, required=True, help="this robot's id")
-    p.add_argument("--view-timeout", type=float, default=60.0,
+    p.add_argument("--robot", type=count(0), required=True, help="this robot's id")
+    p.add_argument("--view-timeout", type=seconds, default=60.0,
                    help="seconds to wait for the orchestrator's answer (default 60)")
-    p.add_argument("--parent-pid", type=int, default=None,
+    p.add_argument("--parent-pid", type=count(1), default=None,
                    help="die with this parent process, even while stopped (set by the orchestrator)")
     return p
 

@@ -121,7 +121,9 @@ def cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = Parser(prog="swarm", description=__doc__.splitlines()[0])
+    parser = Parser(prog="swarm", description="Decentralized multi-robot task allocation by auction-"
+                    "consensus: the algorithms, an exact optimum, a multi-process emulator over Zenoh, "
+                    "sweeps and reports.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 

@@ -440,7 +440,7 @@ def cmd_report(args) -> int:
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("sweep", help="run a paired experiment sweep (TOML) into a results table")
-    p.add_argument("sweep", metavar="SWEEP.toml")
+    p.add_argument("sweep", metavar="SWEEP.toml", help="sweep file (see scenarios/experiments/)")
     p.add_argument("--out", "-o", default=None, help="output folder (default runs/<sweep name>/)")
     p.add_argument("--workers", "-j", type=count(1), default=None, help="processes (default: CPU count)")
     p.add_argument("--worlds", type=count(1), default=None, help="worlds per size (overrides the file)")
@@ -448,7 +448,7 @@ def register(subparsers) -> None:
     p.set_defaults(func=cmd_sweep)
 
     p = subparsers.add_parser("report", help="figures, statistics and report.md from a results table")
-    p.add_argument("results", metavar="RESULTS_DIR_OR_CSV")
+    p.add_argument("results", metavar="RESULTS_DIR_OR_CSV", help="a sweep folder, or its results.csv")
     p.add_argument("--out", "-o", default=None, help="output folder (default <results dir>/report/)")
     p.add_argument("--reference", default=None,
                    help="algorithm the others are tested against (default: the sweep's reference)")

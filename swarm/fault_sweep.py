@@ -83,21 +83,31 @@ def summarise(rows: list[dict]) -> list[dict]:
     return out
 
 
-def plot(summary: list[dict], path: Path) -> None:
+def plot(summary: list[dict], path: Path, title: str = "") -> None:
+    """One panel per measure against the drop rate; each algorithm its own marker and
+    dashes, so lines that coincide (e.g. two algorithms that both always converge) stay
+    visible on top of each other."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 4, figsize=(16, 3.8))
+    fig, axes = plt.subplots(1, 4, figsize=(16, 4.2))
     panels = (("converged_pct", "converged (%)"), ("time_s_median", "time to converge (s, median)"),
               ("messages_per_robot", "messages per robot (median)"),
               ("pct_opt_median", "percent optimality (median)"))
-    for alg in sorted({s["algorithm"] for s in summary}):
+    styles = [("o", "-", 9), ("s", "--", 7), ("^", ":", 5), ("D", "-.", 4), ("v", "-", 3)]
+    for n, alg in enumerate(sorted({s["algorithm"] for s in summary})):
+        marker, dash, size = styles[n % len(styles)]
         rows = sorted((s for s in summary if s["algorithm"] == alg), key=lambda s: s["drop"])
         for ax, (key, label) in zip(axes, panels):
-            ax.plot([s["drop"] for s in rows], [s[key] for s in rows], marker="o", label=alg)
+            ax.plot([s["drop"] for s in rows], [s[key] for s in rows], marker=marker, linestyle=dash,
+                    markersize=size, label=alg.upper(), alpha=0.85)
             ax.set_xlabel("drop probability")
             ax.set_title(label, fontsize=10)
-    axes[0].legend()
+            ax.grid(alpha=0.3)
+    axes[0].set_ylim(0, 105)        # a percentage: the whole scale, not 96 to 104
+    axes[0].legend(title="lines may coincide", fontsize=8, title_fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -126,15 +136,17 @@ def cmd_faults(args) -> int:
             fh.flush()
     elapsed = time.perf_counter() - start
     summary = summarise(rows)
-    plot(summary, out / "faults.png")
+    plot(summary, out / "faults.png", f"Fault injection on the asynchronous engine: {args.variant.upper()} "
+         f"worlds, {args.robots} robots, {args.runs} runs per point, link delay {args.delay_ms:g} ms"
+         + (", one robot crashes at 0.2 s" if args.crash else ""))
     print(f"\n{len(rows)} fault runs in {elapsed:.1f} s ({60 * len(rows) / elapsed:.0f} runs/min, "
           f"{workers} workers); {args.variant.upper()} worlds, {args.robots} robots, "
           f"delay {args.delay_ms} ms, crash {'yes' if args.crash else 'no'}")
     print(f"{'algorithm':<8} {'drop':>5} {'runs':>5} {'conv %':>7} {'t conv s':>9} {'msgs/robot':>11} "
-          f"{'false':>6} {'%opt med':>9}")
+          f"{'false settles':>13} {'%opt med':>9}")
     for s in summary:
         print(f"{s['algorithm']:<8} {s['drop']:>5.2f} {s['runs']:>5d} {s['converged_pct']:>7.1f} "
-              f"{s['time_s_median']:>9.2f} {s['messages_per_robot']:>11.1f} {s['false_settles']:>6d} "
+              f"{s['time_s_median']:>9.2f} {s['messages_per_robot']:>11.1f} {s['false_settles']:>13d} "
               f"{s['pct_opt_median']:>9.2f}")
     print(f"\nwrote {out / 'faults.csv'} and {out / 'faults.png'}")
     return 0 if all(s["converged_pct"] == 100.0 for s in summary) else 1

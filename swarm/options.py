@@ -22,7 +22,7 @@ class Parser(argparse.ArgumentParser):
     def error(self, message: str):
         if message.startswith("argument "):
             message = message[len("argument "):]
-        self.exit(2, f"swarm: error: {message}\n")
+        self.exit(2, f"{self.prog.split()[0]}: error: {message}\n")
 
 
 def _typed(fn, name: str, bad: tuple):

@@ -27,6 +27,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from . import stats  # noqa: E402
 from .errors import UserError  # noqa: E402
 from .metrics import percent_optimality  # noqa: E402
+from .plots import route_figure, save as _save  # noqa: E402
 from .results import optimum_path, read_results, world_hash  # noqa: E402
 
 COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2")
@@ -39,16 +40,6 @@ METRIC_LABELS = {"percent_optimality": "Percent optimality (%)",
 
 def label(name: str) -> str:
     return LABELS.get(name, name)
-
-
-def _save(fig, out: Path, stem: str) -> list[Path]:
-    paths = []
-    for ext in ("png", "svg"):
-        p = out / f"{stem}.{ext}"
-        fig.savefig(p, dpi=150 if ext == "png" else None, bbox_inches="tight")
-        paths.append(p)
-    plt.close(fig)
-    return paths
 
 
 def box_figure(an: dict, metric: str, out: Path, title: str) -> list[Path]:
@@ -100,32 +91,6 @@ def box_figure(an: dict, metric: str, out: Path, title: str) -> list[Path]:
              f"(*** p<0.001, ** p<0.01, * p<0.05, ns); notches: 95% CI of the median",
              fontsize=7, ha="left", va="top")
     return _save(fig, out, metric)
-
-
-def route_figure(world, paths, title: str, out: Path, stem: str) -> list[Path]:
-    fig, ax = plt.subplots(figsize=(6, 6))
-    R, T = world.robots, world.tasks
-    for i, p in enumerate(paths):
-        prev = R[i]
-        for j in p:
-            ax.annotate("", xy=T[j], xytext=prev,
-                        arrowprops={"arrowstyle": "-|>", "color": "#555555", "lw": 1.0,
-                                    "shrinkA": 4, "shrinkB": 5})
-            prev = T[j]
-    ax.scatter(R[:, 0], R[:, 1], marker="^", s=70, color="#1f77b4", zorder=3, label="robots")
-    ax.scatter(T[:, 0], T[:, 1], marker="o", s=55, color="#d62728", zorder=3, label="tasks")
-    fs = 8 if world.n_robots + world.n_tasks <= 60 else 6
-    for i, (x, y) in enumerate(R):
-        ax.annotate(f"$r_{{{i}}}$", (x, y), xytext=(4, 4), textcoords="offset points", fontsize=fs,
-                    color="#1f77b4")
-    for j, (x, y) in enumerate(T):
-        ax.annotate(f"$t_{{{j}}}$", (x, y), xytext=(4, -9), textcoords="offset points", fontsize=fs,
-                    color="#d62728")
-    ax.set_aspect("equal")
-    ax.set_title(title, fontsize=10)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-    ax.grid(alpha=0.2)
-    return _save(fig, out, stem)
 
 
 # ------------------------------------------------------------------------------------

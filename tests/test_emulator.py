@@ -257,6 +257,10 @@ def test_cli_run_results_and_recording(tmp_path):
     assert res["cost"] == pytest.approx(world.team_cost(res["paths"]))
     assert res["optimal_cost"] <= res["cost"] + 1e-9 and 0 < res["percent_optimality"] <= 100
     assert (out / "scenario.toml").exists()
+    import matplotlib.image
+    png = matplotlib.image.imread(out / "allocation.png")      # the run's picture, read back
+    assert res["allocation"] == str(out / "allocation.png") and png.shape[0] > 300 and png.shape[1] > 300
+    assert png[..., :3].std() > 0.05        # not a blank canvas
 
     rec = read_recording(out / "recording.rrd")
     assert {"world/robots", "world/tasks", "world/allocation", "events"} <= set(rec["entities"])
@@ -264,6 +268,27 @@ def test_cli_run_results_and_recording(tmp_path):
     edges = {(a, b) for a, b, _ in world.allocation_edges(res["paths"])}
     assert set(rec["final_edges"]) == edges
     assert any("converged" in e for e in rec["events"])
+
+
+def test_served_recording_outlives_the_run_for_serve_for(tmp_path):
+    """--serve keeps the web viewer up after the summary (else the page dies with the
+    process); --serve-for bounds it."""
+    import urllib.request
+    proc = subprocess.Popen(SWARM + ["run", str(_scenario(tmp_path)), "--out", str(tmp_path / "o"),
+                                     "--quiet", "--serve-for", "4"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        m = _read_until(proc.stdout, r"serving the recording at (http://\S+) for 4 s", time.monotonic() + 90)
+        t_served = time.monotonic()
+        time.sleep(1.0)         # the run is over; the viewer must still answer
+        with urllib.request.urlopen(m.group(1), timeout=10) as resp:
+            assert resp.status == 200
+        assert proc.wait(timeout=30) == 0
+        assert 3.0 < time.monotonic() - t_served < 20
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def test_cli_bad_scenario_exits_2(tmp_path):

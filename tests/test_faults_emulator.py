@@ -134,7 +134,7 @@ def test_partition_into_halves_then_healed(tmp_path):
 def test_scheduled_crash_leaves_every_task_with_a_live_robot(tmp_path):
     world = generate_mt(8, seed=5, tasks_per_robot=2, max_tasks=4)
     faults = [{"at": 0.3, "what": "crash", "targets": [3]}]
-    _, res = emulate(world, "cbba", tmp_path, mode="async", links={"drop": 0.1}, faults=faults)
+    emu, res = emulate(world, "cbba", tmp_path, mode="async", links={"drop": 0.1}, faults=faults)
     assert res["status"] == "converged", res["reason"]        # a scheduled crash is no failure
     assert res["live_robots"] == [0, 1, 2, 4, 5, 6, 7] and res["crashed_robots"] == [3]
     assert res["paths"][3] == []
@@ -143,6 +143,9 @@ def test_scheduled_crash_leaves_every_task_with_a_live_robot(tmp_path):
     assert res["optimal_cost_live"] >= res["optimal_cost"] - 1e-9
     assert 0 < res["percent_optimality_live"] <= 100 + 1e-9
     assert [f["action"] for f in res["faults"]] == ["crash", "heal-all"]
+    assert res["allocation"] and Path(res["allocation"]).stat().st_size > 10_000    # MT routes, 3 crossed out
+    from orchestrator.recording import read_recording
+    assert "world/robot_status" in read_recording(emu.rrd_path)["entities"]     # the map marks robot 3
 
 
 def test_sync_crash_and_restart(tmp_path):

@@ -14,6 +14,7 @@ class FakeEmulation:
         self.n = n
         self.calls: list[tuple] = []
         self.events: list[tuple[str, str]] = []
+        self.shown: list[tuple[list, list]] = []      # what the recording's map marks
 
     def event(self, text, level="info", iteration=None):
         self.events.append((level, text))
@@ -29,6 +30,9 @@ class FakeEmulation:
 
     def publish_links(self, state):
         self.calls.append(("links", len(state["down"])))
+
+    def show_robots(self, crashed, paused):
+        self.shown.append((sorted(crashed), sorted(paused)))
 
 
 def test_a_late_partition_keeps_its_duration_and_is_reported():
@@ -59,3 +63,5 @@ def test_on_time_faults_raise_no_warning_and_overlapping_pauses_hold():
     assert stops == [("signal", 1, signal.SIGSTOP), ("signal", 2, signal.SIGSTOP),
                      ("signal", 2, signal.SIGCONT), ("signal", 1, signal.SIGCONT)]
     assert nem.done and LATE_WARNING_S > 0.03
+    # the recording's map: who is paused after each change (2 resumes while 1 stays)
+    assert emu.shown == [([], [1]), ([], [1, 2]), ([], [1]), ([], [])]

@@ -94,11 +94,13 @@ def test_empty_allocation_clears_the_edges(tmp_path):
     assert read_recording(tmp_path / "e.rrd")["final_edges"] == set()
 
 
-def test_blueprint_is_in_the_file(tmp_path):
+@pytest.mark.parametrize("graph", ["complete", "ring"])
+def test_blueprint_is_in_the_file(tmp_path, graph):
     from rerun.chunk import RrdReader
 
-    with Recorder(tmp_path / "b.rrd", generate(3, seed=0), "bp") as rec:
-        rec.log_iteration(0, 0.0, [(0,), (1,), (2,)])
+    with Recorder(tmp_path / "b.rrd", generate(4, seed=0, graph=graph), "bp") as rec:
+        rec.log_iteration(0, 0.0, [(0,), (1,), (2,), (3,)])
+        rec.log_robot_status([2], [1], iteration=1, wall_time_s=0.5)
     reader = RrdReader(str(tmp_path / "b.rrd"))
     assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
     views = {}
@@ -111,6 +113,10 @@ def test_blueprint_is_in_the_file(tmp_path):
             views[name] = kind
     assert views["World"] == "2D" and views["Winning bids"] == "TimeSeries"
     assert views["Events"] == "TextLog" and views["Messages per robot"] == "TimeSeries"
+    # a sparse graph also gets Rerun's graph view; a complete one (a hairball) does not
+    assert (views.get("Comm graph") == "Graph") == (graph == "ring")
+    entities = set(read_recording(tmp_path / "b.rrd")["entities"])
+    assert ("comm_graph" in entities) == (graph == "ring") and "world/robot_status" in entities
 
 
 def test_serve_writes_the_file_and_a_web_viewer_answers(tmp_path):

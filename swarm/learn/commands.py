@@ -89,12 +89,13 @@ def register(subparsers) -> None:
     p.add_argument("--merge", nargs="+", default=None, metavar="DIR",
                    help="summarise and plot earlier evaluation folders together (runs nothing)")
     p.add_argument("--baselines", nargs="+", default=["cbba"],
-                   help="algorithms every other one is paired against (the first: top-level keys)")
+                   help="algorithms every other one is paired against (the first: top-level keys); "
+                        "with the default --algorithms they run beside them")
     p.add_argument("--cache", default=None, help="optimum cache folder (default runs/learn_cache)")
     p.add_argument("--max-iterations", type=count(1), default=100, help="auction iteration cap (timeout)")
     p.add_argument("--solve-missing", action="store_true",
                    help="solve optima not in the cache (slow for 15-20 robots); else worlds without a cached optimum get no percent optimality")
     p.add_argument("--time-limit", type=seconds, default=30.0, help="MILP time limit with --solve-missing")
     p.add_argument("--out", "-o", default="runs/evaluate", help="output folder")
-    p.add_argument("--quiet", "-q", action="store_true")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_evaluate)

@@ -249,9 +249,13 @@ def merge_evaluations(dirs, out, baselines=("cbba",)) -> list[dict]:
 def run_evaluation(args) -> list[dict]:
     if getattr(args, "merge", None):
         return merge_evaluations(args.merge, args.out, list(args.baselines or ["cbba"]))
-    algs = args.algorithms or default_algorithms()
     baselines = list(getattr(args, "baselines", None) or ["cbba"])
-    _check_baselines(baselines, algs, "among --algorithms")
+    if args.algorithms:         # named algorithms: a baseline must be one of them
+        algs = list(args.algorithms)
+        _check_baselines(baselines, algs, "among --algorithms")
+    else:                       # the default set, with every baseline run beside it
+        algs = default_algorithms()
+        algs += [b for b in baselines if b not in algs]
     from .. import algorithms
     for a in algs:
         algorithms.get(a)          # an unknown name fails here, before any world is run
