@@ -228,6 +228,21 @@ def test_execution_path_does_not_import_torch():
     assert out.stdout.strip() == "False"
 
 
+def test_evaluate_without_optima_says_so_and_draws_no_empty_figure(tmp_path, capsys):
+    import warnings
+    from swarm.cli import main
+    out = tmp_path / "out"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)      # numpy's "Mean of empty slice"
+        rc = main(["evaluate", "--sizes", "5", "--worlds", "2", "-j", "1", "--cache", str(tmp_path / "none"),
+                   "-q", "--algorithms", "cbba", "--out", str(out)])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "percent_optimality.png not drawn" in printed and "--solve-missing" in printed
+    assert f"wrote {out}/" in printed
+    assert not (out / "percent_optimality.png").exists() and (out / "iterations.png").stat().st_size > 0
+
+
 def test_evaluate_pairs_algorithms_and_keeps_unproved_optima_out(tmp_path):
     """``swarm evaluate`` end to end on 4 worlds: every algorithm on the same worlds, percent
     optimality only where the optimum is proven, percent of the bound wherever a bound is

@@ -133,36 +133,51 @@ def summarise(rows: list[dict], algs: list[str], baselines=("cbba",)) -> list[di
     return out
 
 
-def plot(rows: list[dict], algs: list[str], out: Path) -> None:
+def plot(rows: list[dict], algs: list[str], out: Path) -> list[str]:
+    """Box plots per size and algorithm (converged runs; a black median line, a dot for
+    the mean, n under each box). A measure with no value at all (percent optimality
+    without proven optima) gets no figure; the notes returned say so."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     sizes = sorted({r["size"] for r in rows})
+    notes = []
     for key, fname, ylabel in (("percent_optimality", "percent_optimality.png", "percent optimality (%)"),
                                ("iterations", "iterations.png", "iterations to convergence")):
-        fig, ax = plt.subplots(figsize=(6.5, 4))
+        cells = {(n, a): [r[key] for r in rows if r["size"] == n and r["algorithm"] == a and r["converged"]
+                          and math.isfinite(r[key])] for n in sizes for a in algs}
+        if not any(cells.values()):
+            notes.append(f"{fname} not drawn: no {ylabel} in any run"
+                         + (" (no proven optima: add --solve-missing)" if key == "percent_optimality" else ""))
+            (out / fname).unlink(missing_ok=True)
+            continue
+        fig, ax = plt.subplots(figsize=(7, 4.2))
         width = 0.8 / len(algs)
         for q, a in enumerate(algs):
-            vals = []
-            for n in sizes:
-                v = [r[key] for r in rows if r["size"] == n and r["algorithm"] == a and r["converged"]
-                     and math.isfinite(r[key])]
-                vals.append(v if v else [float("nan")])
             pos = np.arange(len(sizes)) + (q - (len(algs) - 1) / 2) * width
-            bp = ax.boxplot(vals, positions=pos, widths=width * 0.9, notch=True, patch_artist=True,
-                            showfliers=False, manage_ticks=False)
-            for b in bp["boxes"]:
-                b.set_facecolor(f"C{q}")
-                b.set_alpha(0.6)
-            ax.plot(pos, [np.nanmean(v) for v in vals], "o", c=f"C{q}", ms=4, label=a)
+            for p, n in zip(pos, sizes):
+                v = cells[(n, a)]
+                if not v:
+                    continue
+                bp = ax.boxplot([v], positions=[p], widths=width * 0.9, patch_artist=True, showfliers=False,
+                                manage_ticks=False, medianprops={"color": "black", "linewidth": 1.5})
+                bp["boxes"][0].set_facecolor(f"C{q}")
+                bp["boxes"][0].set_alpha(0.6)
+                ax.plot([p], [float(np.mean(v))], "o", c=f"C{q}", ms=4, mec="black", mew=0.5)
+                ax.annotate(f"{len(v)}", (p, 0), xycoords=("data", "axes fraction"), xytext=(0, 2),
+                            textcoords="offset points", ha="center", fontsize=6, color="#555555")
+            ax.plot([], [], "s", c=f"C{q}", alpha=0.6, label=a)
         ax.set_xticks(np.arange(len(sizes)), [str(n) for n in sizes])
-        ax.set_xlabel("number of robots")
-        ax.set_ylabel(ylabel + " (converged runs)")
+        ax.set_xlabel("number of robots (n under each box: converged runs)")
+        ax.set_ylabel(ylabel)
+        ax.set_title(f"{ylabel.capitalize()} by team size, converged runs (line: median, dot: mean)",
+                     fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
         fig.tight_layout()
         fig.savefig(out / fname, dpi=120)
         plt.close(fig)
+    return notes
 
 
 def _fmt(v, p=2):
@@ -213,8 +228,11 @@ def _write(rows: list[dict], algs: list[str], baselines: list[str], out: Path) -
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     md = markdown(summary)
     (out / "summary.md").write_text(md)
-    plot(rows, algs, out)
+    notes = plot(rows, algs, out)
     print(md)
+    for note in notes:
+        print(f"note: {note}")
+    print(f"wrote {out}/: results.csv, summary.json, summary.md and the figures")
     return summary
 
 
