@@ -41,7 +41,8 @@ def world_set(name: str, count: int):
     kind, n = name.rstrip("0123456789"), int(name[len(name.rstrip("0123456789")):])
     ws = {"dev": data.dev_set, "valid": data.valid_set, "train": data.train_set}[kind](count, n) \
         if kind != "valid" else data.valid_set(n, count)
-    opt = {k: v for k, v in data.load_optima(ws).items() if v["status"] == "optimal"}
+    # the optima not cached yet are solved first (a progress bar on stderr), then kept
+    opt = {k: v for k, v in data.precompute(ws, time_limit=60.0).items() if v["status"] == "optimal"}
     keys = sorted(opt)
     return [ws.world(k) for k in keys], {i: opt[k] for i, k in enumerate(keys)}
 
@@ -81,7 +82,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     worlds, optima = world_set(a.set, a.worlds)
     if not worlds:
-        raise SystemExit(f"no cached optimum for {a.set}: run python -m swarm.learn.data first")
+        raise SystemExit(f"no world of {a.set} has a proven optimum")
     args = replace(ppo.Args(), policy="bid")
     if a.study == "anneal":
         variants = [(f"anneal {k}", ppo.teacher_policy(k)) for k in (4, 6, 8, 10, 12)]
