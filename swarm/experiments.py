@@ -305,9 +305,28 @@ def run_sweep(sweep: Sweep, out: Path, *, workers: int | None = None, progress: 
                           f"wait for it or choose another --out") from None
 
 
+def _has_rows(table: Path) -> bool:
+    if not table.exists():
+        return False
+    with open(table) as fh:
+        return sum(1 for _ in zip(range(2), fh)) > 1       # a header and at least one row
+
+
+def _check_worlds(sweep: Sweep) -> None:
+    """Draw the first world of every size before anything is written, so that a
+    generator the file gets wrong (a disk graph too sparse to connect) is one clear line."""
+    for size in sweep.sizes:
+        try:
+            make_world(sweep, size, 0)
+        except ValueError as exc:
+            raise _user_error(f"{sweep.source}: {exc} (size {size})") from None
+
+
 def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log) -> dict:
     meta_path = out / "sweep.json"
-    if meta_path.exists():
+    _check_worlds(sweep)
+    # a folder whose earlier sweep wrote no row yet (it failed at once) takes the new file
+    if meta_path.exists() and _has_rows(out / "results.csv"):
         try:
             old = json.loads(meta_path.read_text())
         except ValueError:
@@ -382,6 +401,8 @@ def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log) -> dic
                         for f in futures:
                             f.cancel()
                         raise
+        except ValueError as exc:       # a later world of the generator (e.g. a disconnected disk graph)
+            raise _user_error(f"{sweep.source}: {exc}; the rows written so far are kept") from None
         finally:
             bar.close()
     counters["wall_s"] = time.perf_counter() - start

@@ -118,6 +118,17 @@ def test_resume_after_interruption(tmp_path, capsys):
     assert len(_rows(out)) == 12
 
 
+def test_a_graph_too_sparse_is_one_line_and_the_corrected_file_runs_in_its_folder(tmp_path, capsys):
+    sparse = TINY.replace('graph = "complete"', 'graph = "disk"\ncomm_range = 0.5')
+    out = tmp_path / "out"
+    assert _sweep(_write(tmp_path, sparse), out) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "[network] comm_range: 0.5 leaves the robots disconnected" in err
+    fixed = sparse.replace("comm_range = 0.5", "comm_range = 30.0")
+    assert _sweep(_write(tmp_path, fixed), out) == 0      # nothing was written: not "a different sweep"
+    assert len(_rows(out)) == 2 * 3 * 2
+
+
 def test_more_worlds_extend_and_changed_generator_is_refused(tmp_path, capsys):
     toml, out = _write(tmp_path, TINY), tmp_path / "run"
     assert _sweep(toml, out, "--worlds", "2") == 0
