@@ -536,8 +536,10 @@ def test_every_rule_of_the_policy_holds_on_a_real_router(secured_router):
     time.sleep(0.5)
     assert ("0", False) in tok_orch and ("0", False) in tok_obs
     # views: robot i gets only its own, and only the orchestrator's answer
-    def ask(s, i):
-        return [r.ok.payload.to_bytes() for r in s.get(keys.view(i), timeout=2.0) if r.ok is not None]
+    def ask(s, i):      # every answer: both answer on one key, and consolidation would keep one
+        return [r.ok.payload.to_bytes() for r in s.get(keys.view(i), timeout=2.0,
+                                                       consolidation=zenoh.ConsolidationMode.NONE)
+                if r.ok is not None]
     assert ask(r0, 0) == [b"real"] and ask(r1, 1) == [b"real"]     # robot 2's queryable refused
     assert b"real" in ask(r2, 2)
     assert b"real" not in ask(r2, 0) and ask(obs, 1) == []   # (robot 2 may ask its own queryable)
