@@ -1,0 +1,83 @@
+"""Two (or more) checkouts on the same scenario, taken in turn, in one run.
+
+    git worktree add /tmp/base ee6c5ba
+    .venv/bin/python bench/side_by_side.py --tree base=/tmp/base --tree main=. --tries 3 \\
+        scenarios/st_120.toml
+
+Why: this machine is shared and noisy, so a figure "x times less CPU" only means
+something when both sides ran on it at the same time, interleaved. Each try runs
+``swarm run SCENARIO --quiet [ARGS...]`` once per tree (the tree's own code on
+``PYTHONPATH``, this checkout's virtual environment) and reads its results.json; it
+prints every run, then the medians of command-to-summary time, time to ready, time to
+converge, the robots' CPU (every robot process and the launcher, from the kernel) and
+the orchestrator's, and each tree's ratio to the first tree.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MEASURES = ("command_s", "ready_s", "converge_s", "robot_cpu_s", "orchestrator_cpu_s")
+
+
+def run_once(tree: Path, scenario: str, extra: list[str], out: Path) -> dict:
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "swarm.cli", "run", scenario, "--out", str(out), "--quiet",
+                           *extra], cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)},
+                          capture_output=True, text=True)
+    command_s = time.monotonic() - t0
+    try:
+        res = json.loads((out / "results.json").read_text())
+    except (OSError, ValueError):
+        raise SystemExit(f"{tree}: no results ({proc.returncode}): {proc.stderr[-2000:]}")
+    cpu = res.get("cpu_s", {})
+    return {"status": res["status"], "iterations": res.get("iterations"), "command_s": command_s,
+            "ready_s": res.get("ready_s"), "converge_s": res.get("converge_s"),
+            "robot_cpu_s": cpu.get("robots_user", 0) + cpu.get("robots_system", 0),
+            "orchestrator_cpu_s": cpu.get("orchestrator_user", 0) + cpu.get("orchestrator_system", 0)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    ap.add_argument("scenario", help="scenario file, relative to each tree (e.g. scenarios/st_120.toml)")
+    ap.add_argument("args", nargs=argparse.REMAINDER, help="more `swarm run` arguments, after --")
+    ap.add_argument("--tree", action="append", required=True, metavar="NAME=PATH",
+                    help="a checkout to run (repeat; the first is the reference for ratios)")
+    ap.add_argument("--tries", type=int, default=3)
+    a = ap.parse_args(argv)
+    trees = []
+    for spec in a.tree:
+        name, _, path = spec.partition("=")
+        if not path or not (Path(path) / "swarm").is_dir():
+            ap.error(f"--tree {spec}: expected NAME=PATH to a checkout")
+        trees.append((name, Path(path).resolve()))
+    extra = [x for x in a.args if x != "--"]
+    got: dict[str, list[dict]] = {name: [] for name, _ in trees}
+    with tempfile.TemporaryDirectory() as d:
+        for t in range(a.tries):
+            for name, tree in trees:
+                row = run_once(tree, a.scenario, extra, Path(d) / f"{name}-{t}")
+                got[name].append(row)
+                print(f"try {t + 1} {name:>10s}: {row['status']}, {row['iterations']} iterations, "
+                      + ", ".join(f"{k} {row[k]:.2f}" for k in MEASURES if row[k] is not None), flush=True)
+    ref = trees[0][0]
+    med = {name: {k: statistics.median(r[k] for r in rows if r[k] is not None) for k in MEASURES}
+           for name, rows in got.items()}
+    print(f"medians of {a.tries} tries ({'; '.join(MEASURES)}), ratio = {ref} / tree:")
+    for name, m in med.items():
+        print(f"  {name:>10s}: " + ", ".join(f"{k} {m[k]:.2f} ({med[ref][k] / m[k]:.2f}x)" for k in MEASURES))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
