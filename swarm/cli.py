@@ -64,6 +64,10 @@ def cmd_solve(args) -> int:
 def cmd_optimal(args) -> int:
     from . import optimal
     world = _load_world(args.world)
+    if world.variant == "mt" or world.n_robots * world.n_tasks > 40_000:      # may take a while
+        limit = f"time limit {args.time_limit:g} s" if args.time_limit else "no time limit"
+        print(f"swarm: solving the exact optimum of {args.world} ({world.n_robots} robots, "
+              f"{world.n_tasks} tasks, {limit})...", file=sys.stderr, flush=True)
     result = optimal(world, time_limit=args.time_limit)
     if args.json:
         _print_json(result.to_dict())
