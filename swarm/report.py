@@ -65,8 +65,15 @@ def box_figure(an: dict, metric: str, out: Path, title: str) -> list[Path]:
         for patch in bp["boxes"]:
             patch.set_facecolor(COLOURS[ai % len(COLOURS)])
             patch.set_alpha(0.75)
+        for x, v in zip(pos, data):         # how many runs each box holds
+            ax.annotate(str(len(v)), (x, 0), xycoords=("data", "axes fraction"), xytext=(0, 2),
+                        textcoords="offset points", ha="center", fontsize=6, color="#555555")
         ax.plot([], [], "s", color=COLOURS[ai % len(COLOURS)], label=label(a))
         tops.extend(max(v) for v in data)
+    positive = [min(v) for (s, a), rows in g.items() if a in algs
+                for v in [[float(r[metric]) for r in rows.values() if stats.valid(r)]] if v]
+    if "iterations" in metric and positive and min(positive) > 0 and max(tops or [1]) / min(positive) > 30:
+        ax.set_yscale("log")        # else the fast algorithms flatten against zero
     lo, hi = ax.get_ylim()
     span = hi - lo
     for ai, a in enumerate(algs):
@@ -79,16 +86,19 @@ def box_figure(an: dict, metric: str, out: Path, title: str) -> list[Path]:
             if t is None or not vals:
                 continue
             x = si + (ai - (len(algs) - 1) / 2) * width
-            ax.text(x, max(vals) + 0.02 * span, t.stars, ha="center", va="bottom", fontsize=8)
-    ax.set_ylim(lo, hi + 0.08 * span)
+            y = max(vals) * 1.05 if ax.get_yscale() == "log" else max(vals) + 0.02 * span
+            ax.text(x, y, t.stars, ha="center", va="bottom", fontsize=8)
+    ax.set_ylim(lo, hi * 1.5 if ax.get_yscale() == "log" else hi + 0.08 * span)
+    ax.set_xlim(-0.6, len(sizes) - 0.4)     # every box inside the axes, one algorithm or many
     ax.set_xticks(range(len(sizes)), [str(s) for s in sizes])
     ax.set_xlabel("Number of robots")
     ax.set_ylabel(METRIC_LABELS.get(metric, metric))
     ax.set_title(title, fontsize=10)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    fig.text(0.01, -0.02, f"marks: Wilcoxon signed-rank vs {label(ref)} on the same worlds "
-             f"(*** p<0.001, ** p<0.01, * p<0.05, ns); notches: 95% CI of the median",
+    paired = (f"marks: Wilcoxon signed-rank vs {label(ref)} on the same worlds "
+              f"(*** p<0.001, ** p<0.01, * p<0.05, ns); " if len(algs) > 1 else "")
+    fig.text(0.01, -0.02, f"{paired}notches: 95% CI of the median; under each box: runs",
              fontsize=7, ha="left", va="top")
     return _save(fig, out, metric)
 
