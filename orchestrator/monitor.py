@@ -72,12 +72,14 @@ class Checked:
 #: before the robot is declared lost (a starved process is not a crashed one; a real crash
 #: closes the robot's connection and its process exits, which is seen at once).
 LIVENESS_GRACE_S = 30.0
+#: How often an asynchronous run's team is snapshot for the recording, at most.
+SNAPSHOT_S = 0.25
 
 
 class Monitor:
     def __init__(self, n: int, problems: Callable[[Sequence], list], *, mode: str = "sync",
                  max_iterations: int = 10_000, window: int = 5, settle_margin: float = 0.2,
-                 snapshot_s: float = 0.25, liveness_grace_s: float = LIVENESS_GRACE_S):
+                 snapshot_s: float = SNAPSHOT_S, liveness_grace_s: float = LIVENESS_GRACE_S):
         self.n = n
         self.problems = problems
         self.mode = mode

@@ -21,6 +21,8 @@ from swarm.metrics import percent_optimality
 from swarm.jsonable import json_default
 from swarm.world import World
 
+from .monitor import SNAPSHOT_S
+
 #: per-robot counters summed into ``total_<name>``
 TOTALS = ("messages_sent", "messages_received", "messages_dropped", "messages_lost",
           "messages_link_in", "messages_resent")
@@ -226,6 +228,9 @@ def summary(res: dict) -> str:
     lines.append(f"  {'':<14} {'emulator':>12} {'in-process':>12}")
     lines += [f"  {a:<14} {b:>12} {c:>12}" for a, b, c in rows]
     lines.append(f"  matches in-process engine: {_engine_verdict(res)}")
+    if res["mode"] == "async" and res.get("recorded_iterations") is not None:
+        lines.append(f"  asynchronous: iterations count robot activations; the recording's timeline "
+                     f"holds {res['recorded_iterations']} snapshots of the team, taken every {SNAPSHOT_S:g} s at most")
     robots = res["robots"]
     tot = lambda k: sum(r[k] or 0 for r in robots)
     rss = res.get("robot_peak_rss_kb")
