@@ -37,8 +37,11 @@ HOW = [
     (r"^\.venv/bin/swarm faults ", "heavy"),
     (r"^\.venv/bin/swarm train ", "a training run (minutes); tests/test_learned.py trains small ones"),
     (r"^\.venv/bin/swarm evaluate ", "heavy"),
-    (r"^\.venv/bin/python bench/", "a benchmark (minutes to hours); benchmarks are run by hand, their "
-                                   "figures quoted with these commands"),
+    # the benchmarks that take a minute or two run as written; the others take many minutes
+    # to hours (their figures are quoted with these commands) and are run by hand
+    (r"^\.venv/bin/python bench/(async_engine|async_vs_sync|mt_optimum|router_acl)\.py", "heavy"),
+    (r"^\.venv/bin/python bench/(?!(async_engine|async_vs_sync|mt_optimum|router_acl)\.py)",
+     "a benchmark of many minutes to hours, run by hand"),
     (r"^\.venv/bin/swarm sweep scenarios/experiments/st_thesis\.toml", "the thesis-size sweep (hours)"),
 ]
 
@@ -101,6 +104,7 @@ def test_quick_readme_commands_run_as_written(scratch):
 
 
 @pytest.mark.heavy
+@pytest.mark.timeout(1800)      # a sweep, a report, 350 fault runs, an evaluation, four benchmarks
 def test_long_readme_commands_run_as_written(scratch):
     _run(".venv/bin/swarm generate --robots 15 -o world.json", scratch, 60)
     _check("heavy", scratch, timeout=1500)
