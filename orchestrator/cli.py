@@ -70,38 +70,32 @@ def cmd_run(args) -> int:
     def on_term(signum, _frame):
         terminated.append(signum)
         raise KeyboardInterrupt
-    old = signal.signal(signal.SIGTERM, on_term)
+    old = signal.signal(signal.SIGTERM, on_term)     # SIGTERM ends the run, or the serving, as Ctrl-C
     try:
         res = emu.execute()
+        print(summary(res))
+        print(f"results: {emu.folder / 'results.json'}")
+        if res["status"] == "interrupted":
+            return 143 if terminated else 130     # 128 + the signal, as shells report it
+        if serve and emu.feed.url:
+            keep_serving(emu.feed.url, args.serve_for)
+        return 0 if res["status"] == "converged" else 1
     finally:
         signal.signal(signal.SIGTERM, old)
-    print(summary(res))
-    print(f"results: {emu.folder / 'results.json'}")
-    if res["status"] == "interrupted":
-        return 143 if terminated else 130     # 128 + the signal, as shells report it
-    code = 0 if res["status"] == "converged" else 1
-    if serve and emu.feed.url:
-        keep_serving(emu.feed.url, args.serve_for)
-    return code
 
 
 def keep_serving(url: str, seconds: float | None) -> None:
     """The web viewer lives in this process: keep it up after the run, until Ctrl-C (or
-    SIGTERM) or for ``seconds``."""
+    SIGTERM, which ``cmd_run`` turns into it) or for ``seconds``."""
     until = "Ctrl-C" if seconds is None else f"{seconds:g} s (or Ctrl-C)"
     print(f"serving the recording at {url} for {until}", flush=True)
-    deadline = None if seconds is None else time.monotonic() + seconds
-
-    def on_term(signum, _frame):
-        raise KeyboardInterrupt
-    old = signal.signal(signal.SIGTERM, on_term)
     try:
-        while deadline is None or time.monotonic() < deadline:
-            time.sleep(0.2 if deadline is None else max(0.0, min(0.2, deadline - time.monotonic())))
+        if seconds is None:
+            while True:
+                time.sleep(3600)
+        time.sleep(seconds)
     except KeyboardInterrupt:
         pass
-    finally:
-        signal.signal(signal.SIGTERM, old)
 
 
 def register(subparsers) -> None:

@@ -185,13 +185,13 @@ def allocation_figure(world: World, res: dict, folder: Path) -> Path | None:
     if res.get("paths") is None or world.n_robots > 1000:
         return None
     from swarm.plots import route_figure
-    pct = res.get("percent_optimality")
-    how = f"{pct:.1f} % optimal" if pct is not None else "optimum not proven"
-    cost = res.get("cost")
-    title = (f"{res['run']}: {res['algorithm']}, {res['status']}\n"
-             f"cost {cost:.2f} ({how}), {res['iterations']} iterations" if cost is not None and math.isfinite(cost)
-             else f"{res['run']}: {res['algorithm']}, {res['status']}")
-    lost = [i for i in range(world.n_robots) if i not in set(res.get("live_robots") or range(world.n_robots))]
+    title = f"{res['run']}: {res['algorithm']}, {res['status']}"
+    cost, pct = res.get("cost"), res.get("percent_optimality")
+    if cost is not None and math.isfinite(cost):
+        how = f"{pct:.1f} % optimal" if pct is not None else "optimum not proven"
+        title += f"\ncost {cost:.2f} ({how}), {res['iterations']} iterations"
+    live = res.get("live_robots")
+    lost = [] if live is None else sorted(set(range(world.n_robots)) - set(live))
     return route_figure(world, res["paths"], title, folder, "allocation", lost=lost, formats=("png",))[0]
 
 

@@ -85,8 +85,10 @@ def cmd_generate(args) -> int:
     if len(args.side) == 2 and args.side[0] > args.side[1]:
         raise UserError(f"--side: LOW {args.side[0]:g} is above HIGH {args.side[1]:g}")
     side = tuple(args.side) if len(args.side) == 2 else args.side[0]
-    tasks = args.tasks if args.tasks is not None else args.robots * (4 if args.variant == "mt" else 1)
-    limits.check_world(args.robots, tasks, "--robots")
+    if args.tasks is not None:
+        limits.check_world(args.robots, args.tasks, "--robots")
+    else:
+        limits.check_team(args.robots, args.variant, "--robots")
     try:
         if args.variant == "mt" and args.tasks is None:
             world = generate_mt(args.robots, seed=args.seed, side=side,
@@ -107,7 +109,7 @@ def cmd_generate(args) -> int:
 def cmd_demo(args) -> int:
     """Solve one generated world with every algorithm and compare with the optimum."""
     from . import optimal, solve
-    limits.check_world(args.robots, args.robots, "--robots")
+    limits.check_team(args.robots, "st", "--robots")
     world = generate(args.robots, args.robots, side=15.0, variant="st", seed=args.seed)
     opt = optimal(world)
     rows = []

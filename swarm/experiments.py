@@ -430,11 +430,7 @@ def _chunks(todo: list) -> list[list]:
 def cmd_sweep(args) -> int:
     sweep = load_sweep(args.sweep)
     if args.worlds is not None:
-        if args.worlds < 1:
-            raise _user_error(f"--worlds: expected an integer >= 1, got {args.worlds}")
         sweep.worlds = args.worlds
-    if args.workers is not None and args.workers < 1:
-        raise _user_error(f"--workers: expected an integer >= 1, got {args.workers}")
     out = Path(args.out) if args.out else Path("runs") / sweep.name
     c = run_sweep(sweep, out, workers=args.workers, progress=not args.quiet)
     print(f"sweep {sweep.name}: {c['worlds_run']} worlds run ({c['optimum_solved']} optima solved, "

@@ -115,7 +115,7 @@ def plot(summary: list[dict], path: Path, title: str = "") -> None:
 
 def cmd_faults(args) -> int:
     from tqdm import tqdm
-    limits.check_world(args.robots, args.robots * (4 if args.variant == "mt" else 1), "--robots")
+    limits.check_team(args.robots, args.variant, "--robots")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [{"algorithm": a, "drop": d, "delay_ms": args.delay_ms, "crash": args.crash,

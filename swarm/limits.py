@@ -12,6 +12,7 @@ import os
 import resource
 
 from .errors import UserError
+from .world import MT_TASKS_PER_ROBOT
 
 #: float64 robot x task matrices an algorithm and its engine hold at once (costs, bids,
 #: winners, the team's stacked messages, ...), a generous count
@@ -46,6 +47,12 @@ def check_world(robots: int, tasks: int, where: str) -> None:
     if need > have:
         raise UserError(f"{where}: {robots} robots x {tasks} tasks needs about {_gib(need)} "
                         f"for its matrices; this machine has {_gib(have)} available")
+
+
+def check_team(robots: int, variant: str, where: str) -> None:
+    """``check_world`` for a generated world of ``robots`` whose task count is drawn
+    (one per robot in ST, at most ``max(MT_TASKS_PER_ROBOT)`` per robot in MT)."""
+    check_world(robots, robots * (max(MT_TASKS_PER_ROBOT) if variant == "mt" else 1), where)
 
 
 def check_robot_processes(n: int, where: str) -> None:

@@ -47,7 +47,7 @@ def box_figure(an: dict, metric: str, out: Path, title: str) -> list[Path]:
     width = 0.8 / max(1, len(algs))
     fig, ax = plt.subplots(figsize=(max(6.0, 1.3 * len(sizes) * max(1, len(algs)) / 2 + 3), 4.8))
     test_metric = "iterations" if metric == "iterations_per_robot" else metric
-    tops = []
+    tops, lows = [], []
     for ai, a in enumerate(algs):
         data, pos = [], []
         for si, s in enumerate(sizes):
@@ -70,9 +70,8 @@ def box_figure(an: dict, metric: str, out: Path, title: str) -> list[Path]:
                         textcoords="offset points", ha="center", fontsize=6, color="#555555")
         ax.plot([], [], "s", color=COLOURS[ai % len(COLOURS)], label=label(a))
         tops.extend(max(v) for v in data)
-    positive = [min(v) for (s, a), rows in g.items() if a in algs
-                for v in [[float(r[metric]) for r in rows.values() if stats.valid(r)]] if v]
-    if "iterations" in metric and positive and min(positive) > 0 and max(tops or [1]) / min(positive) > 30:
+        lows.extend(min(v) for v in data)
+    if "iterations" in metric and lows and min(lows) > 0 and max(tops) / min(lows) > 30:
         ax.set_yscale("log")        # else the fast algorithms flatten against zero
     lo, hi = ax.get_ylim()
     span = hi - lo

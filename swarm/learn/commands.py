@@ -56,7 +56,7 @@ def cmd_evaluate(args) -> int:
     from .. import limits
     from .evaluate import run_evaluation
     for n in args.sizes:
-        limits.check_world(n, 4 * n, "--sizes")
+        limits.check_team(n, "mt", "--sizes")
     try:
         run_evaluation(args)
     except ValueError as exc:
