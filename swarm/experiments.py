@@ -36,7 +36,7 @@ from .errors import UserError
 from .files import FolderBusy, folder_lock, write_json_atomic
 from .metrics import percent_optimality
 from .options import count
-from .processes import worker_pool
+from .executors import add_executor_options, executor_options, open_executor
 from .results import RESULT_COLUMNS, format_rows, optimum_path, read_results, world_hash
 from .world import VARIANTS
 
@@ -241,32 +241,35 @@ def make_world(sweep: Sweep, size: int, k: int):
     return config.draw_world(replace(sweep.world, robots=size), sweep.network, seed), seed
 
 
-def cached_optimum(out: Path, sweep: Sweep, size: int, k: int, world) -> tuple[dict, bool]:
-    """The optimum of a world, from ``optimum/<size>/<k>.json`` when its world hash matches,
-    else solved (``swarm.optimal``) and stored. Returns (record, from_cache)."""
-    path = optimum_path(out, size, k)
-    key = world_hash(world)
+def read_cached_optimum(out: Path, size: int, k: int) -> dict | None:
+    """World k's stored optimum record (``optimum/<size>/<k>.json``), unchecked; None if absent."""
     try:
-        rec = json.loads(path.read_text())
-        if rec.get("world_sha256") == key and rec.get("time_limit") == sweep.optimal_time_limit:
-            return rec, True
+        return json.loads(optimum_path(out, size, k).read_text())
     except (OSError, ValueError):
-        pass
+        return None
+
+
+def optimum_for(sweep: Sweep, world, cached: dict | None) -> tuple[dict, bool]:
+    """The optimum record of ``world``: ``cached`` when it is this world's (same hash) under
+    the sweep's time limit, else solved (``swarm.optimal``). Returns (record, from_cache)."""
+    key = world_hash(world)
+    if cached and cached.get("world_sha256") == key and cached.get("time_limit") == sweep.optimal_time_limit:
+        return cached, True
     from . import optimal
     kwargs = {} if sweep.optimal_time_limit is None else {"time_limit": sweep.optimal_time_limit}
     res = optimal(world, **kwargs)
-    rec = {"world_sha256": key, "time_limit": sweep.optimal_time_limit, "cost": res.cost,
-           "status": res.status, "solver": res.solver, "solve_s": res.solve_s, "gap": res.gap,
-           "paths": [list(p) for p in res.paths]}
-    write_json_atomic(path, rec)
-    return rec, False
+    return {"world_sha256": key, "time_limit": sweep.optimal_time_limit, "cost": res.cost,
+            "status": res.status, "solver": res.solver, "solve_s": res.solve_s, "gap": res.gap,
+            "paths": [list(p) for p in res.paths]}, False
 
 
-def run_world(sweep: Sweep, out: Path, size: int, k: int, algs: list[str]) -> tuple[list[dict], bool]:
-    """The unit of work: one world's optimum and every algorithm in ``algs``."""
+def run_world(sweep: Sweep, size: int, k: int, algs: list[str],
+              cached: dict | None = None) -> tuple[list[dict], dict, bool]:
+    """The unit of work: one world's optimum and every algorithm in ``algs``. Writes
+    nothing (it may run on another machine); returns (rows, optimum record, from_cache)."""
     from . import solve
     world, seed = make_world(sweep, size, k)
-    opt, cached = cached_optimum(out, sweep, size, k, world)
+    opt, from_cache = optimum_for(sweep, world, cached)
     opt_cost = float(opt["cost"]) if opt["cost"] is not None else float("nan")
     rows = []
     for a in algs:
@@ -280,11 +283,11 @@ def run_world(sweep: Sweep, out: Path, size: int, k: int, algs: list[str]) -> tu
             "converged": bool(r.converged), "time_s": float(r.wall_s),
             "optimal_s": float(opt["solve_s"]), "optimal_status": opt["status"],
         })
-    return rows, cached
+    return rows, opt, from_cache
 
 
-def _run_chunk(sweep: Sweep, out: str, items: list[tuple[int, int, list[str]]]):
-    return [(size, k, *run_world(sweep, Path(out), size, k, algs)) for size, k, algs in items]
+def _run_chunk(sweep: Sweep, items: list[tuple[int, int, list[str], dict | None]]):
+    return [(size, k, *run_world(sweep, size, k, algs, cached)) for size, k, algs, cached in items]
 
 
 # ------------------------------------------------------------------------------------
@@ -292,14 +295,16 @@ def _run_chunk(sweep: Sweep, out: str, items: list[tuple[int, int, list[str]]]):
 # ------------------------------------------------------------------------------------
 
 def run_sweep(sweep: Sweep, out: Path, *, workers: int | None = None, progress: bool = True,
-              log=print) -> dict:
+              log=print, executor: str = "local", address: str | None = None) -> dict:
     """Run (or resume) a sweep into ``out``; returns counters. One sweep at a time may
-    write to a folder (an exclusive lock on ``out/.lock``)."""
+    write to a folder (an exclusive lock on ``out/.lock``), and only this process writes
+    to it, whichever ``executor`` (``swarm.executors``) runs the worlds."""
     _check_runnable(sweep)
     out.mkdir(parents=True, exist_ok=True)
     try:
         with folder_lock(out):
-            return _run_sweep_locked(sweep, out, workers=workers, progress=progress, log=log)
+            return _run_sweep_locked(sweep, out, workers=workers, progress=progress, log=log,
+                                     executor=executor, address=address)
     except FolderBusy as exc:
         raise _user_error(f"{out}: another sweep (pid {exc.holder}) is writing to this folder; "
                           f"wait for it or choose another --out") from None
@@ -322,7 +327,7 @@ def _check_worlds(sweep: Sweep) -> None:
             raise _user_error(f"{sweep.source}: {exc} (size {size})") from None
 
 
-def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log) -> dict:
+def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log, executor, address) -> dict:
     meta_path = out / "sweep.json"
     _check_worlds(sweep)
     # a folder whose earlier sweep wrote no row yet (it failed at once) takes the new file
@@ -358,7 +363,7 @@ def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log) -> dic
         for k in range(sweep.worlds):
             missing = [a for a in sweep.algorithms if a not in done.get((size, k), set())]
             if missing:
-                todo.append((size, k, missing))
+                todo.append((size, k, missing, read_cached_optimum(out, size, k)))
     total = len(sweep.sizes) * sweep.worlds
     skipped = total - len(todo)
     log(f"sweep {sweep.name}: {len(sweep.sizes)} sizes x {sweep.worlds} worlds x "
@@ -377,7 +382,9 @@ def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log) -> dic
                smoothing=0.05, desc=sweep.name)
 
     def record(results, fh):
-        for size, k, rows, cached in results:
+        for size, k, rows, opt, cached in results:
+            if not cached:
+                write_json_atomic(optimum_path(out, size, k), opt)
             fh.write(format_rows(rows))
             fh.flush()
             counters["worlds_run"] += 1
@@ -387,13 +394,13 @@ def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log) -> dic
 
     with open(table, "a", newline="") as fh:
         try:
-            if workers == 1 or len(todo) <= 1:
+            if executor == "local" and (workers == 1 or len(todo) <= 1):
                 for item in todo:
-                    record(_run_chunk(sweep, str(out), [item]), fh)
-            else:
+                    record(_run_chunk(sweep, [item]), fh)
+            elif todo:
                 chunks = _chunks(todo)
-                with worker_pool(workers) as pool:
-                    futures = [pool.submit(_run_chunk, sweep, str(out), c) for c in chunks]
+                with open_executor(executor, workers=workers, address=address) as pool:
+                    futures = [pool.submit(_run_chunk, sweep, c) for c in chunks]
                     try:
                         for fut in as_completed(futures):
                             record(fut.result(), fh)
@@ -432,7 +439,8 @@ def cmd_sweep(args) -> int:
     if args.worlds is not None:
         sweep.worlds = args.worlds
     out = Path(args.out) if args.out else Path("runs") / sweep.name
-    c = run_sweep(sweep, out, workers=args.workers, progress=not args.quiet)
+    where = executor_options(args)
+    c = run_sweep(sweep, out, workers=args.workers, progress=not args.quiet, **where)
     print(f"sweep {sweep.name}: {c['worlds_run']} worlds run ({c['optimum_solved']} optima solved, "
           f"{c['optimum_cached']} from cache), {c['worlds_skipped']} already done, "
           f"{c['rows_written']} rows written in {c['wall_s']:.1f} s -> {out / 'results.csv'}")
@@ -461,6 +469,7 @@ def register(subparsers) -> None:
     p.add_argument("--out", "-o", default=None, help="output folder (default runs/<sweep name>/)")
     p.add_argument("--workers", "-j", type=count(1), default=None, help="processes (default: CPU count)")
     p.add_argument("--worlds", type=count(1), default=None, help="worlds per size (overrides the file)")
+    add_executor_options(p)
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_sweep)
 

@@ -24,8 +24,8 @@ PACKAGES = ("swarm", "robot_agent", "orchestrator")
 CORE_MODULES = ("swarm.world", "swarm.graphs", "swarm.views", "swarm.links", "swarm.faults",
                 "swarm.convergence", "swarm.wire", "swarm.config", "swarm.metrics", "swarm.algorithms",
                 "swarm.engine", "swarm.async_engine", "swarm.optimal", "swarm.optimal_mt",
-                "swarm.conformance", "swarm")
-NOT_IN_CORE = ("zenoh", "rerun", "torch", "matplotlib", "swarm.cli", "swarm.learn")
+                "swarm.conformance", "swarm.executors", "swarm")
+NOT_IN_CORE = ("zenoh", "rerun", "torch", "matplotlib", "ray", "swarm.cli", "swarm.learn")
 
 _CORE_PROBE = f"""
 import importlib, json, sys

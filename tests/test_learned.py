@@ -255,7 +255,8 @@ def test_evaluate_pairs_algorithms_and_keeps_unproved_optima_out(tmp_path):
     data.precompute(ws, cache, progress=False)
     # pretend the MILP of world 3 stopped at a time limit with a bound 10 % below its cost
     path = cache / f"{ws.name}.jsonl"
-    recs = [json.loads(line) for line in path.read_text().splitlines()]
+    recs = sorted((json.loads(line) for line in path.read_text().splitlines()), key=lambda r: r["k"])
+    assert [r["k"] for r in recs] == [0, 1, 2, 3]
     assert all(r["status"] == "optimal" and r["lower_bound"] == r["cost"] for r in recs)
     recs[3].update(status="time_limit", lower_bound=0.9 * recs[3]["cost"])
     path.write_text("".join(json.dumps(r) + "\n" for r in recs))
@@ -334,7 +335,7 @@ def test_recheck_repairs_a_cached_optimum_that_is_not_one(tmp_path):
     worse = run_sync(w, "cbba").paths
     assert w.team_cost(worse) > good[1]["cost"] + 1e-6
     path = tmp_path / f"{ws.name}.jsonl"
-    recs = [json.loads(line) for line in path.read_text().splitlines()]
+    recs = sorted((json.loads(line) for line in path.read_text().splitlines()), key=lambda r: r["k"])
     recs[1].update(paths=[list(p) for p in worse], cost=w.team_cost(worse))
     path.write_text("".join(json.dumps(r) + "\n" for r in recs))
     changes = data.recheck(ws, tmp_path, progress=False)
@@ -347,7 +348,8 @@ def test_recheck_repairs_a_cached_optimum_that_is_not_one(tmp_path):
 def test_bad_training_arguments_fail_before_any_work(tmp_path, capsys):
     from swarm.cli import main
     for argv, what in ((["--policy", "foo"], "--policy"), (["--updates", "0"], "--updates"),
-                       (["--arch", "mlp"], "--arch"), (["--policy", "choice", "--bc-rounds", "1"], "--bc-rounds")):
+                       (["--arch", "mlp"], "--arch"), (["--policy", "choice", "--bc-rounds", "1"], "--bc-rounds"),
+                       (["--executor", "dask"], "--executor"), (["--address", "h:1"], "--address")):
         assert main(["train", "--runs", str(tmp_path), "--cache", str(tmp_path / "c")] + argv) == 2
         assert what in capsys.readouterr().err
     assert not (tmp_path / "c").exists()          # nothing was solved

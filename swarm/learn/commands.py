@@ -12,6 +12,7 @@ import dataclasses
 import inspect
 
 from ..errors import UserError
+from ..executors import add_executor_options
 from ..options import count, number, seconds
 
 
@@ -82,6 +83,7 @@ def register(subparsers) -> None:
     p.add_argument("--worlds", type=count(1), nargs="+", default=[500],
                    help="validation worlds per size (one number for all sizes, or one per size)")
     p.add_argument("--workers", "-j", type=count(1), default=2, help="processes")
+    add_executor_options(p)
     p.add_argument("--algorithms", nargs="+", default=None,
                    help="default: cbba, learned-nam, learned-lstm (+ st/hybrid if shipped)")
     p.add_argument("--checkpoint", action="append", default=[], metavar="ALG=PATH",

@@ -22,6 +22,7 @@ import math
 import os
 import sys
 import time
+from concurrent.futures import as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -100,33 +101,55 @@ def _record(k: int, sha: str, res, solve_s: float, time_limit: float | None) -> 
             "time_limit": time_limit, "lower_bound": _lower_bound(res), "gap": float(res.gap)}
 
 
-def precompute(ws: WorldSet, cache: str | Path = DEFAULT_CACHE, count: int | None = None,
-               time_limit: float | None = None, progress: bool = True) -> dict[int, dict]:
-    """Solve and cache the optimum of worlds 0..count-1 of ``ws`` (those not cached yet)."""
+def _solve(ws: WorldSet, k: int, time_limit: float | None) -> dict:
+    """World k's cache line, solved here (the unit of work of ``precompute``)."""
     from .. import optimal
+    w = ws.world(k)
+    t = time.perf_counter()
+    res = optimal(w, **({} if time_limit is None else {"time_limit": time_limit}))
+    return _record(k, world_sha(w), res, time.perf_counter() - t, time_limit)
+
+
+def precompute(ws: WorldSet, cache: str | Path = DEFAULT_CACHE, count: int | None = None,
+               time_limit: float | None = None, progress: bool = True, *,
+               executor: str = "local", address: str | None = None,
+               workers: int | None = None) -> dict[int, dict]:
+    """Solve and cache the optimum of worlds 0..count-1 of ``ws`` (those not cached yet),
+    on ``executor`` (``swarm.executors``; the local pool by default). Only this process
+    writes the cache, one line per world as it is solved."""
+    from ..executors import open_executor
     count = ws.count if count is None else min(count, ws.count)
     have = load_optima(ws, cache)
     todo = [k for k in range(count) if k not in have]
     path = Path(cache) / f"{ws.name}.jsonl"
     path.parent.mkdir(parents=True, exist_ok=True)
-    bar = None
-    if progress and todo:
-        from tqdm import tqdm
-        bar = tqdm(total=len(todo), desc=f"optimum {ws.name}", file=sys.stderr)
+    if not todo:
+        return have
+    from tqdm import tqdm
+    bar = tqdm(total=len(todo), desc=f"optimum {ws.name}", file=sys.stderr, disable=not progress)
     with open(path, "a") as fh:
-        for k in todo:
-            w = ws.world(k)
-            t = time.perf_counter()
-            res = optimal(w, **({} if time_limit is None else {"time_limit": time_limit}))
-            rec = _record(k, world_sha(w), res, time.perf_counter() - t, time_limit)
+        def keep(rec: dict) -> None:
             fh.write(json.dumps(rec) + "\n")
             fh.flush()
             os.fsync(fh.fileno())
-            have[k] = rec
-            if bar is not None:
-                bar.update(1)
-    if bar is not None:
-        bar.close()
+            have[rec["k"]] = rec
+            bar.update(1)
+        try:
+            if executor == "local" and (workers == 1 or len(todo) == 1):
+                for k in todo:
+                    keep(_solve(ws, k, time_limit))
+            else:
+                with open_executor(executor, workers=workers, address=address) as ex:
+                    futures = [ex.submit(_solve, ws, k, time_limit) for k in todo]
+                    try:
+                        for fut in as_completed(futures):
+                            keep(fut.result())
+                    except BaseException:
+                        for f in futures:
+                            f.cancel()
+                        raise
+        finally:
+            bar.close()
     return have
 
 

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from ..metrics import percent_optimality
-from ..processes import worker_pool
+from ..executors import executor_options, open_executor
 from . import data
 
 SHIPPED = ("learned-nam", "learned-lstm", "learned-st", "learned-hybrid")
@@ -278,6 +278,8 @@ def run_evaluation(args) -> list[dict]:
     for a in algs:
         algorithms.get(a)          # an unknown name fails here, before any world is run
     ckpts = dict(c.split("=", 1) for c in args.checkpoint)
+    where = executor_options(args)
+    workers = int(getattr(args, "workers", 2) or 2)
     cache = args.cache or str(data.DEFAULT_CACHE)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -288,7 +290,8 @@ def run_evaluation(args) -> list[dict]:
     for n, count in zip(args.sizes, counts):
         ws = data.valid_set(n, count)
         if args.solve_missing:
-            optima = data.precompute(ws, cache, time_limit=args.time_limit, progress=not args.quiet)
+            optima = data.precompute(ws, cache, time_limit=args.time_limit, progress=not args.quiet,
+                                     workers=workers, **where)
         else:
             optima = data.load_optima(ws, cache)
         for ks in np.array_split(np.arange(count), max(1, count // 25)):
@@ -296,8 +299,7 @@ def run_evaluation(args) -> list[dict]:
                          {int(k): optima[int(k)] for k in ks if int(k) in optima}))
     rows = []
     from tqdm import tqdm
-    workers = int(getattr(args, "workers", 2) or 2)
-    with worker_pool(workers) as ex:
+    with open_executor(workers=workers, **where) as ex:
         for res in tqdm(ex.map(_run_chunk, jobs), total=len(jobs), desc="evaluate", disable=args.quiet,
                         file=sys.stderr):
             rows.extend(res)

@@ -69,6 +69,7 @@ from ..algorithms.cbba import CBBA
 from ..algorithms.learned import build_bundles, learned_state, observe
 from ..algorithms.learned_features import N_FEATURES, REF_ANNEAL, reference_bids
 from ..convergence import SyncConvergence
+from ..executors import EXECUTORS
 from ..files import write_atomic
 from ..metrics import percent_optimality
 from ..views import params_for, team_view
@@ -89,6 +90,10 @@ class Args:
     """folder that holds the run folders"""
     cache: str = str(data.DEFAULT_CACHE)
     """folder of the cached MILP optima (swarm.learn.data)"""
+    executor: str = "local"
+    """where missing optima are solved: local (a process pool) or ray (a Ray cluster)"""
+    address: str = ""
+    """with --executor ray: the cluster to join (default: a private local Ray instance)"""
     train_worlds: int = 1000
     """number of training worlds (5 robots, 10-20 tasks, sides 25-55)"""
     dev_worlds: int = 100
@@ -452,6 +457,10 @@ def check_args(args: Args) -> None:
         raise ValueError(f"advantage: expected gae or greedy, got {args.advantage!r}")
     if args.policy not in nets.POLICIES:
         raise ValueError(f"policy: expected one of {', '.join(nets.POLICIES)}, got {args.policy!r}")
+    if args.executor not in EXECUTORS:
+        raise ValueError(f"executor: expected one of {', '.join(EXECUTORS)}, got {args.executor!r}")
+    if args.address and args.executor != "ray":
+        raise ValueError("address: only with executor ray")
     if args.policy == "choice" and args.bc_rounds:
         raise ValueError("bc_rounds: behaviour cloning is for the bid policy (the choice policy starts at the reference)")
     for name in ("updates", "episodes_per_update", "update_epochs", "minibatches", "train_worlds",
@@ -474,8 +483,9 @@ def train(args: Args) -> dict:
     # worlds and their cached optima (solved now if missing)
     train_ws = data.train_set(args.train_worlds)
     dev_ws = data.dev_set(args.dev_worlds)
-    train_opt = data.precompute(train_ws, args.cache, progress=args.progress)
-    dev_opt = data.precompute(dev_ws, args.cache, progress=args.progress)
+    where = {"executor": args.executor, "address": args.address or None}
+    train_opt = data.precompute(train_ws, args.cache, progress=args.progress, **where)
+    dev_opt = data.precompute(dev_ws, args.cache, progress=args.progress, **where)
     train_worlds = train_ws.worlds()
     dev_worlds = dev_ws.worlds()
 
