@@ -64,6 +64,7 @@ from swarm.errors import UserError
 from swarm.files import FolderBusy, folder_lock
 from swarm.jsonable import json_default
 from swarm.views import params_for, robot_view
+from swarm.waiting import wait_bar
 from swarm.world import World
 
 from .feed import RecordingFeed
@@ -599,7 +600,8 @@ class Emulation:
                 limit = f"up to {spec.optimal_time_limit_s:g} s" if spec.optimal_time_limit_s else "no time limit"
                 self.say(f"[run] {self.run_id}: solving the exact optimum for the summary ({limit}, "
                          "[run] optimal_time_limit_s)")
-            res.update(optimum(w, res, spec.optimal_time_limit_s))
+            with wait_bar("optimum", spec.optimal_time_limit_s, quiet=not spec.progress):
+                res.update(optimum(w, res, spec.optimal_time_limit_s))
             # the synchronous engine is no reference for asynchronous runs or crashes
             compare = spec.mode != "async" and not self.nemesis.node_faults
         if compare:

@@ -64,11 +64,13 @@ def cmd_solve(args) -> int:
 def cmd_optimal(args) -> int:
     from . import optimal
     world = _load_world(args.world)
-    if world.variant == "mt" or world.n_robots * world.n_tasks > 40_000:      # may take a while
+    if not args.quiet and (world.variant == "mt" or world.n_robots * world.n_tasks > 40_000):  # may take a while
         limit = f"time limit {args.time_limit:g} s" if args.time_limit else "no time limit"
         print(f"swarm: solving the exact optimum of {args.world} ({world.n_robots} robots, "
               f"{world.n_tasks} tasks, {limit})...", file=sys.stderr, flush=True)
-    result = optimal(world, time_limit=args.time_limit)
+    from .waiting import wait_bar
+    with wait_bar("optimum", args.time_limit, quiet=args.quiet):
+        result = optimal(world, time_limit=args.time_limit)
     if args.json:
         _print_json(result.to_dict())
     else:
@@ -148,6 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit", type=seconds, default=None,
                    help="seconds the MILP solver may take (default: no limit)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--quiet", "-q", action="store_true", help="no notice or progress bar while solving")
     p.set_defaults(func=cmd_optimal)
 
     p = sub.add_parser("generate", help="write a random world as JSON")

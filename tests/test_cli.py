@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -75,3 +76,43 @@ def test_demo_prints_a_table():
     out = swarm("demo", "--robots", "8", check=True).stdout
     for name in ("cbaa", "gcaa", "acalm", "% optimal", "iterations"):
         assert name in out
+
+
+def _on_a_terminal(argv: list[str], timeout: float = 120) -> str:
+    """Run a command with its stdout and stderr on a pseudo-terminal of 120 columns; return
+    what the terminal received."""
+    import fcntl
+    import os
+    import pty
+    import struct
+    import termios
+    import time
+    pid, fd = pty.fork()
+    if pid == 0:
+        fcntl.ioctl(1, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 120, 0, 0))
+        os.execv(argv[0], argv)
+    out, deadline = b"", time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            chunk = os.read(fd, 4096)
+        except OSError:
+            break
+        if not chunk:
+            break
+        out += chunk
+    os.waitpid(pid, 0)
+    return out.decode(errors="replace")
+
+
+@pytest.mark.slow
+def test_a_long_optimum_shows_its_time_against_the_limit_on_a_terminal(tmp_path):
+    """A 20-robot MT optimum takes seconds: the terminal shows the seconds spent of the
+    limit while it solves; --quiet shows neither the notice nor the bar."""
+    w = tmp_path / "w.json"
+    w.write_text(json.dumps(generate(20, 80, variant="mt", max_tasks=4, side=40.0, seed=4).to_dict()))
+    swarm = str(Path(sys.executable).parent / "swarm")
+    seen = _on_a_terminal([swarm, "optimal", "--world", str(w), "--time-limit", "60"])
+    assert "solving the exact optimum" in seen and "optimum: " in seen and "/60 s" in seen, seen[:2000]
+    assert "optimum (highs, optimal)" in seen
+    quiet = _on_a_terminal([swarm, "optimal", "--world", str(w), "--time-limit", "60", "--quiet"])
+    assert "solving" not in quiet and "/60 s" not in quiet and "optimum (highs, optimal)" in quiet
