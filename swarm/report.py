@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 from pathlib import Path
 
 import matplotlib
@@ -332,6 +333,7 @@ def write_report(table: Path, out: Path, *, sweep_dir: Path | None = None, refer
     if nopt:
         md += ["", f"{nopt} rows have an optimum that was not proven optimal (status other than "
                "`optimal`); they are left out of the distributions."]
+        md += _unproven(rows, sweep_dir, an["algorithms"])
     md += ["", f"## Paired Wilcoxon signed-rank tests against {label(ref)}", ""]
     hdr = ["N_r", "algorithm", "metric", "pairs", "non-zero", "W", "p", "", "median diff", "95 % CI"]
     trs = []
@@ -385,6 +387,39 @@ def _routes(sample_path: Path, algs: list[str], meta: dict, out: Path, notes: li
         files += route_figure(world, r.paths, f"{label(a)} routes, cost {r.cost:.2f} ({pct:.1f} % "
                               f"optimal, {r.iterations} it.{status}) - {where}", out, f"route_{a}")
     return files
+
+
+def _unproven(rows: list[dict], sweep_dir: Path | None, algs: list[str]) -> list[str]:
+    """report.md lines on the worlds whose optimum the time limit left unproven: how many per
+    size, and each algorithm's percent of the certified lower bound there (100 x bound / cost,
+    a lower bound on its percent optimality), the bound read from the sweep's optimum cache."""
+    worlds = sorted({(r["size"], r["world"]) for r in rows if r["optimal_status"] != "optimal"})
+    bound, gap = {}, {}
+    for size, k in worlds:
+        try:
+            rec = json.loads(optimum_path(sweep_dir, size, k).read_text()) if sweep_dir else None
+        except (OSError, ValueError):
+            rec = None
+        if rec and rec.get("cost") is not None and rec.get("gap") is not None and math.isfinite(rec["gap"]):
+            bound[(size, k)] = float(rec["cost"]) * (1.0 - float(rec["gap"]))
+            gap[(size, k)] = 100.0 * float(rec["gap"])
+    hdr = ["N_r", "worlds unproven", "of", "median gap of the optimum (%)"] + \
+          [f"{label(a)}: median % of bound" for a in algs]
+    trs = []
+    for size in sorted({s for s, _ in worlds}):
+        ks = [k for s, k in worlds if s == size]
+        total = len({r["world"] for r in rows if r["size"] == size})
+        gaps = [gap[(size, k)] for k in ks if (size, k) in gap]
+        row = [str(size), str(len(ks)), str(total), _f(statistics.median(gaps)) if gaps else "n/a"]
+        for a in algs:
+            pct = [100 * bound[(size, r["world"])] / float(r["cost"]) for r in rows
+                   if r["size"] == size and r["algorithm"] == a and r["world"] in ks
+                   and (size, r["world"]) in bound and float(r["cost"]) > 0]
+            row.append(_f(statistics.median(pct)) if pct else "n/a")
+        trs.append(row)
+    return ["", "Worlds whose optimum was not proven within the time limit, and the algorithms' "
+            "percent of the certified lower bound on them (a lower bound on their percent optimality):",
+            ""] + _md_table(hdr, trs)
 
 
 def _cached_sample_optimum(sweep_dir: Path, world):

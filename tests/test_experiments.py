@@ -281,3 +281,25 @@ max_tasks = 4
         assert 0 < float(r["percent_optimality"]) <= 100.0 + 1e-6
     assert cli.main(["report", str(out)]) == 0
     assert (out / "report" / "route_cbba.png").read_bytes()[:4] == b"\x89PNG"
+
+    # a world whose optimum the limit left unproven: counted, and its percent of bound given
+    rec_path = out / "optimum" / "3" / "1.json"
+    rec = json.loads(rec_path.read_text())
+    rec.update(status="time_limit", gap=0.10)
+    rec_path.write_text(json.dumps(rec))
+    table = (out / "results.csv").read_text().splitlines()
+    cols = table[0].split(",")
+    fixed = [table[0]]
+    for line in table[1:]:
+        f = line.split(",")
+        if f[cols.index("size")] == "3" and f[cols.index("world")] == "1":
+            f[cols.index("optimal_status")] = "time_limit"
+            cbba_cost = float(f[cols.index("cost")])
+        fixed.append(",".join(f))
+    (out / "results.csv").write_text("\n".join(fixed) + "\n")
+    assert cli.main(["report", str(out), "--no-routes"]) == 0
+    md = (out / "report" / "report.md").read_text()
+    assert "1 rows have an optimum that was not proven optimal" in md
+    line = next(x for x in md.splitlines() if x.startswith("| 3 | 1 | 2 |"))
+    expect = 100 * 0.9 * rec["cost"] / cbba_cost
+    assert line == f"| 3 | 1 | 2 | 10.00 | {expect:.2f} |"
