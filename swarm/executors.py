@@ -8,7 +8,8 @@ package installed there.
 
 Ray is an optional extra (``pip install 'swarm-auction[ray]'``). ``address`` is a running
 cluster (``ray start --head`` prints it; ``auto`` finds the local one); without one, a
-private local instance is started for the run and stopped after it.
+private local instance is started for the run and stopped after it (``RAY_ADDRESS``, when
+set, names the cluster instead; ``auto`` finds the one ``ray start`` left running here).
 """
 
 from __future__ import annotations
@@ -41,8 +42,8 @@ def executor_options(args) -> dict:
         raise UserError("--address: only with --executor ray")
     if executor == "ray":
         _import_ray()
-        if address and address != "auto":
-            _probe(address)
+        if _resolve(address) not in ("auto", "local"):
+            _probe(_resolve(address))
     return {"executor": executor, "address": address}
 
 
@@ -68,6 +69,13 @@ def _import_ray():
     return ray
 
 
+def _resolve(address: str | None) -> str:
+    """The cluster to join: ``address``, else ``RAY_ADDRESS``, else a private local instance
+    ("local"). Ray's own default would also try the last ``ray start`` of this machine, and
+    wait minutes on it if that cluster is gone; "auto" asks for that one explicitly."""
+    return address or os.environ.get("RAY_ADDRESS") or "local"
+
+
 def _probe(address: str, timeout_s: float = 5.0) -> None:
     """Refuse an address no cluster answers on at once (Ray itself retries for minutes)."""
     import socket
@@ -91,10 +99,11 @@ class RayExecutor(Executor):
     def __init__(self, address: str | None = None):
         self._ray = ray = _import_ray()
         self._refs: list = []
-        if address and address != "auto":
+        address = _resolve(address)
+        if address not in ("auto", "local"):
             _probe(address)
         try:
-            ray.init(address=address or None, include_dashboard=False, log_to_driver=False,
+            ray.init(address=address, include_dashboard=False, log_to_driver=False,
                      logging_level="WARNING", configure_logging=True)
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise UserError(f"--address: no Ray cluster at {address}: "

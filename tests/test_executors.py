@@ -31,37 +31,47 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture
-def ray_cluster(tmp_path):
-    """A one-node Ray cluster of 2 CPUs, as a user starts one; every process of it is
-    killed afterwards (its own process group, so other Ray instances are left alone)."""
-    pytest.importorskip("ray", reason="the ray extra is not installed")
-    port = _free_port()
-    log = open(tmp_path / "ray_start.log", "w")
-    head = subprocess.Popen(
-        [str(RAY), "start", "--head", "--block", f"--port={port}", "--num-cpus=2",
-         "--node-ip-address=127.0.0.1", "--include-dashboard=false", "--disable-usage-stats",
-         "--object-store-memory=200000000"],
-        stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-    address = f"127.0.0.1:{port}"
-    try:
+class _Cluster:
+    """A one-node Ray cluster of 2 CPUs, as a user starts one (``ray start --head``)."""
+
+    def __init__(self, tmp_path: Path):
+        self.port = _free_port()
+        self.address = f"127.0.0.1:{self.port}"
+        self.log_path = tmp_path / "ray_start.log"
+        self._log = open(self.log_path, "w")
+        self.head = subprocess.Popen(
+            [str(RAY), "start", "--head", "--block", f"--port={self.port}", "--num-cpus=2",
+             "--node-ip-address=127.0.0.1", "--include-dashboard=false", "--disable-usage-stats",
+             "--object-store-memory=200000000"],
+            stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True)
         deadline = time.monotonic() + 90
-        while subprocess.run([str(RAY), "status", f"--address={address}"], capture_output=True).returncode:
-            assert head.poll() is None, (tmp_path / "ray_start.log").read_text()[-2000:]
+        while subprocess.run([str(RAY), "status", f"--address={self.address}"], capture_output=True).returncode:
+            assert self.head.poll() is None, self.log_path.read_text()[-2000:]
             assert time.monotonic() < deadline, "the Ray head did not come up in 90 s"
             time.sleep(1)
-        yield address
-    finally:
+
+    def stop(self) -> None:
+        """Kill every process of the cluster (its own process group: other Ray instances stay)."""
         for sig in (signal.SIGTERM, signal.SIGKILL):
             try:
-                os.killpg(head.pid, sig)
+                os.killpg(self.head.pid, sig)
             except ProcessLookupError:
                 break
             try:
-                head.wait(20)
+                self.head.wait(20)
             except subprocess.TimeoutExpired:
                 pass
-        log.close()
+        self._log.close()
+
+
+@pytest.fixture
+def ray_cluster(tmp_path):
+    pytest.importorskip("ray", reason="the ray extra is not installed")
+    cluster = _Cluster(tmp_path)
+    try:
+        yield cluster
+    finally:
+        cluster.stop()
 
 
 def _table(path: Path, drop=TIMINGS) -> dict:
@@ -82,10 +92,11 @@ def _cache(path: Path) -> dict:
 
 @pytest.mark.slow
 def test_sweep_and_evaluate_on_ray_equal_the_local_pool(ray_cluster, tmp_path, capsys):
+    address = ray_cluster.address
     local, on_ray = tmp_path / "local", tmp_path / "ray"
     common = [str(MT_QUICK), "--worlds", "4", "-q"]
     assert cli.main(["sweep", *common, "-o", str(local), "-j", "2"]) == 0
-    assert cli.main(["sweep", *common, "-o", str(on_ray), "--executor", "ray", "--address", ray_cluster]) == 0
+    assert cli.main(["sweep", *common, "-o", str(on_ray), "--executor", "ray", "--address", address]) == 0
     a, b = _table(local / "results.csv"), _table(on_ray / "results.csv")
     assert len(a) == 12 and a == b
     assert all(r["optimal_status"] == "optimal" for r in b.values())
@@ -93,7 +104,7 @@ def test_sweep_and_evaluate_on_ray_equal_the_local_pool(ray_cluster, tmp_path, c
     # a resume on the cluster finds everything done and writes nothing
     before = (on_ray / "results.csv").read_bytes()
     capsys.readouterr()
-    assert cli.main(["sweep", *common, "-o", str(on_ray), "--executor", "ray", "--address", ray_cluster]) == 0
+    assert cli.main(["sweep", *common, "-o", str(on_ray), "--executor", "ray", "--address", address]) == 0
     assert "12 worlds already done; 0 to run" in capsys.readouterr().out
     assert (on_ray / "results.csv").read_bytes() == before
 
@@ -102,10 +113,23 @@ def test_sweep_and_evaluate_on_ray_equal_the_local_pool(ray_cluster, tmp_path, c
           "--baselines", "cbba", "-q"]
     assert cli.main([*ev, "--cache", str(tmp_path / "c_local"), "-o", str(tmp_path / "e_local")]) == 0
     assert cli.main([*ev, "--cache", str(tmp_path / "c_ray"), "-o", str(tmp_path / "e_ray"),
-                     "--executor", "ray", "--address", ray_cluster]) == 0
+                     "--executor", "ray", "--address", address]) == 0
     assert _cache(tmp_path / "c_local" / "valid5.jsonl") == _cache(tmp_path / "c_ray" / "valid5.jsonl")
     ea, eb = _table(tmp_path / "e_local" / "results.csv"), _table(tmp_path / "e_ray" / "results.csv")
     assert len(ea) == 6 and ea == eb
+
+
+@pytest.mark.slow
+def test_without_an_address_a_private_instance_runs_even_beside_a_dead_cluster(ray_cluster, tmp_path):
+    """Ray's own default joins the last ``ray start`` of the machine and waits minutes when
+    that cluster is gone; without --address (and RAY_ADDRESS) the run starts its own."""
+    ray_cluster.stop()                      # the machine's last cluster is now a dead one
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    p = subprocess.run([sys.executable, "-m", "swarm", "sweep", str(MT_QUICK), "--worlds", "2", "-q",
+                        "-o", str(tmp_path / "out"), "--executor", "ray"],
+                       capture_output=True, text=True, timeout=120, cwd=ROOT, env=env)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert len(_table(tmp_path / "out" / "results.csv")) == 6
 
 
 def _swarm(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
