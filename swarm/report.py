@@ -93,9 +93,11 @@ def box_figure(an: dict, metric: str, out: Path, title: str) -> list[Path]:
     ax.set_xticks(range(len(sizes)), [str(s) for s in sizes])
     ax.set_xlabel("Number of robots")
     ax.set_ylabel(METRIC_LABELS.get(metric, metric))
-    ax.set_title(title, fontsize=10)
+    ax.set_title(title, fontsize=10, pad=20)
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
+    # above the axes, in one row: inside them it covers a box whatever the data
+    ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=max(1, len(algs)), fontsize=8,
+              frameon=False, handletextpad=0.3, columnspacing=1.2)
     paired = (f"marks: Wilcoxon signed-rank vs {label(ref)} on the same worlds "
               f"(*** p<0.001, ** p<0.01, * p<0.05, ns); " if len(algs) > 1 else "")
     fig.text(0.01, -0.02, f"{paired}notches: 95% CI of the median; under each box: runs",
