@@ -42,7 +42,8 @@ HOW = [
     (r"^\.venv/bin/python bench/(async_engine|async_vs_sync|mt_optimum|router_acl)\.py", "heavy"),
     (r"^\.venv/bin/python bench/(?!(async_engine|async_vs_sync|mt_optimum|router_acl)\.py)",
      "a benchmark of many minutes to hours, run by hand"),
-    (r"^\.venv/bin/swarm sweep scenarios/experiments/st_thesis\.toml", "the thesis-size sweep (hours)"),
+    (r"^\.venv/bin/swarm sweep scenarios/experiments/(st|mt)_thesis\.toml(?!.* --executor)",
+     "a thesis-size sweep (hours)"),
     (r"^\.venv/bin/ray (start|stop)\b", "starts or stops a Ray cluster across machines; "
                                         "tests/test_executors.py starts and stops a local one"),
     (r"^\.venv/bin/swarm sweep .* --executor ray", "tests/test_executors.py runs sweeps on a Ray cluster it starts"),
