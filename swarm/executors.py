@@ -15,7 +15,7 @@ set, names the cluster instead; ``auto`` finds the one ``ray start`` left runnin
 from __future__ import annotations
 
 import os
-from concurrent.futures import Executor, Future
+from concurrent.futures import Executor, Future, as_completed
 
 from .errors import UserError
 from .options import one_of
@@ -42,8 +42,7 @@ def executor_options(args) -> dict:
         raise UserError("--address: only with --executor ray")
     if executor == "ray":
         _import_ray()
-        if _resolve(address) not in ("auto", "local"):
-            _probe(_resolve(address))
+        _cluster(address)
     return {"executor": executor, "address": address}
 
 
@@ -60,6 +59,33 @@ def open_executor(executor: str = "local", *, workers: int | None = None,
     raise UserError(f"--executor: {executor!r} is not one of {', '.join(EXECUTORS)}")
 
 
+def runs_here(executor: str, workers: int | None, jobs: int) -> bool:
+    """Whether ``completed`` runs the jobs in this process: a local pool of one worker, or
+    a single job, is not worth starting."""
+    return executor == "local" and (workers == 1 or jobs <= 1)
+
+
+def completed(fn, jobs: list[tuple], *, executor: str = "local", workers: int | None = None,
+              address: str | None = None):
+    """``fn(*job)`` of every job, yielded as each finishes: here (``runs_here``) or on
+    ``open_executor``. When the caller stops early (an error, Ctrl-C), the jobs not started
+    are cancelled."""
+    if runs_here(executor, workers, len(jobs)):
+        for job in jobs:
+            yield fn(*job)
+        return
+    if not jobs:
+        return
+    with open_executor(executor, workers=workers, address=address) as ex:
+        futures = [ex.submit(fn, *job) for job in jobs]
+        try:
+            for fut in as_completed(futures):
+                yield fut.result()
+        finally:
+            for f in futures:
+                f.cancel()
+
+
 def _import_ray():
     try:
         import ray
@@ -69,11 +95,15 @@ def _import_ray():
     return ray
 
 
-def _resolve(address: str | None) -> str:
+def _cluster(address: str | None) -> str:
     """The cluster to join: ``address``, else ``RAY_ADDRESS``, else a private local instance
-    ("local"). Ray's own default would also try the last ``ray start`` of this machine, and
-    wait minutes on it if that cluster is gone; "auto" asks for that one explicitly."""
-    return address or os.environ.get("RAY_ADDRESS") or "local"
+    ("local"), refused at once if nothing answers there. Ray's own default would also try
+    the last ``ray start`` of this machine, and wait minutes on it if that cluster is gone;
+    "auto" asks for that one explicitly."""
+    address = address or os.environ.get("RAY_ADDRESS") or "local"
+    if address not in ("auto", "local"):
+        _probe(address)
+    return address
 
 
 def _probe(address: str, timeout_s: float = 5.0) -> None:
@@ -99,9 +129,7 @@ class RayExecutor(Executor):
     def __init__(self, address: str | None = None):
         self._ray = ray = _import_ray()
         self._refs: list = []
-        address = _resolve(address)
-        if address not in ("auto", "local"):
-            _probe(address)
+        address = _cluster(address)
         try:
             ray.init(address=address, include_dashboard=False, log_to_driver=False,
                      logging_level="WARNING", configure_logging=True)
@@ -109,11 +137,6 @@ class RayExecutor(Executor):
             raise UserError(f"--address: no Ray cluster at {address}: "
                             f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
         self._remote = ray.remote(num_cpus=1, max_retries=2)(_call)
-
-    @property
-    def cpus(self) -> int:
-        """The cluster's CPUs: how many tasks run at once."""
-        return int(self._ray.cluster_resources().get("CPU", 1))
 
     def submit(self, fn, /, *args, **kwargs) -> Future:
         if kwargs:

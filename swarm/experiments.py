@@ -23,7 +23,6 @@ import os
 import random
 import time
 import tomllib
-from concurrent.futures import as_completed
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
@@ -36,7 +35,7 @@ from .errors import UserError
 from .files import FolderBusy, folder_lock, write_json_atomic
 from .metrics import percent_optimality
 from .options import count
-from .executors import add_executor_options, executor_options, open_executor
+from .executors import add_executor_options, completed, executor_options, runs_here
 from .results import RESULT_COLUMNS, format_rows, optimum_path, read_results, world_hash
 from .world import VARIANTS
 
@@ -394,20 +393,11 @@ def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log, execut
 
     with open(table, "a", newline="") as fh:
         try:
-            if executor == "local" and (workers == 1 or len(todo) <= 1):
-                for item in todo:
-                    record(_run_chunk(sweep, [item]), fh)
-            elif todo:
-                chunks = _chunks(todo)
-                with open_executor(executor, workers=workers, address=address) as pool:
-                    futures = [pool.submit(_run_chunk, sweep, c) for c in chunks]
-                    try:
-                        for fut in as_completed(futures):
-                            record(fut.result(), fh)
-                    except BaseException:
-                        for f in futures:
-                            f.cancel()
-                        raise
+            # in this process a world is written as soon as it is done; a pool gets chunks
+            chunks = [[item] for item in todo] if runs_here(executor, workers, len(todo)) else _chunks(todo)
+            for results in completed(_run_chunk, [(sweep, c) for c in chunks], executor=executor,
+                                     workers=workers, address=address):
+                record(results, fh)
         except ValueError as exc:       # a later world of the generator (e.g. a disconnected disk graph)
             raise _user_error(f"{sweep.source}: {exc}; the rows written so far are kept") from None
         finally:

@@ -22,7 +22,6 @@ import math
 import os
 import sys
 import time
-from concurrent.futures import as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -117,7 +116,7 @@ def precompute(ws: WorldSet, cache: str | Path = DEFAULT_CACHE, count: int | Non
     """Solve and cache the optimum of worlds 0..count-1 of ``ws`` (those not cached yet),
     on ``executor`` (``swarm.executors``; the local pool by default). Only this process
     writes the cache, one line per world as it is solved."""
-    from ..executors import open_executor
+    from ..executors import completed
     count = ws.count if count is None else min(count, ws.count)
     have = load_optima(ws, cache)
     todo = [k for k in range(count) if k not in have]
@@ -135,19 +134,9 @@ def precompute(ws: WorldSet, cache: str | Path = DEFAULT_CACHE, count: int | Non
             have[rec["k"]] = rec
             bar.update(1)
         try:
-            if executor == "local" and (workers == 1 or len(todo) == 1):
-                for k in todo:
-                    keep(_solve(ws, k, time_limit))
-            else:
-                with open_executor(executor, workers=workers, address=address) as ex:
-                    futures = [ex.submit(_solve, ws, k, time_limit) for k in todo]
-                    try:
-                        for fut in as_completed(futures):
-                            keep(fut.result())
-                    except BaseException:
-                        for f in futures:
-                            f.cancel()
-                        raise
+            for rec in completed(_solve, [(ws, k, time_limit) for k in todo], executor=executor,
+                                 workers=workers, address=address):
+                keep(rec)
         finally:
             bar.close()
     return have
