@@ -28,7 +28,7 @@ def cmd_run(args) -> int:
     source = args.scenario
     from swarm import algorithms
     try:
-        algorithms.get(sc.algorithm.name, world.variant)
+        algorithms.get(sc.algorithm.name, world.variant, world.is_heterogeneous)
     except algorithms.VariantError as exc:
         raise UserError(f"{source}: [algorithm] name: {exc}") from None
     from .runner import Emulation, EmulationSpec, new_run_id, parse_spawn, summary

@@ -152,9 +152,11 @@ def optimum(world: World, res: dict, time_limit_s: float | None) -> dict:
         if len(live) == world.n_robots or not live:
             out["optimal_cost_live"] = opt.cost
         else:
-            sub = World(robots=world.robots[live], tasks=world.tasks, variant=world.variant,
-                        max_tasks=world.max_tasks, comm=None)
-            out["optimal_cost_live"] = optimal(sub, **limit).cost
+            try:
+                sub = world.subset(robots=live)
+            except ValueError:     # the survivors cannot do every task (capabilities)
+                sub = None
+            out["optimal_cost_live"] = None if sub is None else optimal(sub, **limit).cost
         out["percent_optimality_live"] = (
             percent_optimality(cost, out["optimal_cost_live"])
             if res["all_tasks_owned_by_live"] and res["conflict_free"] else None)

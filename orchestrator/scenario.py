@@ -18,6 +18,7 @@ Only the standard library and ``swarm`` are imported here: no zenoh, no rerun.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import tomllib
@@ -113,7 +114,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
     run = _parse_run(c, data, path)
     world = config.parse_world(c, data, base_dir=base_dir)
     return Scenario(path=path, run=run, world=world,
-                    algorithm=config.parse_algorithm(c, data, world.variant),
+                    algorithm=config.parse_algorithm(c, data, world.variant, world.heterogeneous),
                     network=config.parse_network(c, data),
                     links=config.parse_links(c, data, world.robots),
                     faults=config.parse_faults(c, data, world.robots),
@@ -236,8 +237,7 @@ def build_world(sc: Scenario, world_file: str | Path | None = None) -> World:
         world = config.draw_world(ws, sc.network, sc.run.seed)
     except ValueError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
-    return World(world.robots, world.tasks, world.variant, world.max_tasks, world.comm,
-                 {**world.meta, "scenario": sc.run.name})
+    return dataclasses.replace(world, meta={**world.meta, "scenario": sc.run.name})
 
 
 def _check_counts(source: str, ws: WorldSpec, world: World) -> None:

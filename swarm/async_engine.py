@@ -93,7 +93,7 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
               params: dict | None = None) -> AsyncResult:
     """One asynchronous run with link faults and a fault schedule (see the module doc)."""
     cfg = config or AsyncConfig()
-    alg = algorithms.get(algorithm, world.variant)
+    alg = algorithms.get(algorithm, world.variant, world.is_heterogeneous)
     if not isinstance(links, LinkTable):
         links = LinkTable.from_config(links or {}, seed=seed)
     rng = np.random.default_rng([seed, 0xA51C])

@@ -26,7 +26,7 @@ from . import graphs
 from .faults import FAULT_KINDS
 from .links import DELAY_KINDS, LinkSpec
 from .world import (MT_DEFAULT_MAX_TASKS, MT_SIDES, MT_TASKS_PER_ROBOT, ST_SIDE, VARIANTS, World,
-                    generate, generate_mt)
+                    generate, generate_mt, with_types)
 
 #: ``[links]`` keys: the fields of the core link model a file may set ("down" is the
 #: partition machinery's, not a setting).
@@ -37,7 +37,7 @@ LINK_KEYS = tuple(f.name for f in fields(LinkSpec) if f.name != "down")
 FAULT_ENTRY_KINDS = FAULT_KINDS + ("heal",)
 
 WORLD_KEYS = ("variant", "robots", "tasks", "tasks_per_robot", "side", "max_tasks",
-              "robot_positions", "task_positions", "file")
+              "robot_positions", "task_positions", "file", "robot_types", "task_types")
 NETWORK_KEYS = ("graph", "comm_range", "p")
 FAULT_KEYS = ("at", "what", "targets", "duration", "link")
 
@@ -171,7 +171,9 @@ class WorldSpec:
     thesis' 2-4, drawn from the seed) for "mt". ``side=None`` means 15 for "st" and a
     side drawn in [25, 55] for "mt". ``max_tasks=None`` means 1 for "st" and 4 for "mt".
     ``robots=None`` (a sweep) is given per world by the sweep's sizes. ``file`` is an
-    absolute path (resolved against the file's folder at load time).
+    absolute path (resolved against the file's folder at load time). ``robot_types``
+    ((speed, task types) pairs, assigned to the robots in turn) and ``task_types`` (names,
+    drawn uniformly per task) make the robots differ (``swarm.world.with_types``).
     """
 
     variant: str = "st"
@@ -183,6 +185,12 @@ class WorldSpec:
     robot_positions: tuple[tuple[float, float], ...] | None = None
     task_positions: tuple[tuple[float, float], ...] | None = None
     file: str | None = None
+    robot_types: tuple[tuple[float, tuple[str, ...]], ...] | None = None
+    task_types: tuple[str, ...] | None = None
+
+    @property
+    def heterogeneous(self) -> bool:
+        return self.robot_types is not None
 
     @property
     def effective_max_tasks(self) -> int:
@@ -241,14 +249,56 @@ def parse_world(c: Checker, data: dict, *, base_dir: Path | None = None,
         if variant == "st" and max_tasks != 1:
             c.fail("[world] max_tasks", f"expected 1 for variant 'st' (one task per robot), got {max_tasks}")
 
+    robot_types, task_types = _types(c, t)
+    if file is not None and robot_types is not None:
+        c.fail("[world] robot_types", "cannot be combined with [world] file (a world file "
+               "gives speeds and capable itself)")
     spec = WorldSpec(variant=variant, robots=robots, tasks=tasks, side=_side(c, t.get("side")),
                      max_tasks=max_tasks, robot_positions=robot_positions,
-                     task_positions=task_positions, file=file)
+                     task_positions=task_positions, file=file, robot_types=robot_types,
+                     task_types=task_types)
     if "tasks_per_robot" in t:
         spec = _with_tasks_per_robot(c, spec, t["tasks_per_robot"])
     if file is None and robots is not None:
         check_capacity(c, spec, robots)
     return spec
+
+
+def _types(c: Checker, t: dict):
+    """``[world] robot_types = [{speed = 0.5, tasks = ["a", "b"]}, ...]`` and
+    ``task_types = ["a", "b", ...]``: both or neither."""
+    if ("robot_types" in t) != ("task_types" in t):
+        have, need = ("robot_types", "task_types") if "robot_types" in t else ("task_types", "robot_types")
+        c.fail(f"[world] {need}", f"missing (needed with [world] {have})")
+    if "robot_types" not in t:
+        return None, None
+    names = t["task_types"]
+    if not isinstance(names, list) or not names:
+        c.fail("[world] task_types", f"expected a non-empty list of names, got {show(names)}")
+    names = tuple(c.string(f"[world] task_types[{k}]", x) for k, x in enumerate(names))
+    if len(set(names)) != len(names):
+        c.fail("[world] task_types", f"duplicate names in {list(names)}")
+    kinds = t["robot_types"]
+    if not isinstance(kinds, list) or not kinds:
+        c.fail("[world] robot_types", "expected a non-empty list of tables {speed = ..., tasks = [...]}")
+    out = []
+    for k, kind in enumerate(kinds):
+        where = f"[world] robot_types[{k}]"
+        if not isinstance(kind, dict):
+            c.fail(where, f"expected a table {{speed = ..., tasks = [...]}}, got {show(kind)}")
+        c.keys(where, kind, ("speed", "tasks"))
+        speed = c.positive(f"{where} speed", kind.get("speed", 1.0))
+        can = kind.get("tasks", list(names))
+        if not isinstance(can, list):
+            c.fail(f"{where} tasks", f"expected a list of task types, got {show(can)}")
+        for x in can:
+            if x not in names:
+                c.fail(f"{where} tasks", f"unknown task type {show(x)}; [world] task_types is {list(names)}")
+        out.append((speed, tuple(can)))
+    orphans = [x for x in names if not any(x in can for _, can in out)]
+    if orphans:
+        c.fail("[world] robot_types", f"no robot type can do task type {orphans[0]!r}")
+    return tuple(out), names
 
 
 def _world_file(c: Checker, t: dict, base_dir: Path | None) -> str | None:
@@ -317,14 +367,14 @@ class AlgorithmSpec:
     params: dict = field(default_factory=dict)
 
 
-def parse_algorithm(c: Checker, data: dict, variant: str) -> AlgorithmSpec:
+def parse_algorithm(c: Checker, data: dict, variant: str, heterogeneous: bool = False) -> AlgorithmSpec:
     """``[algorithm]``: ``name`` and the algorithm's parameters (its ``parameters``)."""
     from . import algorithms
 
     t = c.table(data, "algorithm", None)
     if "name" not in t:
         c.fail("[algorithm] name", "missing (expected one of: " + ", ".join(algorithms.names()) + ")")
-    name = algorithm_name(c, "[algorithm] name", t["name"], variant)
+    name = algorithm_name(c, "[algorithm] name", t["name"], variant, heterogeneous=heterogeneous)
     params = {k: v for k, v in t.items() if k != "name"}
     for k, v in params.items():
         if isinstance(v, dict):
@@ -335,7 +385,8 @@ def parse_algorithm(c: Checker, data: dict, variant: str) -> AlgorithmSpec:
     return AlgorithmSpec(name=name, params=params)
 
 
-def algorithm_name(c: Checker, where: str, v, variant: str, *, require_import: bool = False) -> str:
+def algorithm_name(c: Checker, where: str, v, variant: str, *, require_import: bool = False,
+                   heterogeneous: bool = False) -> str:
     """A registered algorithm that solves ``variant``. One that cannot be imported here
     (a learned bidder without its extra) passes unless ``require_import``: the run will
     say what is missing."""
@@ -348,7 +399,7 @@ def algorithm_name(c: Checker, where: str, v, variant: str, *, require_import: b
             c.fail(where, f"algorithm {name!r} is not available ({alg})")
         return name
     try:
-        algorithms.get(name, variant)
+        algorithms.get(name, variant, heterogeneous)
     except algorithms.VariantError as exc:
         c.fail(where, str(exc))
     return name
@@ -401,9 +452,14 @@ def draw_world(world: WorldSpec, network: NetworkSpec, seed) -> World:
                   robot_positions=world.robot_positions)
     try:
         if world.variant == "mt" and world.tasks is None:
-            return generate_mt(world.robots, tasks_per_robot=world.effective_tasks_per_robot, **common)
-        return generate(world.robots, world.tasks, variant=world.variant,
-                        task_positions=world.task_positions, **common)
+            drawn = generate_mt(world.robots, tasks_per_robot=world.effective_tasks_per_robot, **common)
+        else:
+            drawn = generate(world.robots, world.tasks, variant=world.variant,
+                             task_positions=world.task_positions, **common)
+        if world.robot_types is None:
+            return drawn
+        kinds = [{"speed": s, "tasks": list(can)} for s, can in world.robot_types]
+        return with_types(drawn, kinds, world.task_types, seed=[int(seed), 7])
     except ValueError as exc:
         name, _, rest = str(exc).partition(": ")
         if name in _GENERATOR_KEYS:

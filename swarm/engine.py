@@ -58,7 +58,7 @@ def _heard_matrix(world: World) -> np.ndarray | None:
 def run_sync(world: World, algorithm: str = "acalm", *, max_iterations: int | None = None,
              params: dict | None = None, record_history: bool = False) -> Result:
     """Run one algorithm on one world with ideal, synchronous links."""
-    alg = algorithms.get(algorithm, world.variant)
+    alg = algorithms.get(algorithm, world.variant, world.is_heterogeneous)
     cap = DEFAULT_MAX_ITERATIONS if max_iterations is None else int(max_iterations)
     if cap < 1:
         raise ValueError(f"max_iterations must be >= 1, got {cap}")

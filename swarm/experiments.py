@@ -101,6 +101,9 @@ def _world_dict(ws: config.WorldSpec) -> dict:
         out["tasks_per_robot"] = list(per) if isinstance(per, tuple) else per
     if ws.variant == "mt":
         out["max_tasks"] = ws.effective_max_tasks
+    if ws.robot_types is not None:
+        out["robot_types"] = [{"speed": s, "tasks": list(can)} for s, can in ws.robot_types]
+        out["task_types"] = list(ws.task_types)
     return out
 
 
@@ -141,7 +144,7 @@ def parse_sweep(data: dict, source: str = "sweep") -> Sweep:
     world = config.parse_world(c, data, keys=WORLD_KEYS, variant=variant)
     for n in sizes:
         config.check_capacity(c, world, n)
-    algs = _algorithms(c, s, variant)
+    algs = _algorithms(c, s, variant, world.heterogeneous)
     reference = s.get("reference", algs[0])
     if reference not in algs:
         c.fail("[sweep] reference", f"must be one of the sweep's algorithms {algs}, got {show(reference)}")
@@ -199,11 +202,12 @@ def _sizes(c: config.Checker, s: dict) -> list[int]:
     return sizes
 
 
-def _algorithms(c: config.Checker, s: dict, variant: str) -> list[str]:
+def _algorithms(c: config.Checker, s: dict, variant: str, heterogeneous: bool) -> list[str]:
     algs = _need(c, s, "algorithms")
     if not isinstance(algs, list) or not algs:
         c.fail("[sweep] algorithms", f"expected a non-empty list of names, got {show(algs)}")
-    algs = [config.algorithm_name(c, "[sweep] algorithms", a, variant, require_import=True) for a in algs]
+    algs = [config.algorithm_name(c, "[sweep] algorithms", a, variant, require_import=True,
+                                  heterogeneous=heterogeneous) for a in algs]
     if len(set(algs)) != len(algs):
         c.fail("[sweep] algorithms", f"duplicate names in {algs}")
     return algs

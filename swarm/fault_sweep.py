@@ -43,18 +43,17 @@ def one_run(job: dict) -> dict:
     """One fault experiment (a unit of work for the worker pool)."""
     from . import optimal
     from .async_engine import AsyncConfig, run_async
-    from .world import World
     world = _world(job["variant"], job["robots"], [job["seed"], job["run"]], job["crash"])
     faults = []
     if job["crash"]:
         if world.variant == "st":
-            world = World(world.robots, world.tasks[:-1], "st", 1, world.comm, world.meta)
+            world = world.subset(tasks=range(world.n_tasks - 1), comm=world.comm)
         faults = [{"at": 0.2, "what": "crash", "targets": [job["run"] % world.n_robots]}]
     links = {"drop": job["drop"], "delay_ms": job["delay_ms"], "jitter_ms": job["delay_ms"] / 2}
     r = run_async(world, job["algorithm"], seed=job["seed"] * 1000 + job["run"], links=links,
                   faults=faults, config=AsyncConfig(activation=job["activation"],
                                                     max_time_s=job["max_time_s"]))
-    live = World(world.robots[r.live], world.tasks, world.variant, world.max_tasks, None, {})
+    live = world.subset(robots=r.live, meta={})
     best = optimal(live).cost if r.converged else float("nan")
     return {"algorithm": job["algorithm"], "drop": job["drop"], "delay_ms": job["delay_ms"],
             "crash": job["crash"], "run": job["run"], "seed": job["seed"],

@@ -1,7 +1,8 @@
 """The exact optimum that percent optimality is measured against, solved with PuLP.
 
 ST-SR-IA: the assignment MILP of eq. 3.17-3.19 (min sum d_ij x_ij, each robot at most one
-task, each task exactly one robot). Solved with HiGHS through PuLP when ``highspy`` is
+task, each task exactly one robot; with heterogeneous robots d_ij is the travel time and
+x_ij exists only where robot i can do task j). Solved with HiGHS through PuLP when ``highspy`` is
 installed, CBC otherwise, and cross-checked against SciPy's Hungarian method
 (``linear_sum_assignment``), which must agree to rounding.
 """
@@ -22,7 +23,7 @@ from .world import World
 
 def hungarian(world: World) -> tuple[list[tuple[int, ...]], float]:
     """The ST optimum by the Hungarian method (robots may stay idle when N_r > N_t)."""
-    rows, cols = linear_sum_assignment(world.robot_task)
+    rows, cols = linear_sum_assignment(world.robot_task_cost)
     paths: list[tuple[int, ...]] = [() for _ in range(world.n_robots)]
     for i, j in zip(rows, cols):
         paths[int(i)] = (int(j),)
@@ -39,30 +40,38 @@ def solve_st(world: World, *, time_limit: float | None = None, cross_check: bool
     """
     if world.variant != "st":
         raise ValueError("solve_st needs an ST-SR-IA world")
-    d = world.robot_task
+    d = world.robot_task_cost
     R, T = d.shape
     start = time.perf_counter()
     prob = pulp.LpProblem("st_sr_ia", pulp.LpMinimize)
-    x = [[new_variable(prob, f"x_{i}_{j}", low=0, up=1, cat="Binary") for j in range(T)]
-         for i in range(R)]
-    prob += pulp.LpAffineExpression([(x[i][j], float(d[i, j])) for i in range(R) for j in range(T)])
+    can = np.isfinite(d)
+    x = [[new_variable(prob, f"x_{i}_{j}", low=0, up=1, cat="Binary") if can[i, j] else None
+          for j in range(T)] for i in range(R)]
+    prob += pulp.LpAffineExpression([(x[i][j], float(d[i, j])) for i in range(R) for j in range(T)
+                                     if can[i, j]])
     for i in range(R):                                                     # eq. 3.18
-        prob += pulp.LpConstraint(pulp.LpAffineExpression([(v, 1.0) for v in x[i]]),
+        prob += pulp.LpConstraint(pulp.LpAffineExpression([(v, 1.0) for v in x[i] if v is not None]),
                                   pulp.LpConstraintLE, f"robot_{i}", 1.0)
     for j in range(T):                                                     # eq. 3.19
-        prob += pulp.LpConstraint(pulp.LpAffineExpression([(x[i][j], 1.0) for i in range(R)]),
+        prob += pulp.LpConstraint(pulp.LpAffineExpression([(x[i][j], 1.0) for i in range(R)
+                                                           if can[i, j]]),
                                   pulp.LpConstraintEQ, f"task_{j}", 1.0)
     solver = pulp_solver(time_limit)
     relaxed = isinstance(solver, getattr(pulp, "HiGHS", ()))
     if relaxed:
         solver.mip = False
+
+    def read():
+        return np.array([[(x[i][j].value() or 0.0) if can[i, j] else 0.0 for j in range(T)]
+                         for i in range(R)])
+
     prob.solve(solver)
-    values = np.array([[x[i][j].value() or 0.0 for j in range(T)] for i in range(R)])
+    values = read()
     if relaxed and (pulp.LpStatus[prob.status] != "Optimal"
                     or np.abs(values - np.round(values)).max() > 1e-9):
         solver.mip = True
         prob.solve(solver)
-        values = np.array([[x[i][j].value() or 0.0 for j in range(T)] for i in range(R)])
+        values = read()
     status = pulp.LpStatus[prob.status].lower()
     paths: list[tuple[int, ...]] = [() for _ in range(R)]
     if status == "optimal":

@@ -73,7 +73,7 @@ from scipy.optimize import linprog
 
 from .milp import OptimalResult, highs_outcome, pulp_solver, solver_name
 from .optimal_mt_routes import solve_routes
-from .world import World
+from .world import World, capable_assignment
 
 Paths = list[tuple[int, ...]]
 
@@ -110,7 +110,7 @@ def brute_force_mt(world: World, max_tasks_bf: int = 7) -> tuple[Paths, float]:
         table = {0: (0.0, ())}
         for mask in range(1, full + 1):
             members = [j for j in range(T) if mask >> j & 1]
-            if len(members) > L:
+            if len(members) > L or not world.can[i, members].all():
                 continue
             table[mask] = min((world.path_cost(i, perm), perm)
                               for perm in itertools.permutations(members))
@@ -150,6 +150,12 @@ class _Heuristic:
         self.Dt_np = np.asarray(world.task_task, dtype=float)
         self.Dr = self.Dr_np.tolist()
         self.Dt = self.Dt_np.tolist()
+        # heterogeneous robots: a path's length is scaled by 1/speed, other robots' tasks forbidden
+        self.scaled = world.is_heterogeneous
+        self.w = (1.0 / world.speed).tolist()
+        self.can_np = np.asarray(world.can)
+        self.can = self.can_np.tolist()
+        self.start = _capable_start(world) if world.capable is not None else None
         self.rng = rng
         k = min(self.T - 1, 10)
         self.near = np.argsort(self.Dt_np, axis=1)[:, 1:k + 1] if k > 0 else None
@@ -161,6 +167,9 @@ class _Heuristic:
         c = self.Dr[i][p[0]]
         for a, b in zip(p, p[1:]):
             c += Dt[a][b]
+        if self.scaled:
+            can = self.can[i]
+            return c * self.w[i] if all(can[j] for j in p) else math.inf
         return c
 
     def total(self, paths) -> float:
@@ -243,6 +252,8 @@ class _Heuristic:
             better = delta < best
             best[better] = delta[better]
             where[better] = pos
+        if self.scaled:
+            best = np.where(self.can_np[i], best * self.w[i], np.inf)
         return best, where
 
     def swap_star(self, paths, costs) -> bool:
@@ -302,7 +313,7 @@ class _Heuristic:
                     gain = costs[A] - self.pcost(A, rest)
                     best = (eps, -1, -1)
                     for B in range(self.R):
-                        if B == A or len(paths[B]) >= L:
+                        if B == A or len(paths[B]) >= L or not self.can[B][t]:
                             continue
                         q = paths[B]
                         for b in range(len(q) + 1):
@@ -312,6 +323,8 @@ class _Heuristic:
                                 add = prev_c + self.Dt[t][q[b]] - base
                             else:
                                 add = prev_c
+                            if self.scaled:
+                                add *= self.w[B]
                             if gain - add > best[0]:
                                 best = (gain - add, B, b)
                     if best[1] >= 0:
@@ -378,6 +391,8 @@ class _Heuristic:
             paths = [list(p) for p in start_paths]
         else:
             self.insert(paths, range(self.T))
+            if self.start is not None and not math.isfinite(self.total(paths)):
+                paths = [list(p) for p in self.start]   # greedy insertion left a task stranded
         self.local_search(paths)
         best, best_c = paths, self.total(paths)
         cur, cur_c = best, best_c
@@ -391,6 +406,12 @@ class _Heuristic:
             elif self.rng.random() < 0.1:
                 cur, cur_c = best, best_c
         return [tuple(p) for p in best], best_c
+
+
+def _capable_start(world: World) -> Paths:
+    """A feasible allocation under ``capable`` (a matching of tasks to robot slots)."""
+    owner = capable_assignment(np.asarray(world.can), world.max_tasks)
+    return [tuple(int(j) for j in np.flatnonzero(owner == i)) for i in range(world.n_robots)]
 
 
 def heuristic_mt(world: World, *, time_budget: float = 0.5, seed=0, start_paths=None) -> tuple[Paths, float]:
@@ -652,6 +673,9 @@ def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
     """
     if method not in ("routes", "arcs"):
         raise ValueError(f"method: expected 'routes' or 'arcs', got {method!r}")
+    if world.is_heterogeneous and (method == "arcs" or not prune):
+        raise ValueError("method: the layered MILP ('arcs') models identical robots; worlds "
+                         "with speeds or capable use 'routes'")
     if method == "routes":
         try:
             import highspy  # noqa: F401  (the route method drives HiGHS directly)

@@ -82,7 +82,12 @@ class _Costs:
 
     @classmethod
     def of(cls, world: World) -> "_Costs":
-        return cls(np.asarray(world.robot_task, dtype=float), np.asarray(world.task_task, dtype=float))
+        """A world's travel times: per robot when robots differ (speed, tasks they can do)."""
+        if not world.is_heterogeneous:
+            return cls(np.asarray(world.robot_task, dtype=float), np.asarray(world.task_task, dtype=float))
+        step = world.task_task[None, :, :] / world.speed[:, None, None]
+        step = np.where(world.can[:, None, :], step, np.inf)
+        return cls(np.asarray(world.robot_task_cost, dtype=float), step)
 
     def path_cost(self, i: int, p) -> float:
         if not p:

@@ -15,6 +15,7 @@ Figures (PNG and SVG, matplotlib's Agg backend):
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import statistics
@@ -344,12 +345,16 @@ def write_report(table: Path, out: Path, *, sweep_dir: Path | None = None, refer
                     _f(t.statistic, 1), _p(t.p), t.stars, _f(t.median_diff, 3),
                     f"[{_f(t.ci_low, 3)}, {_f(t.ci_high, 3)}]"])
     md += _md_table(hdr, trs) if trs else ["(no algorithm besides the reference)"]
-    md += ["", "## Comparison with the thesis", "",
-           f"Computed from this table; \"agrees\" means: iterations per robot within "
-           f"{RATIO_TOL[0]} or {int(RATIO_TOL[1] * 100)} % of the thesis' value, percent optimality "
-           f"within {PCT_TOL[0]:.0f} points, inequalities and trends as stated.", ""]
-    md += _md_table(["thesis claim", "thesis", "measured", "verdict"],
-                    [list(r) for r in thesis_checks(an, variant)])
+    md += ["", "## Comparison with the thesis", ""]
+    if "robot_types" in (meta.get("world") or {}):
+        md.append("Not compared: the thesis' figures are for identical robots, and this sweep's differ "
+                  "(`[world] robot_types`); costs here are travel times.")
+    else:
+        md += [f"Computed from this table; \"agrees\" means: iterations per robot within "
+               f"{RATIO_TOL[0]} or {int(RATIO_TOL[1] * 100)} % of the thesis' value, percent optimality "
+               f"within {PCT_TOL[0]:.0f} points, inequalities and trends as stated.", ""]
+        md += _md_table(["thesis claim", "thesis", "measured", "verdict"],
+                        [list(r) for r in thesis_checks(an, variant)])
     md += ["", "## Figures", ""]
     for metric in figs:
         md.append(f"![{metric}]({metric}.png)")
@@ -432,9 +437,8 @@ def _cached_sample_optimum(sweep_dir: Path, world):
         rec = json.loads(path.read_text())
     except (OSError, ValueError):
         return None, None
-    from .world import World
-    plain = World(world.robots, world.tasks, world.variant, world.max_tasks, world.comm,
-                  {k: v for k, v in m.items() if k not in ("sweep", "size", "world")})
+    plain = dataclasses.replace(world, meta={k: v for k, v in m.items()
+                                             if k not in ("sweep", "size", "world")})
     if rec.get("world_sha256") != world_hash(plain) or rec.get("status") != "optimal":
         return None, None
     return [tuple(p) for p in rec["paths"]], float(rec["cost"])

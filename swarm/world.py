@@ -9,6 +9,7 @@ that everything downstream can trust the shapes.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass, field
@@ -48,12 +49,75 @@ def _as_points(name: str, value) -> np.ndarray:
     return arr
 
 
+def _as_speeds(value, n_robots: int) -> np.ndarray:
+    try:
+        v = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError("speeds: expected one positive number per robot") from None
+    if v.shape != (n_robots,):
+        raise ValueError(f"speeds: expected {n_robots} numbers (one per robot), got shape {v.shape}")
+    bad = np.flatnonzero(~np.isfinite(v) | (v <= 0))
+    if len(bad):
+        raise ValueError(f"speeds[{int(bad[0])}]: must be a finite number > 0, got {v[bad[0]]}")
+    v = v.copy()
+    v.setflags(write=False)
+    return v
+
+
+def _as_capable(value, n_robots: int, n_tasks: int) -> np.ndarray:
+    try:
+        c = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"capable: expected an ({n_robots}, {n_tasks}) 0/1 matrix") from None
+    if c.shape != (n_robots, n_tasks):
+        raise ValueError(f"capable: expected shape ({n_robots}, {n_tasks}) (robots x tasks), "
+                         f"got {c.shape}")
+    if not np.isin(c, (0, 1)).all():
+        bad = np.argwhere(~np.isin(c, (0, 1)))[0]
+        raise ValueError(f"capable[{bad[0]}][{bad[1]}]: entries must be 0 or 1, got {c[tuple(bad)]}")
+    c = c.astype(bool)
+    c.setflags(write=False)
+    return c
+
+
+def capable_assignment(capable: np.ndarray, max_tasks: int) -> np.ndarray:
+    """A robot for every task that respects ``capable`` and ``max_tasks`` (a maximum
+    bipartite matching of tasks to robot slots); -1 for tasks left over."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import maximum_bipartite_matching
+
+    slots = np.repeat(capable.T.astype(np.int8), max_tasks, axis=1)   # task x (robot, slot)
+    match = maximum_bipartite_matching(csr_matrix(slots), perm_type="column")
+    return np.where(match >= 0, match // max_tasks, -1)
+
+
+def _check_coverable(capable: np.ndarray, max_tasks: int) -> None:
+    """One clear error when no allocation can cover every task."""
+    nobody = np.flatnonzero(~capable.any(axis=0))
+    if len(nobody):
+        raise ValueError(f"capable: no robot can do task {int(nobody[0])}"
+                         + (f" (nor {len(nobody) - 1} more)" if len(nobody) > 1 else ""))
+    if capable.all():
+        return
+    owner = capable_assignment(capable, max_tasks)
+    left = np.flatnonzero(owner < 0)
+    if len(left):
+        covered = len(owner) - len(left)
+        raise ValueError(
+            f"capable: the robots able to do them can take at most {covered} of the "
+            f"{len(owner)} tasks (max_tasks {max_tasks} each); task {int(left[0])} is left over")
+
+
 @dataclass(frozen=True, eq=False)
 class World:
     """Robots and tasks in the plane, the MRTA variant and the communication graph.
 
     ``comm=None`` means the complete graph; otherwise an (N_r, N_r) symmetric 0/1 array.
     ``max_tasks`` is L_t (eq. 3.23); it must be 1 for the ST-SR-IA variant.
+
+    Heterogeneous robots: ``speeds`` (one positive number per robot) makes a robot's cost
+    its travel time, distance / speed; ``capable`` (an N_r x N_t 0/1 matrix) says which
+    tasks each robot can do. ``None`` for either means the thesis' identical robots.
     """
 
     robots: np.ndarray
@@ -62,6 +126,8 @@ class World:
     max_tasks: int = 1
     comm: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
+    speeds: np.ndarray | None = None
+    capable: np.ndarray | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "robots", _as_points("robots", self.robots))
@@ -98,6 +164,12 @@ class World:
                 raise ValueError("comm: the communication graph must be connected")
             comm.setflags(write=False)
             object.__setattr__(self, "comm", comm)
+        if self.speeds is not None:
+            object.__setattr__(self, "speeds", _as_speeds(self.speeds, self.n_robots))
+        if self.capable is not None:
+            capable = _as_capable(self.capable, self.n_robots, self.n_tasks)
+            object.__setattr__(self, "capable", capable)
+            _check_coverable(capable, self.max_tasks)
 
     # -- sizes and graphs -------------------------------------------------------
     @property
@@ -125,6 +197,35 @@ class World:
     def diameter(self) -> int:
         return graphs.diameter(self.adjacency)
 
+    # -- heterogeneous robots -----------------------------------------------------
+    @property
+    def is_heterogeneous(self) -> bool:
+        """Whether robots differ in speed or in the tasks they can do."""
+        return self.speeds is not None or self.capable is not None
+
+    @cached_property
+    def speed(self) -> np.ndarray:
+        """Each robot's speed (all 1 for identical robots): shape (N_r,)."""
+        v = np.ones(self.n_robots) if self.speeds is None else self.speeds.copy()
+        v.setflags(write=False)
+        return v
+
+    @cached_property
+    def can(self) -> np.ndarray:
+        """Which tasks each robot can do (all for identical robots): (N_r, N_t) bool."""
+        c = np.ones((self.n_robots, self.n_tasks), dtype=bool) if self.capable is None \
+            else self.capable.astype(bool)
+        c.setflags(write=False)
+        return c
+
+    @cached_property
+    def robot_task_cost(self) -> np.ndarray:
+        """Robot i's travel time to task j, d_ij / speed_i, +inf where it cannot do j."""
+        c = self.robot_task / self.speed[:, None]
+        c = np.where(self.can, c, np.inf)
+        c.setflags(write=False)
+        return c
+
     # -- distances and costs ------------------------------------------------------
     @cached_property
     def robot_task(self) -> np.ndarray:
@@ -141,34 +242,37 @@ class World:
         return d
 
     def path_cost(self, robot: int, path: Sequence[int]) -> float:
-        """D(p_i), eq. 3.26: an open path from the robot's start (no return)."""
+        """D(p_i), eq. 3.26: an open path from the robot's start (no return), travelled at
+        the robot's speed (its length when robots are identical)."""
         if len(path) == 0:
             return 0.0
         cost = float(self.robot_task[robot, path[0]])
         for a, b in zip(path[:-1], path[1:]):
             cost += float(self.task_task[a, b])
-        return cost
+        return cost if self.speeds is None else cost / float(self.speeds[robot])
 
     def team_cost(self, paths: Sequence[Sequence[int]]) -> float:
         """C(E_a), eq. 3.29: the sum of all allocation-graph edge weights."""
         return float(sum(self.path_cost(i, p) for i, p in enumerate(paths)))
 
     def allocation_edges(self, paths: Sequence[Sequence[int]]) -> list[tuple[str, str, float]]:
-        """E_a (eq. 3.20 / 3.27) as (from, to, weight) with nodes named 'r<i>' and 't<j>'."""
+        """E_a (eq. 3.20 / 3.27) as (from, to, weight) with nodes named 'r<i>' and 't<j>';
+        a weight is the robot's travel time along the edge."""
         edges = []
         for i, p in enumerate(paths):
             prev = f"r{i}"
             for l, j in enumerate(p):
                 w = self.robot_task[i, j] if l == 0 else self.task_task[p[l - 1], j]
-                edges.append((prev, f"t{j}", float(w)))
+                edges.append((prev, f"t{j}", float(w) / float(self.speed[i])))
                 prev = f"t{j}"
         return edges
 
     def check_paths(self, paths: Sequence[Sequence[int]], *, complete: bool = True) -> list[str]:
         """Everything wrong with an allocation (empty list = feasible).
 
-        Feasible means: one path per robot, at most L_t tasks each, every task in at most
-        one path (conflict-free) and, with ``complete``, in exactly one.
+        Feasible means: one path per robot, at most L_t tasks each, only tasks the robot
+        can do, every task in at most one path (conflict-free) and, with ``complete``, in
+        exactly one.
         """
         problems = []
         if len(paths) != self.n_robots:
@@ -180,7 +284,10 @@ class World:
             for j in p:
                 if not (0 <= j < self.n_tasks):
                     problems.append(f"robot {i} holds unknown task {j}")
-                elif j in owner:
+                    continue
+                if self.capable is not None and not self.capable[i, j]:
+                    problems.append(f"robot {i} holds task {j}, which it cannot do")
+                if j in owner:
                     problems.append(f"task {j} held by robots {owner[j]} and {i}")
                 else:
                     owner[j] = i
@@ -195,11 +302,13 @@ class World:
 
         22 is the constant of the authors' code for 15 x 15 worlds (diagonal 21.2); larger
         worlds take the next integer above twice their largest robot-task distance, so that
-        path-based scores (CBBA) stay positive too.
+        path-based scores (CBBA) stay positive too. With speeds, costs are travel times and
+        K exceeds the slowest robot's.
         """
-        longest = float(self.robot_task.max())
+        slowest = float(self.speed.min())
+        longest = float(self.robot_task.max()) / slowest
         if self.variant == "mt" and self.n_tasks > 1:
-            longest = max(longest, float(self.robot_task.max() + self.task_task.max()))
+            longest = max(longest, float(self.robot_task.max() + self.task_task.max()) / slowest)
         return 22.0 if longest < 22.0 else float(math.floor(longest) + 1.0)
 
     # -- (de)serialisation --------------------------------------------------------
@@ -211,6 +320,10 @@ class World:
             "max_tasks": self.max_tasks,
             "comm": None if self.comm is None else self.comm.astype(int).tolist(),
         }
+        if self.speeds is not None:
+            out["speeds"] = self.speeds.tolist()
+        if self.capable is not None:
+            out["capable"] = self.capable.astype(int).tolist()
         if self.meta:
             out["meta"] = self.meta
         return out
@@ -219,7 +332,7 @@ class World:
     def from_dict(cls, data: dict, *, source: str = "world") -> "World":
         if not isinstance(data, dict):
             raise ValueError(f"{source}: expected a JSON object, got {type(data).__name__}")
-        known = {"robots", "tasks", "variant", "max_tasks", "comm", "meta"}
+        known = {"robots", "tasks", "variant", "max_tasks", "comm", "meta", "speeds", "capable"}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"{source}: unknown key(s) {unknown}; expected {sorted(known)}")
@@ -230,7 +343,8 @@ class World:
         max_tasks = data.get("max_tasks", 1 if variant == "st" else MT_DEFAULT_MAX_TASKS)
         try:
             return cls(robots=data["robots"], tasks=data["tasks"], variant=variant,
-                       max_tasks=max_tasks, comm=data.get("comm"), meta=data.get("meta") or {})
+                       max_tasks=max_tasks, comm=data.get("comm"), meta=data.get("meta") or {},
+                       speeds=data.get("speeds"), capable=data.get("capable"))
         except ValueError as exc:
             raise ValueError(f"{source}: {exc}") from None
 
@@ -254,7 +368,18 @@ class World:
         return cls.from_dict(data, source=str(path))
 
     def with_comm(self, comm: np.ndarray | None) -> "World":
-        return World(self.robots, self.tasks, self.variant, self.max_tasks, comm, dict(self.meta))
+        return World(self.robots, self.tasks, self.variant, self.max_tasks, comm, dict(self.meta),
+                     self.speeds, self.capable)
+
+    def subset(self, robots=None, tasks=None, *, comm=None, meta=None) -> "World":
+        """The world of some of its robots and tasks (index arrays or masks; None = all),
+        each keeping its speed and capabilities. ``comm`` is the new graph (None: complete)."""
+        r = slice(None) if robots is None else np.asarray(robots)
+        t = slice(None) if tasks is None else np.asarray(tasks)
+        capable = None if self.capable is None else self.capable[r][:, t]
+        return World(self.robots[r], self.tasks[t], self.variant, self.max_tasks, comm,
+                     dict(self.meta) if meta is None else meta,
+                     None if self.speeds is None else self.speeds[r], capable)
 
 
 # -- generators ----------------------------------------------------------------------
@@ -323,6 +448,25 @@ def generate_mt(n_robots: int, seed=0, *, tasks_per_robot=MT_TASKS_PER_ROBOT, si
     if not isinstance(seed, np.random.Generator):
         meta["seed"] = seed
     return World(world.robots, world.tasks, "mt", max_tasks, world.comm, meta)
+
+
+def with_types(world: World, robot_types: Sequence[dict], task_types: Sequence[str], seed=0) -> World:
+    """``world`` with heterogeneous robots: robot i gets type i mod len(robot_types) (in
+    turn), each task a type drawn uniformly from ``task_types``. A robot type is
+    ``{"speed": s, "tasks": [task type, ...]}`` (the task types it can do).
+
+    The types are recorded in ``meta`` (``robot_type``, ``task_type``: indices) for the
+    recording's markers. A draw no robot can cover is the World's one clear error."""
+    rng = _rng(seed)
+    names = list(task_types)
+    rtype = np.arange(world.n_robots) % len(robot_types)
+    ttype = rng.integers(len(names), size=world.n_tasks)
+    speeds = np.array([float(robot_types[k]["speed"]) for k in rtype])
+    does = np.array([[name in robot_types[k]["tasks"] for name in names] for k in range(len(robot_types))])
+    capable = does[rtype][:, ttype]
+    meta = dict(world.meta, robot_type=rtype.tolist(), task_type=ttype.tolist())
+    return dataclasses.replace(world, speeds=speeds,
+                               capable=None if capable.all() else capable.astype(np.int8), meta=meta)
 
 
 def worlds(count: int, make, seed: int = 0) -> Iterable[World]:

@@ -32,11 +32,17 @@ def test_two_robots_by_hand(algorithm, paths, cost, iterations):
 
 def test_acalm_losses_by_hand():
     # rewards for one robot: t2 > t0 > t1 (K - d); losses are the gaps, last one inf (4.4).
-    order, loss = initial_losses(np.array([[9.0, 4.0, 10.0]]), idle_option=False)
+    order, loss, options = initial_losses(np.array([[9.0, 4.0, 10.0]]), n_robots=3)
     assert order.tolist() == [[2, 0, 1]]
     assert loss.tolist() == [[5.0, np.inf, 1.0]]
-    _, loss_idle = initial_losses(np.array([[9.0, 4.0, 10.0]]), idle_option=True)
+    assert options.tolist() == [3]
+    # more robots than tasks: the idle alternative (reward 0) ends the vector
+    _, loss_idle, _ = initial_losses(np.array([[9.0, 4.0, 10.0]]), n_robots=4)
     assert loss_idle.tolist() == [[5.0, 4.0, 1.0]]
+    # a task the robot cannot do (reward -inf) is never in its walk: its last task is t0
+    order, loss, options = initial_losses(np.array([[9.0, -np.inf, 10.0]]), n_robots=3)
+    assert order.tolist() == [[2, 0, 1]] and options.tolist() == [2]
+    assert loss.tolist() == [[np.inf, -np.inf, 1.0]]
 
 
 def test_three_robots_loss_propagation_by_hand():

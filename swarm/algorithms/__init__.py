@@ -32,12 +32,13 @@ class VariantError(ValueError):
     """An algorithm asked to solve a world variant (ST or MT) that it does not solve."""
 
 
-def get(name: str, variant: str | None = None) -> Algorithm:
+def get(name: str, variant: str | None = None, heterogeneous: bool = False) -> Algorithm:
     """A fresh algorithm instance by name; a clear ValueError for unknown names.
 
     With ``variant`` ("st" or "mt", a world's ``variant``), a ``VariantError`` unless the
-    algorithm solves worlds of that variant: every engine and front end checks a world
-    against its algorithm here, with one message.
+    algorithm solves worlds of that variant, and with ``heterogeneous`` (the world's robots
+    differ in speed or capabilities) unless it handles those: every engine and front end
+    checks a world against its algorithm here, with one message.
     """
     try:
         target = _REGISTRY[name]
@@ -47,6 +48,9 @@ def get(name: str, variant: str | None = None) -> Algorithm:
     alg = getattr(importlib.import_module(module), cls)()
     if variant is not None and variant not in alg.variants:
         raise VariantError(f"algorithm {name!r} solves {'/'.join(alg.variants)} worlds, not {variant!r}")
+    if heterogeneous and not alg.heterogeneous:
+        raise VariantError(f"algorithm {name!r} does not solve worlds whose robots differ "
+                           f"(speeds, capable): {alg.heterogeneous_refusal}")
     return alg
 
 

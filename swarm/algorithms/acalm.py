@@ -43,6 +43,10 @@ Extensions beyond the thesis:
 - N_r > N_t (the code never terminates there): each robot has an "idle" alternative of
   reward 0 after its last task, so the last task's loss is finite (c_i,last) and a
   robot that loses it without a propagation left goes idle.
+- Heterogeneous robots: rewards are K - travel time; a robot's preference vector holds
+  only the tasks it can do (``options``, the rest sort last with reward -inf and are never
+  walked). A robot that cannot do every task, out of options while a task has no bidder,
+  walks again with a fresh propagation budget (see ``select``).
 - Crashes: survivors drop the dead robot's bids (``Algorithm.forget``) and ignore them in
   late messages; robots without a task restart their walk from the top of o_i.
 - Asynchronous links: the consensus is a max over (y, z) pairs, and bids on a task only
@@ -65,6 +69,7 @@ from .cbaa import reward_matrix
 class ACALMState:
     ids: np.ndarray       # (R,)
     order: np.ndarray     # (R, N_t) preference vector o_i
+    options: np.ndarray   # (R,) how many tasks of o_i the robot can do (its walk's end)
     loss: np.ndarray      # (R, N_t) l_ij, indexed by task
     s: np.ndarray         # (R,) position of the current selection (N_t: idle)
     u: np.ndarray         # (R,) propagations done
@@ -76,18 +81,25 @@ class ACALMState:
     e: np.ndarray         # (R, N_t) release epochs (raised when a crashed robot's task is freed)
 
 
-def initial_losses(c: np.ndarray, idle_option: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Preference order (4.5) and initial losses (4.4) for each row of rewards."""
+def initial_losses(c: np.ndarray, n_robots: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Preference order (4.5), initial losses (4.4) and the number of tasks each robot can
+    do (rewards -inf: those sort last and keep loss -inf) for each row of rewards.
+
+    A robot has the idle alternative (reward 0 after its last task) when there are more
+    robots than tasks; otherwise every robot is needed and its last task's loss is +inf."""
     order = np.argsort(-c, axis=1, kind="stable")
     sorted_c = np.take_along_axis(c, order, axis=1)
-    tail = np.zeros((len(c), 1)) if idle_option else np.full((len(c), 1), np.inf)
-    if idle_option:
-        sorted_loss = sorted_c - np.concatenate([sorted_c[:, 1:], tail], axis=1)
-    else:
-        sorted_loss = np.concatenate([sorted_c[:, :-1] - sorted_c[:, 1:], tail], axis=1)
+    options = np.isfinite(sorted_c).sum(axis=1)
+    idle = n_robots > c.shape[1]
+    rows = np.arange(len(c))
+    nxt = np.concatenate([sorted_c[:, 1:], np.zeros((len(c), 1))], axis=1)
+    nxt[rows, np.maximum(options - 1, 0)] = np.where(idle, 0.0, -np.inf)
+    with np.errstate(invalid="ignore"):
+        sorted_loss = sorted_c - nxt
+    sorted_loss[np.arange(c.shape[1])[None, :] >= options[:, None]] = -np.inf
     loss = np.empty_like(c)
     np.put_along_axis(loss, order, sorted_loss, axis=1)
-    return order, loss
+    return order, loss, options
 
 
 def _add_to_prefix(loss, order, rows, upto, amount):
@@ -129,9 +141,9 @@ class ACALM(DeadBids, Algorithm):
 
     def init(self, team: TeamView) -> ACALMState:
         R, T = team.size, team.n_tasks
-        order, loss = initial_losses(reward_matrix(team), idle_option=team.n_robots > T)
+        order, loss, options = initial_losses(reward_matrix(team), team.n_robots)
         zeros = np.zeros(R, dtype=np.int64)
-        return ACALMState(ids=team.ids.copy(), order=order, loss=loss, s=zeros.copy(),
+        return ACALMState(ids=team.ids.copy(), order=order, options=options, loss=loss, s=zeros.copy(),
                           u=zeros.copy(), holding=np.zeros(R, dtype=bool), y=np.zeros((R, T)),
                           z=np.full((R, T), NO_ROBOT, dtype=np.int64), round=zeros.copy(),
                           dead=np.zeros((R, team.n_robots), dtype=bool),
@@ -139,7 +151,14 @@ class ACALM(DeadBids, Algorithm):
 
     def select(self, state: ACALMState) -> ACALMState:
         s = copy_state(state)
-        T = s.order.shape[1]
+        T = s.options
+        # A robot that cannot do every task and ran out of options, while some task still
+        # has no bidder it knows of, walks again from the top with a fresh propagation
+        # budget: its rising losses push a holder onto the open task that only others can do.
+        again = (~s.holding & (s.s >= T) & (T < s.order.shape[1])
+                 & (s.z == NO_ROBOT).any(axis=1))
+        s.s[again] = 0
+        s.u[again] = 0
         # Phase 1 (Figure 4.1): walk the preference vector until a task is winnable.
         active = np.flatnonzero(~s.holding & (s.s < T))
         while len(active):
@@ -151,12 +170,13 @@ class ACALM(DeadBids, Algorithm):
             s.z[w, mw] = s.ids[w]
             _lose_current(s, active[~win])
             active = active[~win]
-            active = active[s.s[active] < T]
+            active = active[s.s[active] < T[active]]
         # Phase 1.5 (Figure 4.2): preemptive loss propagation.
         active = np.flatnonzero(s.holding)
         while len(active):
             r = s.u[active] + 1
-            active, r = active[r < T], r[r < T]
+            inside = r < T[active]
+            active, r = active[inside], r[inside]
             if len(active) == 0:
                 break
             t = s.order[active, r]

@@ -1,6 +1,7 @@
 """CBAA: the Consensus-Based Auction Algorithm (Choi, Brunet, How, IEEE T-RO 2009).
 
-Single-task robots. Reward c_ij = K - d_ij with K > max d_ij (thesis eq. 4.1-4.2).
+Single-task robots. Reward c_ij = K - d_ij with K > max d_ij (thesis eq. 4.1-4.2);
+``reward_matrix`` is shared by the ST algorithms.
 
 Phase 1 (select): a robot without a task bids on the best task it can still win,
 h_ij = 1(c_ij > y_ij), J_i = argmax_j h_ij c_ij (ties: lower task index); it sets
@@ -38,8 +39,11 @@ class CBAAState:
 
 
 def reward_matrix(team: TeamView) -> np.ndarray:
-    """c_ij = K - d_ij (eq. 4.1); K comes from the view's parameters."""
-    return float(team.params["K"]) - team.robot_task_distances()
+    """c_ij = K - d_ij (eq. 4.1); K comes from the view's parameters. With heterogeneous
+    robots d_ij is the travel time, and a task the robot cannot do has reward -inf (it
+    never bids there)."""
+    c = float(team.params["K"]) - team.robot_task_costs()
+    return c if team.capable is None else np.where(team.can(), c, -np.inf)
 
 
 class CBAA(DeadBids, Algorithm):

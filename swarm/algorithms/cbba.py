@@ -35,6 +35,9 @@ iteration t carries s_k[k] = t = round + 1; 0 = never heard), then bundle
 release: the first lost bundle task and every later one leave b_i and p_i, and the
 later ones' y/z are reset where i still named itself.
 
+Heterogeneous robots: Delta D_ij is divided by the robot's speed (the added travel time,
+K exceeding the slowest robot's), and h_ij is 0 on a task the robot cannot do.
+
 ``assignment`` returns each robot's path p_i; ``convergence_key`` adds y_i and z_i, so that
 the engine declares convergence only when no robot's internal state (path, bids, winners)
 changed during an iteration (thesis 3.5). ST worlds (L_t = 1) use the same code; on
@@ -55,6 +58,8 @@ from .protocol import NO_ROBOT, Algorithm, Bids, Inbox, TeamView, copy_state
 @dataclass
 class CBBAState:
     ids: np.ndarray        # (R,) robot ids
+    speed: np.ndarray      # (R,) speeds: a path's cost is its length / speed
+    can: np.ndarray        # (R, N_t) bool: the tasks each robot can do
     d_robot: np.ndarray    # (R, N_t) d_ij
     d_task: np.ndarray     # (N_t, N_t) task-task distances
     K: float
@@ -109,7 +114,8 @@ class CBBA(DeadBids, Algorithm):
 
     def init(self, team: TeamView) -> CBBAState:
         R, T, L = team.size, team.n_tasks, int(team.max_tasks)
-        return CBBAState(ids=team.ids.copy(), d_robot=team.robot_task_distances(),
+        return CBBAState(ids=team.ids.copy(), speed=team.speed(), can=team.can(),
+                         d_robot=team.robot_task_distances(),
                          d_task=team.task_task_distances(), K=float(team.params["K"]),
                          max_tasks=L, bundle=np.full((R, L), -1, dtype=np.int64),
                          path=np.full((R, L), -1, dtype=np.int64),
@@ -132,11 +138,11 @@ class CBBA(DeadBids, Algorithm):
         while active.any():
             rows = rows_all[active]
             delta, where = insertion_costs(s.d_robot[rows], s.d_task, s.path[rows], s.length[rows])
-            score = s.K - delta
+            score = s.K - delta / s.speed[rows, None]
             n = s.length[rows]
             last = s.bids[rows, np.maximum(n - 1, 0)]
             score = np.where((n > 0)[:, None], np.minimum(score, last[:, None]), score)
-            h = (score > s.y[rows]) & ~in_bundle[rows]
+            h = (score > s.y[rows]) & ~in_bundle[rows] & s.can[rows]
             can = h.any(axis=1)
             active[rows[~can]] = False
             rows, score, where, h, n = rows[can], score[can], where[can], h[can], n[can]

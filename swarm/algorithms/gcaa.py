@@ -80,7 +80,7 @@ class GCAA(DeadBids, Algorithm):
         if len(starting) == 0:
             return s
         s.task[starting] = -1
-        open_ = s.fixed[starting] == NO_ROBOT
+        open_ = (s.fixed[starting] == NO_ROBOT) & (s.c[starting] > -np.inf)
         can = open_.any(axis=1)
         rows = starting[can]
         best = np.argmax(np.where(open_[can], s.c[rows], -np.inf), axis=1)

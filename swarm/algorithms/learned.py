@@ -135,6 +135,9 @@ class LearnedBidder(CBBA):
 
     name = "learned"
     variants = ("mt",)
+    heterogeneous = False
+    heterogeneous_refusal = ("its features and checkpoints know identical robots only (no "
+                             "speed or capability input); it must be retrained with them first")
     parameters = CBBA.parameters + ("checkpoint",)
     default_checkpoint = ""
 

@@ -31,7 +31,8 @@ NO_ROBOT = np.iinfo(np.int64).max
 
 @dataclass(frozen=True)
 class View:
-    """What robot ``robot`` may know before the auction starts."""
+    """What robot ``robot`` may know before the auction starts: besides the world's tasks,
+    its own speed and which tasks it can do (``capable``: (N_t,) bool; None = all)."""
 
     robot: int
     position: np.ndarray
@@ -41,20 +42,28 @@ class View:
     variant: str = "st"
     max_tasks: int = 1
     params: Mapping[str, Any] = field(default_factory=dict)
+    speed: float = 1.0
+    capable: np.ndarray | None = None
 
     def to_dict(self) -> dict:
-        return {"robot": self.robot, "position": np.asarray(self.position).tolist(),
-                "tasks": np.asarray(self.tasks).tolist(), "neighbours": list(self.neighbours),
-                "n_robots": self.n_robots, "variant": self.variant,
-                "max_tasks": self.max_tasks, "params": dict(self.params)}
+        out = {"robot": self.robot, "position": np.asarray(self.position).tolist(),
+               "tasks": np.asarray(self.tasks).tolist(), "neighbours": list(self.neighbours),
+               "n_robots": self.n_robots, "variant": self.variant,
+               "max_tasks": self.max_tasks, "params": dict(self.params), "speed": self.speed}
+        if self.capable is not None:
+            out["capable"] = np.asarray(self.capable, dtype=int).tolist()
+        return out
 
     @classmethod
     def from_dict(cls, d: Mapping) -> "View":
+        capable = d.get("capable")
         return cls(robot=int(d["robot"]), position=np.asarray(d["position"], dtype=float),
                    tasks=np.asarray(d["tasks"], dtype=float),
                    neighbours=tuple(int(k) for k in d["neighbours"]),
                    n_robots=int(d["n_robots"]), variant=str(d["variant"]),
-                   max_tasks=int(d["max_tasks"]), params=dict(d.get("params") or {}))
+                   max_tasks=int(d["max_tasks"]), params=dict(d.get("params") or {}),
+                   speed=float(d.get("speed", 1.0)),
+                   capable=None if capable is None else np.asarray(capable, dtype=bool))
 
 
 @dataclass(frozen=True)
@@ -68,6 +77,8 @@ class TeamView:
     variant: str
     max_tasks: int
     params: Mapping[str, Any]
+    speeds: np.ndarray | None = None     # (R,) each robot's speed; None: all 1
+    capable: np.ndarray | None = None    # (R, N_t) bool; None: every robot can do every task
 
     @property
     def n_tasks(self) -> int:
@@ -84,13 +95,38 @@ class TeamView:
     def task_task_distances(self) -> np.ndarray:
         return np.linalg.norm(self.tasks[:, None, :] - self.tasks[None, :, :], axis=-1)
 
+    @property
+    def is_heterogeneous(self) -> bool:
+        return self.speeds is not None or self.capable is not None
+
+    def speed(self) -> np.ndarray:
+        """(R,) the batch's speeds (1 for identical robots)."""
+        return np.ones(self.size) if self.speeds is None else np.asarray(self.speeds, dtype=float)
+
+    def can(self) -> np.ndarray:
+        """(R, N_t) which tasks each robot of the batch can do."""
+        if self.capable is None:
+            return np.ones((self.size, self.n_tasks), dtype=bool)
+        return np.asarray(self.capable, dtype=bool)
+
+    def robot_task_costs(self) -> np.ndarray:
+        """Travel times d_ij / speed_i (the distances for identical robots)."""
+        d = self.robot_task_distances()
+        return d if self.speeds is None else d / self.speed()[:, None]
+
     @classmethod
     def of(cls, views: Sequence[View]) -> "TeamView":
         first = views[0]
+        speeds = (None if all(v.speed == 1.0 for v in views)
+                  else np.array([v.speed for v in views], dtype=float))
+        capable = (None if all(v.capable is None for v in views) else np.array(
+            [np.ones(len(first.tasks), bool) if v.capable is None else v.capable for v in views],
+            dtype=bool))
         return cls(ids=np.array([v.robot for v in views], dtype=np.int64),
                    positions=np.array([v.position for v in views], dtype=float).reshape(-1, 2),
                    tasks=np.asarray(first.tasks, dtype=float), n_robots=first.n_robots,
-                   variant=first.variant, max_tasks=first.max_tasks, params=dict(first.params))
+                   variant=first.variant, max_tasks=first.max_tasks, params=dict(first.params),
+                   speeds=speeds, capable=capable)
 
 
 @dataclass(frozen=True)
@@ -145,6 +181,10 @@ class Algorithm:
 
     name: str = ""
     variants: tuple[str, ...] = ("st",)
+    #: Whether it solves worlds whose robots differ (speeds, capabilities); if not, the
+    #: one-line reason ``algorithms.get`` gives.
+    heterogeneous: bool = True
+    heterogeneous_refusal: str = ""
     #: The ``View.params`` keys it takes, which a scenario's ``[algorithm]`` may set (K and
     #: diameter default to ``swarm.views.params_for``'s, seed to the run's).
     parameters: tuple[str, ...] = ("K", "diameter", "seed")
