@@ -37,6 +37,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from . import algorithms
+from . import arrivals as arrivals_
 from .algorithms.protocol import Bids, Inbox, merge_rows
 from .convergence import Mailbox, Settler, settle_keys
 from .faults import FaultState, schedule
@@ -90,10 +91,16 @@ class AsyncResult:
 
 def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict | None = None,
               faults=(), seed: int = 0, config: AsyncConfig | None = None,
-              params: dict | None = None) -> AsyncResult:
-    """One asynchronous run with link faults and a fault schedule (see the module doc)."""
+              params: dict | None = None, arrivals=None) -> AsyncResult:
+    """One asynchronous run with link faults, a fault schedule and ``arrivals`` (tasks
+    that arrive at given seconds, ``swarm.arrivals``), see the module doc."""
     cfg = config or AsyncConfig()
-    alg = algorithms.get(algorithm, world.variant, world.is_heterogeneous)
+    incoming = arrivals_.parse(arrivals, world, timed=True, seed=seed)
+    final = arrivals_.grown(world, incoming)
+    alg = algorithms.get(algorithm, world.variant, final.is_heterogeneous)
+    if incoming and alg.synchronous_rounds:
+        raise ValueError(f"arrivals: {algorithm!r} runs in lockstep rounds under asynchronous "
+                         "links; tasks arriving mid-run are supported in its synchronous runs only")
     if not isinstance(links, LinkTable):
         links = LinkTable.from_config(links or {}, seed=seed)
     rng = np.random.default_rng([seed, 0xA51C])
@@ -115,8 +122,14 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
     last_fault = actions[-1].at if actions else 0.0
     pending_forget: list[tuple[float, list[int]]] = []
 
-    # Messages: snapshots of outgoing Bids, referenced by the copies in flight.
+    # Messages: snapshots of outgoing Bids, referenced by the copies in flight; a message
+    # sent before the latest arrival (its epoch) describes fewer tasks and is dropped.
     snapshots: list[Bids] = []
+    snap_epoch: list[int] = []
+    epoch = 0
+    arr_i = 0
+    arrival_log: list[dict] = []
+    last_arrival = incoming[-1].at if incoming else 0.0
     inflight: list[tuple[float, int, int, int, int]] = []   # (time, seq, receiver, sender, snap)
     mailboxes = [Mailbox(lockstep) for _ in range(n)]        # receiver -> round -> snap
     mine: list[dict[int, int]] = [dict() for _ in range(n)]   # robot -> round -> its snapshot
@@ -127,6 +140,7 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
         out = alg.outgoing(state)
         snapshots.append(Bids(sender=out.sender.copy(), round=out.round.copy(),
                               fields={k: v.copy() for k, v in out.fields.items()}))
+        snap_epoch.append(epoch)
         return len(snapshots) - 1
 
     def broadcast(robots, t):
@@ -202,6 +216,26 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
             if change.links:
                 links.apply_state(fault_state.link_state(), link_pairs)
                 link_timeline.append((round(t, 9), fault_state.link_state()))
+        # 1b. tasks that arrive by now: every robot takes them up at once (the orchestrator's
+        # announcement), older messages are dropped, everyone bids again
+        if arr_i < len(incoming) and incoming[arr_i].at <= t:
+            while arr_i < len(incoming) and incoming[arr_i].at <= t:
+                known = world.n_tasks
+                world = arrivals_.grown(world, incoming[arr_i:arr_i + 1])
+                arrival_log.append({"at": incoming[arr_i].at, "tasks": list(range(known, world.n_tasks)),
+                                    "known": known, "before": list(assignment)})
+                arr_i += 1
+            team = team_view(world, params_for(world, params))
+            state = alg.add_tasks(state, team)
+            schema = alg.message_schema(world.n_tasks, n)
+            epoch += 1
+            mailboxes = [Mailbox(lockstep) for _ in range(n)]
+            for r in range(n):
+                mine[r].clear()
+                settlers[r] = Settler(cfg.settle_activations)
+            for i, key in enumerate(settle_keys(alg, state)):
+                settlers[i].key = key
+            assignment = alg.assignment(state)
         due = [p for p in pending_forget if p[0] <= t]
         if due:
             pending_forget = [p for p in pending_forget if p[0] > t]
@@ -214,7 +248,7 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
         # 2. copies that have arrived by now
         while inflight and inflight[0][0] <= t:
             _, _, rcv, snd, snap = heapq.heappop(inflight)
-            if not alive[rcv]:
+            if not alive[rcv] or snap_epoch[snap] != epoch:
                 continue
             delivered += 1
             mailboxes[rcv].put(snd, int(snapshots[snap].round[snd]), snap)
@@ -264,9 +298,11 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
                     if was_settled:
                         false_settles += 1
                     last_change_t, last_change_tick = t, tick
+                    if arrival_log:
+                        arrival_log[-1]["last_change_s"] = t
             assignment = new_assignment
-        if t >= last_fault and act_i >= len(actions) and not pending_forget \
-                and all(settlers[i].settled for i in np.flatnonzero(alive)):
+        if t >= max(last_fault, last_arrival) and act_i >= len(actions) and arr_i >= len(incoming) \
+                and not pending_forget and all(settlers[i].settled for i in np.flatnonzero(alive)):
             timeout = False
             break
         tick += 1
@@ -276,10 +312,19 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
     paths = [assignment[i] if alive[i] else () for i in range(n)]
     problems = world.check_paths(paths)       # complete over the live robots' paths only
     converged = not timeout and not problems
+    extra = {}
+    if incoming:
+        for k, entry in enumerate(arrival_log):
+            after = arrival_log[k + 1]["before"] if k + 1 < len(arrival_log) else paths
+            entry["reconverge_s"] = max(0.0, entry.pop("last_change_s", entry["at"]) - entry["at"])
+            entry["churn"] = arrivals_.churn(entry["before"], after, entry["known"])
+        for entry in arrival_log:
+            entry.pop("before")
+        extra["arrivals"] = arrival_log
     return AsyncResult(paths=paths, cost=world.team_cost(paths), converged=converged,
                        settled=not timeout, iterations=last_change_tick + 1, time_s=t,
                        time_to_converge_s=max(0.0, last_change_t - last_fault),
                        false_settles=false_settles, messages_sent=sent,
                        messages_delivered=delivered, messages_dropped=dropped, live=live,
-                       problems=problems, algorithm=algorithm,
+                       problems=problems, algorithm=algorithm, extra=extra,
                        wall_s=time.perf_counter() - start, link_timeline=link_timeline)

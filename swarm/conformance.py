@@ -11,7 +11,12 @@ Like PettingZoo's API tests, it checks the protocol, not the algorithm's quality
 - under a crash and a restart the per-robot machines (each told of the crash and the
   restart through its hooks) give the same whole trace as the batched form;
 - messages are plain, versioned, JSON-serialisable values;
-- the final assignment is feasible, and its cost is the cost recomputed from its paths.
+- the final assignment is feasible, and its cost is the cost recomputed from its paths;
+- tasks that arrive mid-run (each robot machine told through ``add_tasks``) give the
+  engine's whole trace, ``add_tasks`` is pure, and every task is assigned exactly once
+  at the end;
+- heterogeneous worlds (speeds, capabilities), for the algorithms that take them, pass
+  the same checks.
 
 Each check raises ``AssertionError`` with a message that names the algorithm and world.
 """
@@ -24,6 +29,7 @@ import json
 import numpy as np
 
 from . import algorithms
+from . import arrivals as arrivals_
 from .algorithms.protocol import MESSAGE_VERSION, Inbox, RobotMachine, merge_rows
 from .convergence import SyncConvergence
 from .engine import DEFAULT_MAX_ITERATIONS, run_sync
@@ -31,8 +37,10 @@ from .views import params_for, robot_view, team_view
 from .world import World
 
 
-def per_robot_trace(world: World, algorithm: str, max_iterations: int = DEFAULT_MAX_ITERATIONS):
-    """Run one RobotMachine per robot, passing plain messages along the comm graph.
+def per_robot_trace(world: World, algorithm: str, max_iterations: int = DEFAULT_MAX_ITERATIONS,
+                    arrivals=None):
+    """Run one RobotMachine per robot, passing plain messages along the comm graph; with
+    ``arrivals`` (iterations), each machine takes the grown view when they are due.
 
     Returns (history of assignments, iterations, converged) with the engine's convention.
     """
@@ -40,7 +48,18 @@ def per_robot_trace(world: World, algorithm: str, max_iterations: int = DEFAULT_
     params = params_for(world, {"seed": 0})
     robots = [RobotMachine(alg_cls(), robot_view(world, i, params)) for i in range(world.n_robots)]
     history, rule = [], SyncConvergence(world.check_paths)
-    for iteration in range(1, max_iterations + 1):
+    start, schedule = world, arrivals_.parse(arrivals, world, seed=0)
+    done = iteration = 0
+    while iteration < max_iterations:
+        iteration += 1
+        if done < len(schedule) and schedule[done].at <= iteration:
+            while done < len(schedule) and schedule[done].at <= iteration:
+                done += 1
+            world = arrivals_.grown(start, schedule[:done])
+            grown_params = params_for(world, {"seed": 0})
+            for i, r in enumerate(robots):
+                r.add_tasks(robot_view(world, i, grown_params))
+            rule = SyncConvergence(world.check_paths)
         for r in robots:
             r.select()
         sent = [json.loads(json.dumps(r.outgoing(run="conformance"))) for r in robots]
@@ -49,7 +68,9 @@ def per_robot_trace(world: World, algorithm: str, max_iterations: int = DEFAULT_
         paths = [r.assignment() for r in robots]
         history.append(paths)
         if rule.confirms([r.convergence_key() for r in robots], paths):
-            return history, SyncConvergence.iterations(iteration), True
+            if done == len(schedule):
+                return history, SyncConvergence.iterations(iteration), True
+            iteration = max(iteration, int(schedule[done].at) - 1)
     return history, max_iterations, False
 
 
@@ -222,8 +243,46 @@ def check_result(world: World, algorithm: str) -> None:
     assert abs(r.cost - world.team_cost(r.paths)) < 1e-9
 
 
+def arrival_schedule(world: World) -> list[dict]:
+    """Two arrivals for a conformance world: one task at iteration 2, two at iteration 6
+    (as many as its robots can still take), inside its square."""
+    room = world.n_robots * world.max_tasks - world.n_tasks
+    if room < 1:
+        return []
+    rng = np.random.default_rng(world.n_tasks)
+    side = float(world.meta.get("side", 15.0))
+    out = [{"at": 2, "tasks": rng.uniform(0, side, (1, 2)).tolist()}]
+    if room >= 3:
+        out.append({"at": 6, "tasks": rng.uniform(0, side, (2, 2)).tolist()})
+    return out
+
+
+def check_arrivals(world: World, algorithm: str) -> None:
+    """Arrivals: per-robot machines equal the engine, add_tasks is pure, every task of the
+    final set is assigned exactly once."""
+    schedule = arrival_schedule(world)
+    if not schedule:
+        return
+    where = f"{algorithm} with arrivals on {world.n_robots}x{world.n_tasks} ({world.meta})"
+    engine = run_sync(world, algorithm, record_history=True, params={"seed": 0}, arrivals=schedule)
+    history, iterations, converged = per_robot_trace(world, algorithm, arrivals=schedule)
+    assert converged == engine.converged, f"{where}: converged {converged} != engine {engine.converged}"
+    assert iterations == engine.iterations, f"{where}: iterations {iterations} != engine {engine.iterations}"
+    for t, (a, b) in enumerate(zip(history, engine.history)):
+        assert a == b, f"{where}: assignments differ at step {t + 1}: {a} != {b}"
+    final = arrivals_.grown(world, arrivals_.parse(schedule, world))
+    if engine.converged:
+        assert not final.check_paths(engine.paths), f"{where}: {final.check_paths(engine.paths)}"
+        assert abs(engine.cost - final.team_cost(engine.paths)) < 1e-9
+    alg = algorithms.get(algorithm)
+    state = alg.select(alg.init(team_view(world, params_for(world, {"seed": 0}))))
+    before = copy.deepcopy(state)
+    alg.add_tasks(state, team_view(final, params_for(final, {"seed": 0})))
+    _assert_same_state(before, state, f"{where}: add_tasks mutated its input")
+
+
 ALL_CHECKS = (check_matches_engine, check_deterministic, check_pure_steps, check_pure_fault_hooks,
-              check_matches_under_faults, check_messages, check_result)
+              check_matches_under_faults, check_messages, check_result, check_arrivals)
 
 
 def conformance_worlds(variant: str, seeds=range(3)) -> list[World]:
@@ -237,7 +296,21 @@ def conformance_worlds(variant: str, seeds=range(3)) -> list[World]:
                 out.append(generate(7, 5, variant="st", seed=seed, graph=graph))
             else:
                 out.append(generate(4, 9, variant="mt", max_tasks=3, side=30.0, seed=seed, graph=graph))
+        out.append(_typed(out[-1], seed))
     return out
+
+
+def _typed(world: World, seed) -> World:
+    """A world whose robots differ: two robot types (speeds 0.5 and 2), three task types,
+    each robot type able to do two of them."""
+    from .world import with_types
+    kinds = [{"speed": 0.5, "tasks": ["a", "b"]}, {"speed": 2.0, "tasks": ["b", "c"]}]
+    for k in range(20):
+        try:
+            return with_types(world, kinds, ["a", "b", "c"], seed=[seed, k])
+        except ValueError:     # a draw the robots cannot cover: draw again
+            continue
+    return world
 
 
 def run_all(algorithm: str, worlds: list[World] | None = None) -> int:
@@ -246,7 +319,7 @@ def run_all(algorithm: str, worlds: list[World] | None = None) -> int:
     count = 0
     for variant in alg.variants:
         for world in worlds if worlds is not None else conformance_worlds(variant):
-            if world.variant != variant:
+            if world.variant != variant or (world.is_heterogeneous and not alg.heterogeneous):
                 continue
             for check in ALL_CHECKS:
                 check(world, algorithm)

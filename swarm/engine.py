@@ -8,6 +8,12 @@ engine runs exactly the code a robot process runs.
 Convergence is ``swarm.convergence.SyncConvergence`` (thesis 3.5, the rule every runner
 shares). A run that reaches ``max_iterations`` is a timeout, reported with
 ``converged=False``.
+
+Tasks that arrive (``swarm.arrivals``): at iteration K the new tasks join every robot's
+view before Phase 1 (``Algorithm.add_tasks``); a team that converged earlier waits for
+them. Convergence is declared only after the last arrival; ``extra["arrivals"]`` holds,
+per arrival, the iterations it took to re-converge and the churn (earlier tasks whose
+owner changed because of it). The result's paths and cost refer to the final task set.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import algorithms
+from . import arrivals as arrivals_
 from .algorithms.protocol import Inbox
 from .convergence import SyncConvergence
 from .views import params_for, team_view
@@ -56,12 +63,19 @@ def _heard_matrix(world: World) -> np.ndarray | None:
 
 
 def run_sync(world: World, algorithm: str = "acalm", *, max_iterations: int | None = None,
-             params: dict | None = None, record_history: bool = False) -> Result:
-    """Run one algorithm on one world with ideal, synchronous links."""
-    alg = algorithms.get(algorithm, world.variant, world.is_heterogeneous)
+             params: dict | None = None, record_history: bool = False, arrivals=None) -> Result:
+    """Run one algorithm on one world with ideal, synchronous links; ``arrivals``: tasks
+    that arrive at given iterations (``swarm.arrivals``), the result over the final set."""
+    final = world
+    schedule = arrivals_.parse(arrivals, world, seed=(params or {}).get("seed", 0))
+    if schedule:
+        final = arrivals_.grown(world, schedule)
+    alg = algorithms.get(algorithm, world.variant, final.is_heterogeneous)
     cap = DEFAULT_MAX_ITERATIONS if max_iterations is None else int(max_iterations)
     if cap < 1:
         raise ValueError(f"max_iterations must be >= 1, got {cap}")
+    if schedule and schedule[-1].at > cap:
+        raise ValueError(f"arrivals: iteration {schedule[-1].at} is past max_iterations ({cap})")
     start = time.perf_counter()
     state = alg.init(team_view(world, params_for(world, params)))
     heard = _heard_matrix(world)
@@ -69,18 +83,48 @@ def run_sync(world: World, algorithm: str = "acalm", *, max_iterations: int | No
     history = [] if record_history else None
     rule = SyncConvergence(world.check_paths)
     converged = False
-    iteration = 0
-    for iteration in range(1, cap + 1):
+    iteration = ran = 0
+    done = 0                    # arrivals applied
+    log: list[dict] = []
+    paths = alg.assignment(state)
+    while iteration < cap:
+        iteration += 1
+        if done < len(schedule) and schedule[done].at <= iteration:
+            state, world, rule = _arrive(alg, state, world, schedule, done, params, paths, iteration, log)
+            done = len(log)
+        ran += 1
         state = alg.select(state)
         state = alg.consensus(state, Inbox(alg.outgoing(state), heard))
         paths = alg.assignment(state)
         if history is not None:
             history.append(paths)
         if rule.confirms(alg.convergence_key(state), paths):
-            converged = True
-            break
+            for entry in log:
+                if "reconverge_iterations" not in entry:
+                    entry["reconverge_iterations"] = SyncConvergence.iterations(iteration - entry["at"] + 1)
+                    entry["churn"] = arrivals_.churn(entry.pop("before"), paths, entry["known"])
+            if done == len(schedule):
+                converged = True
+                break
+            iteration = max(iteration, int(schedule[done].at) - 1)   # idle until the next arrival
     iterations = SyncConvergence.iterations(iteration) if converged else cap
+    for entry in log:
+        entry.pop("before", None)
+    extra = {"arrivals": log} if schedule else {}
     return Result(paths=paths, cost=world.team_cost(paths), iterations=iterations,
                   converged=converged, algorithm=algorithm,
-                  wall_s=time.perf_counter() - start, messages=per_round * iteration,
-                  history=history)
+                  wall_s=time.perf_counter() - start, messages=per_round * ran,
+                  history=history, extra=extra)
+
+
+def _arrive(alg, state, world, schedule, done, params, paths, iteration, log):
+    """Apply every arrival due by ``iteration``: the grown world, the state over it, a
+    fresh convergence rule, and one log entry per arrival."""
+    while done < len(schedule) and schedule[done].at <= iteration:
+        known = world.n_tasks
+        world = arrivals_.grown(world, schedule[done:done + 1])
+        state = alg.add_tasks(state, team_view(world, params_for(world, params)))
+        log.append({"at": iteration, "tasks": list(range(known, world.n_tasks)), "known": known,
+                    "before": paths})
+        done += 1
+    return state, world, SyncConvergence(world.check_paths)

@@ -135,6 +135,8 @@ def _lose_current(s: ACALMState, rows: np.ndarray) -> None:
 class ACALM(DeadBids, Algorithm):
     name = "acalm"
     variants = ("st",)
+    #: (nothing kept on an arrival: losses are gaps between rewards along the preference
+    #: vector, which the new tasks change, so robots hold a fresh auction)
 
     def message_schema(self, n_tasks, n_robots):
         return bid_schema(n_tasks)

@@ -107,6 +107,9 @@ def insertion_costs(d_robot: np.ndarray, d_task: np.ndarray, path: np.ndarray,
 class CBBA(DeadBids, Algorithm):
     name = "cbba"
     variants = ("mt", "st")
+    #: on an arrival robots keep their bundles and the bids they know, and add new tasks
+    #: where they still have room
+    kept_on_arrival = (("y", "z"), ("bundle", "path", "length", "bids", "s"))
 
     def message_schema(self, n_tasks: int, n_robots: int):
         return {"y": (np.float64, (n_tasks,)), "z": (np.int64, (n_tasks,)),

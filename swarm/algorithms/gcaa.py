@@ -49,6 +49,8 @@ class GCAA(DeadBids, Algorithm):
     #: Its auction rounds must line up: under asynchronous links it runs on the engine's
     #: local synchroniser (resend until every live neighbour's round-r message is in).
     synchronous_rounds = True
+    #: on an arrival fixed robots stay fixed; the others bid again on what is open
+    kept_on_arrival = (("y", "z", "fixed", "fe"), ("task", "phase"))
 
     def message_schema(self, n_tasks, n_robots):
         return {"y": (np.float64, (n_tasks,)), "z": (np.int64, (n_tasks,)),

@@ -237,6 +237,18 @@ class Algorithm:
         s.round = np.full_like(state.round, round_)
         return s
 
+    #: Task-indexed fields (R, N_t) and plain fields an algorithm keeps when tasks arrive
+    #: (``add_tasks``); with none, the robots hold a fresh auction over every task.
+    kept_on_arrival: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())
+
+    def add_tasks(self, state, team: TeamView):
+        """New tasks arrived (appended after the known ones): ``team`` is the batch's view
+        of the grown task set. The state continues from a fresh ``init(team)``, keeping the
+        columns and fields in ``kept_on_arrival`` (always its round and the robots it
+        knows to have crashed), so robots re-auction without a restart."""
+        columns, fields_ = self.kept_on_arrival
+        return grow_state(self.init(team), state, columns, tuple(fields_) + ("round", "dead"))
+
     #: The "no bid" value of y (0 for K - d rewards; -inf where bids may be negative).
     empty_bid: float = 0.0
 
@@ -293,6 +305,12 @@ class RobotMachine:
     def assignment(self) -> tuple[int, ...]:
         return self.algorithm.assignment(self.state)[0]
 
+    def add_tasks(self, view: View) -> None:
+        """Tasks arrived: ``view`` is this robot's view of the grown task set."""
+        self.view = view
+        self.state = self.algorithm.add_tasks(self.state, TeamView.of([view]))
+        self._schema = self.algorithm.message_schema(len(view.tasks), view.n_robots)
+
     def forget(self, ids) -> None:
         """Robots ``ids`` crashed (``Algorithm.forget``)."""
         self.state = self.algorithm.forget(self.state, list(ids))
@@ -317,6 +335,21 @@ def copy_state(state):
     """A shallow copy whose arrays are fresh (algorithms never mutate their input)."""
     return replace(state, **{k: (v.copy() if isinstance(v, np.ndarray) else v)
                              for k, v in vars(state).items()})
+
+
+def grow_state(fresh, old, columns: Sequence[str], same: Sequence[str]):
+    """``fresh`` (a state over a grown task set) with ``old``'s values in the first columns
+    of each task-indexed field in ``columns`` and ``old``'s value of each field in ``same``."""
+    out = {}
+    for name in columns:
+        arr = getattr(fresh, name).copy()
+        prev = getattr(old, name)
+        arr[:, :prev.shape[1]] = prev
+        out[name] = arr
+    for name in same:
+        v = getattr(old, name)
+        out[name] = v.copy() if isinstance(v, np.ndarray) else v
+    return replace(fresh, **out)
 
 
 def merge_rows(old, new, rows: np.ndarray):

@@ -1,0 +1,132 @@
+"""Tasks that arrive during a run (swarm.arrivals): the synchronous engine (``solve``),
+the asynchronous engine (``run_async``), the measures, and one clear error per bad entry."""
+
+import numpy as np
+import pytest
+
+from swarm import World, generate_mt, generate_st, solve
+from swarm.arrivals import grown, parse
+from swarm.async_engine import run_async
+
+ST = ("cbaa", "gcaa", "acalm", "cbba")
+
+
+def _split(world, arriving):
+    first = world.n_tasks - arriving
+    start = world.subset(tasks=range(first))
+    return start, [{"at": 3 + 40 * k, "tasks": [world.tasks[first + k].tolist()]} for k in range(arriving)]
+
+
+def _owners(paths):
+    return sorted(j for p in paths for j in p)
+
+
+@pytest.mark.parametrize("alg", ST)
+def test_every_task_is_assigned_once_at_the_end_st(alg):
+    world = generate_st(12, seed=4)
+    start, schedule = _split(world, 4)
+    r = solve(start, alg, arrivals=schedule)
+    assert r.converged and _owners(r.paths) == list(range(12))
+    assert not world.check_paths(r.paths)
+    assert r.cost == pytest.approx(world.team_cost(r.paths))
+    log = r.extra["arrivals"]
+    assert [e["tasks"] for e in log] == [[8], [9], [10], [11]]
+    assert [e["at"] for e in log] == [3, 43, 83, 123]
+    assert all(e["reconverge_iterations"] >= 0 and e["churn"] >= 0 for e in log)
+
+
+@pytest.mark.parametrize("alg", ["cbba", "learned-reference"])
+def test_every_task_is_assigned_once_at_the_end_mt(alg):
+    world = generate_mt(6, seed=2)
+    start, schedule = _split(world, 3)
+    r = solve(start, alg, arrivals=schedule)
+    assert r.converged and _owners(r.paths) == list(range(world.n_tasks))
+    assert not world.check_paths(r.paths)
+
+
+@pytest.mark.parametrize("alg", ST)
+def test_arrival_at_the_first_iteration_is_the_static_run(alg):
+    world = generate_st(10, seed=7)
+    start = world.subset(tasks=range(6))
+    r = solve(start, alg, arrivals=[{"at": 1, "tasks": world.tasks[6:].tolist()}])
+    static = solve(world, alg)
+    assert r.paths == static.paths and r.iterations == static.iterations
+
+
+def test_a_converged_team_waits_for_the_arrival():
+    world = generate_st(8, seed=1)
+    start = world.subset(tasks=range(7))
+    r = solve(start, "cbaa", arrivals=[{"at": 500, "tasks": [world.tasks[7].tolist()]}])
+    assert r.converged and r.iterations >= 500
+    assert r.extra["arrivals"][0]["at"] == 500
+    assert r.messages < 500 * 8 * 7           # idle iterations send nothing
+
+
+def test_cbaa_keeps_its_tasks_acalm_reauctions():
+    world = generate_st(12, seed=3)
+    start, schedule = _split(world, 2)
+    schedule = [dict(a, at=50 * (k + 1)) for k, a in enumerate(schedule)]   # after it settled
+    kept = solve(start, "cbaa", arrivals=schedule)
+    assert all(e["churn"] == 0 for e in kept.extra["arrivals"])
+    assert solve(start, "acalm", arrivals=schedule).paths == solve(world, "acalm").paths
+
+
+def test_count_draws_inside_the_square_and_is_seeded():
+    start = generate_st(10, seed=0).subset(tasks=range(7))
+    a = parse([{"at": 2, "count": 3}], start, seed=5)
+    b = parse([{"at": 2, "count": 3}], start, seed=5)
+    assert np.array_equal(a[0].tasks, b[0].tasks)
+    assert ((a[0].tasks >= 0) & (a[0].tasks <= 15)).all()
+    r = solve(start, "acalm", arrivals=[{"at": 2, "count": 3}])
+    assert r.converged and _owners(r.paths) == list(range(10))
+
+
+def test_arrivals_in_heterogeneous_worlds_carry_capabilities():
+    start = World([[0, 0], [5, 5], [9, 9]], [[1, 1]], speeds=[1, 2, 1], capable=[[1], [1], [1]])
+    schedule = [{"at": 3, "tasks": [[8, 8]], "capable": [[1], [0], [1]]},
+                {"at": 9, "tasks": [[5, 4]], "capable": [[0], [1], [0]]}]
+    for alg in ("cbaa", "acalm", "cbba"):
+        r = solve(start, alg, arrivals=schedule)
+        final = grown(start, parse(schedule, start))
+        assert r.converged and not final.check_paths(r.paths), alg
+        assert r.paths[1] in ((2,), ())
+
+
+@pytest.mark.parametrize("alg", ["acalm", "cbaa", "cbba"])
+def test_async_arrivals_on_lossy_links(alg):
+    world = generate_st(10, seed=5)
+    start = world.subset(tasks=range(7))
+    schedule = [{"at": 0.2 * (k + 1), "tasks": [world.tasks[7 + k].tolist()]} for k in range(3)]
+    r = run_async(start, alg, arrivals=schedule, links={"drop": 0.2, "delay_ms": 20, "jitter_ms": 10},
+                  seed=3)
+    assert r.converged and _owners(r.paths) == list(range(10))
+    assert [e["tasks"] for e in r.extra["arrivals"]] == [[7], [8], [9]]
+    assert all(e["reconverge_s"] >= 0 for e in r.extra["arrivals"])
+
+
+def test_async_arrivals_refuse_lockstep_algorithms():
+    with pytest.raises(ValueError, match="lockstep"):
+        run_async(generate_st(5, seed=0).subset(tasks=range(4)), "gcaa",
+                  arrivals=[{"at": 0.1, "count": 1}])
+
+
+@pytest.mark.parametrize("arrivals, message", [
+    ("soon", "arrivals: expected a list"),
+    ([{"tasks": [[1, 1]]}], "arrivals[0].at: missing"),
+    ([{"at": 0, "tasks": [[1, 1]]}], "arrivals[0].at: expected an iteration"),
+    ([{"at": 1.5, "tasks": [[1, 1]]}], "arrivals[0].at: expected an iteration"),
+    ([{"at": 2}], "arrivals[0]: give exactly one of 'tasks'"),
+    ([{"at": 2, "tasks": [[1, 1]], "count": 1}], "arrivals[0]: give exactly one of 'tasks'"),
+    ([{"at": 2, "tasks": [[1, float("inf")]]}], "arrivals[0].tasks: coordinates must be finite"),
+    ([{"at": 2, "tasks": [1, 2]}], "arrivals[0].tasks: expected a non-empty list"),
+    ([{"at": 2, "count": 0}], "arrivals[0].count"),
+    ([{"at": 2, "when": 3, "count": 1}], "arrivals[0]: unknown key(s) ['when']"),
+    ([{"at": 2, "count": 5}], "arrivals: the final world is not valid: capacity"),
+    ([{"at": 2, "count": 1, "capable": [[1]]}], "arrivals[0].capable: expected a 5 x 1"),
+    ([{"at": 20000, "count": 1}], "past max_iterations"),
+])
+def test_bad_arrivals_are_one_clear_error(arrivals, message):
+    start = generate_st(5, seed=0).subset(tasks=range(3))
+    with pytest.raises(ValueError) as exc:
+        solve(start, "acalm", arrivals=arrivals)
+    assert message in str(exc.value)
