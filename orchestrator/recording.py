@@ -4,7 +4,10 @@ One ``Recorder`` per run writes one ``.rrd`` file (application id ``swarm-emulat
 a fresh recording id per run, the run name as the recording name). Entity paths:
 
   world/robots                 Points2D, static: robot start positions, labels r0, r1, ...
+                               (robots that differ: "r0 A v0.5", type letter and speed,
+                               the marker's size growing with the speed)
   world/tasks                  Points2D, static: task positions, labels t0, t1, ...
+                               (with task types: "t0 b")
   world/comm                   LineStrips2D, static: the communication graph's edges
   world/links_up               LineStrips2D (optional, ``log_comm``): links usable now,
                                e.g. during a partition; cleared when healed
@@ -44,6 +47,25 @@ if TYPE_CHECKING:
 APPLICATION_ID = "swarm-emulator"
 LEVELS = {"TRACE": "TRACE", "DEBUG": "DEBUG", "INFO": "INFO", "WARN": "WARN", "WARNING": "WARN",
           "ERROR": "ERROR", "CRITICAL": "CRITICAL"}
+
+
+def _type_labels(world) -> tuple[list[str], list[str], np.ndarray]:
+    """Labels of robots and tasks, with their types and speeds when robots differ, and
+    each robot's marker scale (1 for identical robots)."""
+    letters = "ABCDEFGHIJKLMNOPQRSTUVWXYZ"
+    rtype, ttype = world.meta.get("robot_type"), world.meta.get("task_type")
+    robots = [f"r{i}" for i in range(world.n_robots)]
+    tasks = [f"t{j}" for j in range(world.n_tasks)]
+    scale = np.ones(world.n_robots)
+    if world.is_heterogeneous:
+        speed = world.speed
+        robots = [f"r{i}" + (f" {letters[rtype[i] % 26]}" if rtype else "") + f" v{speed[i]:g}"
+                  for i in range(world.n_robots)]
+        scale = np.clip(np.sqrt(speed / float(np.median(speed))), 0.5, 2.0)
+    if ttype:
+        tasks = [f"t{j} {chr(ord('a') + ttype[j] % 26)}" if j < len(ttype) else f"t{j}"
+                 for j in range(world.n_tasks)]
+    return robots, tasks, scale
 
 
 def robot_colors(n: int) -> np.ndarray:
@@ -208,10 +230,11 @@ class Recorder:
         rr, rec, w = self._rr, self.rec, self.world
         span = float(max(np.ptp(np.vstack([w.robots, w.tasks]), axis=0).max(), 1.0))
         self._radius = span / 120.0
-        rec.log("world/robots", rr.Points2D(w.robots, labels=[f"r{i}" for i in range(w.n_robots)],
-                                            colors=self._colors, radii=2.0 * self._radius,
+        robot_labels, task_labels, radii = _type_labels(w)
+        rec.log("world/robots", rr.Points2D(w.robots, labels=robot_labels,
+                                            colors=self._colors, radii=2.0 * self._radius * radii,
                                             show_labels=w.n_robots <= 40), static=True)
-        rec.log("world/tasks", rr.Points2D(w.tasks, labels=[f"t{j}" for j in range(w.n_tasks)],
+        rec.log("world/tasks", rr.Points2D(w.tasks, labels=task_labels,
                                            colors=[[200, 200, 200]], radii=1.5 * self._radius,
                                            show_labels=w.n_tasks <= 60), static=True)
         adj = w.adjacency

@@ -148,3 +148,54 @@ def test_acalm_completes_typed_worlds():
         w = with_types(generate_st(15, seed=[2, k]), TYPES, ["a", "b", "c"], seed=[3, k])
         r = solve(w, "acalm")
         assert r.converged and not w.check_paths(r.paths)
+
+
+@pytest.mark.parametrize("alg, graph", [("acalm", "ring"), ("gcaa", "complete")])
+def test_emulator_equals_the_engine_on_typed_worlds(alg, graph, tmp_path):
+    """Real robot processes, recording and security on (the defaults): each robot's view
+    carries its speed and capabilities, and the run equals the in-process engine."""
+    from orchestrator.recording import read_recording
+
+    types = ", ".join(f'{{speed = {t["speed"]}, tasks = {json.dumps(t["tasks"])}}}' for t in TYPES)
+    sc = tmp_path / "typed.toml"
+    sc.write_text(f'[run]\nname = "typed"\nseed = 4\n[world]\nrobots = 6\nrobot_types = [{types}]\n'
+                  f'task_types = ["a", "b", "c"]\n[network]\ngraph = "{graph}"\n'
+                  f'[algorithm]\nname = "{alg}"\n')
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "swarm", "run", str(sc), "--out", str(out), "--quiet"],
+                          capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads((out / "results.json").read_text())
+    world = World.load(out / "world.json")
+    assert world.is_heterogeneous
+    assert res["converged"] and res["matches_engine"] is True
+    paths = [tuple(p) for p in res["paths"]]
+    assert paths == solve(world, alg).paths and not world.check_paths(paths)
+    assert res["cost"] == pytest.approx(world.team_cost(paths))
+    assert "world/robots" in read_recording(out / "recording.rrd")["entities"]
+
+
+@pytest.mark.parametrize("world, message", [
+    ('robot_types = [{speed = 1.0}]', "[world] task_types: missing"),
+    ('task_types = ["a"]', "[world] robot_types: missing"),
+    ('robot_types = [{speed = 0, tasks = ["a"]}]\ntask_types = ["a"]', "[world] robot_types[0] speed"),
+    ('robot_types = [{speed = 1, tasks = ["z"]}]\ntask_types = ["a"]', "unknown task type 'z'"),
+    ('robot_types = [{speed = 1, tasks = ["a"]}]\ntask_types = ["a", "b"]', "no robot type can do task type 'b'"),
+    ('robot_types = [{speed = 1, can = ["a"]}]\ntask_types = ["a"]', "[world] robot_types[0]"),
+])
+def test_bad_robot_types_are_one_line(world, message, tmp_path):
+    sc = tmp_path / "bad.toml"
+    sc.write_text(f"[world]\nrobots = 4\n{world}\n[algorithm]\nname = \"acalm\"\n")
+    proc = subprocess.run([sys.executable, "-m", "swarm", "run", str(sc)], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 2
+    assert message in proc.stderr and proc.stderr.strip().count("\n") == 0, proc.stderr
+
+
+def test_a_scenario_refuses_a_learned_bidder_on_typed_robots(tmp_path):
+    sc = tmp_path / "bad.toml"
+    sc.write_text('[world]\nvariant = "mt"\nrobots = 4\nrobot_types = [{speed = 1}, {speed = 2}]\n'
+                  'task_types = ["a"]\n[algorithm]\nname = "learned-nam"\n')
+    proc = subprocess.run([sys.executable, "-m", "swarm", "run", str(sc)], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 2 and "identical robots only" in proc.stderr, proc.stderr
