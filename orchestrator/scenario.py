@@ -110,7 +110,10 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
     ``base_dir`` resolves a relative ``[world] file`` (default: the current directory).
     """
     c = Checker(source, ScenarioError)
-    c.sections(data, SECTIONS, {"sweep": f"a sweep file: `swarm sweep {source}`, not `swarm run`"})
+    c.sections(data, SECTIONS, {"sweep": f"a sweep file: `swarm sweep {source}`, not `swarm run`",
+                                "arrivals": "not a run the emulator takes yet: its robot processes do "
+                                            "not take up tasks that arrive (`swarm sweep` with "
+                                            "[[arrivals]], `swarm.solve` and `run_async` do)"})
     run = _parse_run(c, data, path)
     world = config.parse_world(c, data, base_dir=base_dir)
     return Scenario(path=path, run=run, world=world,

@@ -635,6 +635,43 @@ class FaultSpec:
         return cut_links(targets, n_robots)
 
 
+ARRIVAL_ENTRY_KEYS = ("at_iteration", "at", "tasks", "count")
+
+
+def parse_arrivals(c: Checker, data: dict, *, timed: bool | None = None) -> list[dict]:
+    """``[[arrivals]]`` as ``swarm.arrivals`` entries: ``at_iteration = K`` (synchronous
+    runs) or ``at = SECONDS``, with ``tasks = [[x, y], ...]`` or ``count = N`` (drawn from
+    the world's square with the world's seed). ``timed``: only ``at`` (True), only
+    ``at_iteration`` (False) or either (None). Checked again against each world."""
+    raw = data.get("arrivals", [])
+    if not isinstance(raw, list):
+        c.fail("[[arrivals]]", f"expected an array of tables ([[arrivals]] entries), got {show(raw)}")
+    out = []
+    for k, a in enumerate(raw):
+        label = f"[[arrivals]] #{k + 1}"
+        if not isinstance(a, dict):
+            c.fail(label, f"expected a table, got {show(a)}")
+        c.keys(label, a, ARRIVAL_ENTRY_KEYS)
+        if ("at_iteration" in a) == ("at" in a):
+            c.fail(label, "give exactly one of at_iteration (an iteration) or at (seconds)")
+        if ("tasks" in a) == ("count" in a):
+            c.fail(label, "give exactly one of tasks (positions) or count")
+        if timed is not None and ("at" in a) != timed:
+            need, got = ("at", "at_iteration") if timed else ("at_iteration", "at")
+            c.fail(f"{label} {got}", f"this run counts {'seconds' if timed else 'iterations'}: use {need}")
+        entry: dict = {}
+        if "at_iteration" in a:
+            entry["at"] = c.integer(f"{label} at_iteration", a["at_iteration"], lo=1)
+        else:
+            entry["at"] = c.number(f"{label} at", a["at"], lo=0.0)
+        if "count" in a:
+            entry["count"] = c.integer(f"{label} count", a["count"], lo=1)
+        else:
+            entry["tasks"] = [list(p) for p in c.points(f"{label} tasks", a["tasks"])]
+        out.append(entry)
+    return out
+
+
 def parse_faults(c: Checker, data: dict, n_robots: int | None) -> list[FaultSpec]:
     """``[[faults]]``, sorted by ``at``; robot ids are checked against ``n_robots`` if known."""
     raw = data.get("faults", [])

@@ -36,10 +36,15 @@ from .files import FolderBusy, folder_lock, write_json_atomic
 from .metrics import percent_optimality
 from .options import count
 from .executors import add_executor_options, completed, executor_options, runs_here
-from .results import RESULT_COLUMNS, format_rows, optimum_path, read_results, world_hash
+from . import arrivals as arrivals_
+from .results import (ARRIVALS_FILE, RESULT_COLUMNS, append_arrivals, format_rows, optimum_path,
+                      read_results, world_hash)
 from .world import VARIANTS
 
-SECTIONS = ("sweep", "world", "network", "links", "faults")
+SECTIONS = ("sweep", "world", "network", "links", "faults", "arrivals")
+#: In a sweep with ``[[arrivals]]`` each algorithm also runs with every task at the start,
+#: as the algorithm name plus this suffix (the dynamic run's paired static reference).
+STATIC_SUFFIX = "/static"
 SWEEP_KEYS = ("name", "variant", "sizes", "worlds", "seed", "algorithms", "reference",
               "max_iterations", "sample_size", "optimal_time_limit")
 #: A sweep draws every world: its robot counts come from ``[sweep] sizes``.
@@ -73,15 +78,19 @@ class Sweep:
     network: config.NetworkSpec = field(default_factory=config.NetworkSpec)
     links: config.LinksConfig = field(default_factory=config.LinksConfig)
     faults: list = field(default_factory=list)    # config.FaultSpec entries
+    arrivals: list = field(default_factory=list)  # swarm.arrivals entries (iterations)
     source: str = ""
 
     def fingerprint(self) -> dict:
         """What every finished row depends on; a resume with a different one is refused.
         (sizes, worlds, algorithms and reference may change: rows are keyed.)"""
-        return {"variant": self.variant, "seed": self.seed, "world": _world_dict(self.world),
-                "network": _network_dict(self.network), "links": {"drop": self.links.drop},
-                "max_iterations": self.max_iterations,
-                "optimal_time_limit": self.optimal_time_limit}
+        out = {"variant": self.variant, "seed": self.seed, "world": _world_dict(self.world),
+               "network": _network_dict(self.network), "links": {"drop": self.links.drop},
+               "max_iterations": self.max_iterations,
+               "optimal_time_limit": self.optimal_time_limit}
+        if self.arrivals:
+            out["arrivals"] = self.arrivals
+        return out
 
     def to_dict(self) -> dict:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -162,7 +171,8 @@ def parse_sweep(data: dict, source: str = "sweep") -> Sweep:
                  optimal_time_limit=None if tl is None else c.positive("[sweep] optimal_time_limit", tl),
                  world=world, network=config.parse_network(c, data),
                  links=config.parse_links(c, data, min(sizes)),
-                 faults=config.parse_faults(c, data, min(sizes)), source=source)
+                 faults=config.parse_faults(c, data, min(sizes)),
+                 arrivals=config.parse_arrivals(c, data, timed=False), source=source)
 
 
 def _need(c: config.Checker, s: dict, key: str):
@@ -244,6 +254,13 @@ def make_world(sweep: Sweep, size: int, k: int):
     return config.draw_world(replace(sweep.world, robots=size), sweep.network, seed), seed
 
 
+def final_world(sweep: Sweep, world, seed):
+    """The world with the sweep's arrivals added (the world itself without any)."""
+    if not sweep.arrivals:
+        return world
+    return arrivals_.grown(world, arrivals_.parse(sweep.arrivals, world, seed=seed))
+
+
 def read_cached_optimum(out: Path, size: int, k: int) -> dict | None:
     """World k's stored optimum record (``optimum/<size>/<k>.json``), unchecked; None if absent."""
     try:
@@ -272,20 +289,31 @@ def run_world(sweep: Sweep, size: int, k: int, algs: list[str],
     nothing (it may run on another machine); returns (rows, optimum record, from_cache)."""
     from . import solve
     world, seed = make_world(sweep, size, k)
-    opt, from_cache = optimum_for(sweep, world, cached)
+    final = final_world(sweep, world, seed)
+    opt, from_cache = optimum_for(sweep, final, cached)    # with arrivals: the offline optimum
     opt_cost = float(opt["cost"]) if opt["cost"] is not None else float("nan")
     rows = []
-    for a in algs:
-        r = solve(world, a, seed=seed, max_iterations=sweep.max_iterations)
-        pct = percent_optimality(r.cost, opt_cost)
-        rows.append({
+
+    def row(a, r):
+        return {
             "sweep": sweep.name, "variant": sweep.variant, "size": size,
-            "n_tasks": world.n_tasks, "world": k, "seed": seed, "algorithm": a,
-            "cost": float(r.cost), "optimal_cost": opt_cost, "percent_optimality": float(pct),
+            "n_tasks": final.n_tasks, "world": k, "seed": seed, "algorithm": a,
+            "cost": float(r.cost), "optimal_cost": opt_cost,
+            "percent_optimality": float(percent_optimality(r.cost, opt_cost)),
             "iterations": int(r.iterations), "iterations_per_robot": r.iterations / size,
             "converged": bool(r.converged), "time_s": float(r.wall_s),
             "optimal_s": float(opt["solve_s"]), "optimal_status": opt["status"],
-        })
+        }
+
+    for a in algs:
+        if a.endswith(STATIC_SUFFIX):
+            continue
+        if not sweep.arrivals:
+            rows.append(row(a, solve(world, a, seed=seed, max_iterations=sweep.max_iterations)))
+            continue
+        r = solve(world, a, seed=seed, max_iterations=sweep.max_iterations, arrivals=sweep.arrivals)
+        rows.append(dict(row(a, r), arrivals=r.extra["arrivals"]))
+        rows.append(row(a + STATIC_SUFFIX, solve(final, a, seed=seed, max_iterations=sweep.max_iterations)))
     return rows, opt, from_cache
 
 
@@ -325,7 +353,8 @@ def _check_worlds(sweep: Sweep) -> None:
     generator the file gets wrong (a disk graph too sparse to connect) is one clear line."""
     for size in sweep.sizes:
         try:
-            make_world(sweep, size, 0)
+            world, seed = make_world(sweep, size, 0)
+            arrivals_.parse(sweep.arrivals, world, seed=seed)
         except ValueError as exc:
             raise _user_error(f"{sweep.source}: {exc} (size {size})") from None
 
@@ -347,7 +376,7 @@ def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log, execut
                       indent=1)
     # the sample world for the report's route plots
     sample, sample_seed = make_world(sweep, sweep.sample_size, 0)
-    sample_data = sample.to_dict()
+    sample_data = final_world(sweep, sample, sample_seed).to_dict()
     sample_data["meta"] = dict(sample_data.get("meta", {}), sweep=sweep.name,
                                size=sweep.sample_size, world=0, seed=sample_seed)
     write_json_atomic(out / "sample_world.json", sample_data)
@@ -388,6 +417,8 @@ def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log, execut
         for size, k, rows, opt, cached in results:
             if not cached:
                 write_json_atomic(optimum_path(out, size, k), opt)
+            if sweep.arrivals:
+                append_arrivals(out / ARRIVALS_FILE, rows)
             fh.write(format_rows(rows))
             fh.flush()
             counters["worlds_run"] += 1

@@ -30,7 +30,7 @@ from . import stats  # noqa: E402
 from .errors import UserError  # noqa: E402
 from .metrics import percent_optimality  # noqa: E402
 from .plots import route_figure, save as _save  # noqa: E402
-from .results import optimum_path, read_results, world_hash  # noqa: E402
+from .results import ARRIVALS_FILE, optimum_path, read_arrivals, read_results, world_hash  # noqa: E402
 
 COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2")
 LABELS = {"cbaa": "CBAA", "gcaa": "GCAA", "acalm": "ACALM", "cbba": "CBBA",
@@ -345,8 +345,14 @@ def write_report(table: Path, out: Path, *, sweep_dir: Path | None = None, refer
                     _f(t.statistic, 1), _p(t.p), t.stars, _f(t.median_diff, 3),
                     f"[{_f(t.ci_low, 3)}, {_f(t.ci_high, 3)}]"])
     md += _md_table(hdr, trs) if trs else ["(no algorithm besides the reference)"]
+    arrivals_table = (sweep_dir / ARRIVALS_FILE) if sweep_dir is not None else None
+    if arrivals_table is not None and arrivals_table.exists():
+        md += _arrivals_section(rows, read_arrivals(arrivals_table))
     md += ["", "## Comparison with the thesis", ""]
-    if "robot_types" in (meta.get("world") or {}):
+    if meta.get("arrivals"):
+        md.append("Not compared: the thesis' runs have every task at the start, and this sweep's "
+                  "tasks arrive (`[[arrivals]]`).")
+    elif "robot_types" in (meta.get("world") or {}):
         md.append("Not compared: the thesis' figures are for identical robots, and this sweep's differ "
                   "(`[world] robot_types`); costs here are travel times.")
     else:
@@ -394,6 +400,45 @@ def _routes(sample_path: Path, algs: list[str], meta: dict, out: Path, notes: li
         files += route_figure(world, r.paths, f"{label(a)} routes, cost {r.cost:.2f} ({pct:.1f} % "
                               f"optimal, {r.iterations} it.{status}) - {where}", out, f"route_{a}")
     return files
+
+
+def _arrivals_section(rows: list[dict], arrivals: list[dict]) -> list[str]:
+    """report.md lines on a dynamic sweep: per size and algorithm, the paired gap to the
+    same algorithm given every task at the start, and per arrival the iterations to
+    re-converge (and their ratio to that static run's iterations) and the churn."""
+    from .experiments import STATIC_SUFFIX
+    by = {(r["size"], r["world"], r["algorithm"]): r for r in rows}
+    groups: dict[tuple[int, str], list[dict]] = {}
+    for a in arrivals:
+        groups.setdefault((a["size"], a["algorithm"]), []).append(a)
+    out = ["", "## Arrivals", "",
+           "Each algorithm's dynamic run against the same algorithm with every task at the start "
+           f"(`<name>{STATIC_SUFFIX}`), both measured against the offline optimum (the final task "
+           "set known from the start). Re-convergence: iterations from an arrival until the team "
+           "settled again; x static: that over the static run's iterations on the same world; "
+           "churn: earlier tasks whose owner changed because of the arrival.", ""]
+    trs = []
+    for (size, alg), items in sorted(groups.items()):
+        gaps, ratios = [], []
+        worlds = {a["world"] for a in items}
+        for k in worlds:
+            d, s = by.get((size, k, alg)), by.get((size, k, alg + STATIC_SUFFIX))
+            if d and s and d["converged"] and s["converged"] and d["optimal_status"] == "optimal":
+                gaps.append(s["percent_optimality"] - d["percent_optimality"])
+        for a in items:
+            s = by.get((size, a["world"], alg + STATIC_SUFFIX))
+            if a["reconverge_iterations"] is not None and s and s["iterations"] > 0:
+                ratios.append(a["reconverge_iterations"] / s["iterations"])
+        settled = [a["reconverge_iterations"] for a in items if a["reconverge_iterations"] is not None]
+        churn = [a["churn"] for a in items if a["churn"] is not None]
+        trs.append([str(size), label(alg), str(len(worlds)), str(len(items)),
+                    _f(statistics.median(gaps)) if gaps else "n/a",
+                    _f(statistics.mean(settled), 1) if settled else "n/a",
+                    _f(statistics.mean(ratios), 2) if ratios else "n/a",
+                    str(len(items) - len(settled)), _f(statistics.mean(churn), 2) if churn else "n/a"])
+    out += _md_table(["N_r", "algorithm", "worlds", "arrivals", "median gap to static (points)",
+                      "mean re-convergence (it.)", "x static", "never re-settled", "mean churn"], trs)
+    return out
 
 
 def _unproven(rows: list[dict], sweep_dir: Path | None, algs: list[str]) -> list[str]:

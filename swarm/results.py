@@ -5,6 +5,8 @@ here, apart from both:
 
     results.csv             one row per (size, world, algorithm); columns: RESULT_COLUMNS
     optimum/<size>/<k>.json the optimum of world k of that size, keyed by ``world_hash``
+    arrivals.csv            a sweep with [[arrivals]]: per arrival, the re-convergence
+                            iterations and the churn (columns: ARRIVAL_COLUMNS)
 """
 
 from __future__ import annotations
@@ -114,3 +116,50 @@ def world_hash(world) -> str:
 def optimum_path(folder: Path, size: int, k: int) -> Path:
     """Where a sweep folder caches the optimum of world ``k`` of size ``size``."""
     return Path(folder) / "optimum" / str(size) / f"{k}.json"
+
+
+#: A sweep with ``[[arrivals]]``: one row per (size, world, algorithm, arrival).
+ARRIVALS_FILE = "arrivals.csv"
+ARRIVAL_COLUMNS = ("size", "world", "algorithm", "arrival", "at", "known_tasks",
+                   "reconverge_iterations", "churn")
+
+
+def append_arrivals(path: Path, rows: list[dict]) -> None:
+    """Append the per-arrival measures of the dynamic rows among ``rows``."""
+    lines = []
+    for r in rows:
+        for n, a in enumerate(r.get("arrivals") or []):
+            lines.append(",".join(str(v) for v in (
+                r["size"], r["world"], r["algorithm"], n, a["at"], a["known"],
+                a.get("reconverge_iterations", ""), a.get("churn", ""))))
+    if not lines:
+        return
+    new = not path.exists() or path.stat().st_size == 0
+    with open(path, "a") as fh:
+        if new:
+            fh.write(",".join(ARRIVAL_COLUMNS) + "\n")
+        fh.write("\n".join(lines) + "\n")
+
+
+def read_arrivals(path: Path) -> list[dict]:
+    """The per-arrival rows (the last of duplicates, which a resumed world writes again);
+    damaged lines are skipped. ``reconverge_iterations`` is None where the run never
+    settled after that arrival."""
+    out: dict[tuple, dict] = {}
+    try:
+        text = Path(path).read_text()
+    except OSError:
+        return []
+    for line in text.splitlines()[1:]:
+        f = line.split(",")
+        if len(f) != len(ARRIVAL_COLUMNS):
+            continue
+        try:
+            row = {"size": int(f[0]), "world": int(f[1]), "algorithm": f[2], "arrival": int(f[3]),
+                   "at": int(f[4]), "known_tasks": int(f[5]),
+                   "reconverge_iterations": int(f[6]) if f[6] else None,
+                   "churn": int(f[7]) if f[7] else None}
+        except ValueError:
+            continue
+        out[(row["size"], row["world"], row["algorithm"], row["arrival"])] = row
+    return list(out.values())

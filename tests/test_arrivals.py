@@ -130,3 +130,73 @@ def test_bad_arrivals_are_one_clear_error(arrivals, message):
     with pytest.raises(ValueError) as exc:
         solve(start, "acalm", arrivals=arrivals)
     assert message in str(exc.value)
+
+
+SWEEP = """
+[sweep]
+name = "dyn"
+variant = "st"
+sizes = [8]
+worlds = 3
+algorithms = ["acalm", "cbaa"]
+
+[world]
+tasks = 6
+{types}
+[[arrivals]]
+at_iteration = 30
+count = 1
+
+[[arrivals]]
+at_iteration = 60
+tasks = [[1.0, 2.0]]
+"""
+
+
+def _swarm(*args):
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-m", "swarm", *args], capture_output=True, text=True,
+                          timeout=300)
+
+
+@pytest.mark.parametrize("types", ["", 'robot_types = [{speed = 0.5}, {speed = 2.0, tasks = ["a"]}]\n'
+                                       'task_types = ["a", "b"]'])
+def test_a_dynamic_sweep_pairs_each_algorithm_with_its_static_run(types, tmp_path):
+    from swarm.results import read_arrivals, read_results
+    sweep = tmp_path / "dyn.toml"
+    sweep.write_text(SWEEP.format(types=types))
+    out = tmp_path / "out"
+    proc = _swarm("sweep", str(sweep), "--out", str(out), "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    rows, _ = read_results(out / "results.csv")
+    assert sorted({r["algorithm"] for r in rows}) == ["acalm", "acalm/static", "cbaa", "cbaa/static"]
+    assert all(r["n_tasks"] == 8 and r["converged"] for r in rows)
+    # the static run and the dynamic run share the world's offline optimum
+    by = {(r["world"], r["algorithm"]): r for r in rows}
+    for k in range(3):
+        assert by[(k, "acalm")]["optimal_cost"] == by[(k, "acalm/static")]["optimal_cost"]
+    arrivals = read_arrivals(out / "arrivals.csv")
+    assert len(arrivals) == 3 * 2 * 2
+    assert {a["at"] for a in arrivals} == {30, 60} and {a["known_tasks"] for a in arrivals} == {6, 7}
+    proc = _swarm("report", str(out))
+    assert proc.returncode == 0, proc.stderr
+    md = (out / "report" / "report.md").read_text()
+    assert "## Arrivals" in md and "acalm/static" in md.lower()
+    assert "Not compared" in md
+
+
+def test_a_sweep_counts_iterations_not_seconds(tmp_path):
+    sweep = tmp_path / "dyn.toml"
+    sweep.write_text(SWEEP.format(types="").replace("at_iteration = 30", "at = 0.5"))
+    proc = _swarm("sweep", str(sweep), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2
+    assert "[[arrivals]] #1 at: this run counts iterations: use at_iteration" in proc.stderr
+    assert proc.stderr.strip().count("\n") == 0
+
+
+def test_a_sweep_whose_arrivals_overflow_the_robots_is_one_line(tmp_path):
+    sweep = tmp_path / "dyn.toml"
+    sweep.write_text(SWEEP.format(types="").replace("count = 1", "count = 5"))
+    proc = _swarm("sweep", str(sweep), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2 and "capacity" in proc.stderr and "Traceback" not in proc.stderr
