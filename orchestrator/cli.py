@@ -31,6 +31,14 @@ def cmd_run(args) -> int:
         algorithms.get(sc.algorithm.name, world.variant, world.is_heterogeneous)
     except algorithms.VariantError as exc:
         raise UserError(f"{source}: [algorithm] name: {exc}") from None
+    from swarm import arrivals
+    try:
+        schedule = arrivals.parse(sc.arrivals, world, seed=sc.run.seed)
+    except ValueError as exc:
+        raise UserError(f"{source}: [[arrivals]]: {exc}") from None
+    if schedule and schedule[-1].at > sc.run.max_iterations:
+        raise UserError(f"{source}: [[arrivals]]: at_iteration {schedule[-1].at} is past "
+                        f"[run] max_iterations ({sc.run.max_iterations})")
     from .runner import Emulation, EmulationSpec, new_run_id, parse_spawn, summary
     try:
         spawn = parse_spawn(args.spawn, world.n_robots)
@@ -61,7 +69,8 @@ def cmd_run(args) -> int:
                        scenario_toml=dump_toml(resolved_dict(sc)), progress=not args.quiet,
                        links=None if sc.links.ideal else sc.links.config(), faults=list(sc.faults),
                        period_s=sc.run.period_ms / 1000.0, optimal_time_limit_s=sc.run.optimal_time_limit_s,
-                       insecure=args.insecure, credentials=args.credentials)
+                       insecure=args.insecure, credentials=args.credentials,
+                       arrivals=list(sc.arrivals))
     emu = Emulation(world, spec)
     emu.t0 = t0
 

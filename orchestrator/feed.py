@@ -23,9 +23,10 @@ def winning_bids(n_tasks: int, paths, got) -> np.ndarray:
     wb = np.full(n_tasks, np.nan)
     for i, p in enumerate(paths):
         y = got[i][1] if i in got else None      # a crashed robot sent no state
-        if y is not None and len(y) == n_tasks:
+        if y is not None and len(y) <= n_tasks:  # before an arrival a robot knows fewer tasks
             for j in p:
-                wb[j] = y[j]
+                if j < len(y):
+                    wb[j] = y[j]
     return wb
 
 
@@ -54,7 +55,7 @@ class RecordingFeed:
         return getattr(self.recorder, "url", None)
 
     def open(self, path: Path, world, run_id: str, *, algorithm: str, serve: bool,
-             events: list[dict]) -> None:
+             events: list[dict], known_tasks: int | None = None) -> None:
         try:
             from .recording import Recorder
         except ImportError as exc:
@@ -62,7 +63,8 @@ class RecordingFeed:
             return
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            self.recorder = Recorder(str(path), world, run_id, algorithm=algorithm, serve=serve)
+            self.recorder = Recorder(str(path), world, run_id, algorithm=algorithm, serve=serve,
+                                     known_tasks=known_tasks)
             for e in events:
                 self.recorder.log_event(e["text"], level=e["level"], wall_time_s=e["t"])
         except Exception as exc:
@@ -88,6 +90,15 @@ class RecordingFeed:
             counters[i] = {k: c.get(k, 0) for k in COUNTERS}
         try:
             self.recorder.log_iteration(t, wall_s, paths, winning_bids=wb, counters=counters)
+        except Exception as exc:
+            self.say(f"[run] recording: {exc}")
+            self.recorder = None
+
+    def arrival(self, t: int, first: int, count: int, wall_s: float) -> None:
+        if self.recorder is None:
+            return
+        try:
+            self.recorder.log_arrival(t, first, count, wall_time_s=wall_s)
         except Exception as exc:
             self.say(f"[run] recording: {exc}")
             self.recorder = None

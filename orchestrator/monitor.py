@@ -79,8 +79,12 @@ SNAPSHOT_S = 0.25
 class Monitor:
     def __init__(self, n: int, problems: Callable[[Sequence], list], *, mode: str = "sync",
                  max_iterations: int = 10_000, window: int = 5, settle_margin: float = 0.2,
-                 snapshot_s: float = SNAPSHOT_S, liveness_grace_s: float = LIVENESS_GRACE_S):
+                 snapshot_s: float = SNAPSHOT_S, liveness_grace_s: float = LIVENESS_GRACE_S,
+                 last_arrival: int = 0):
         self.n = n
+        #: the iteration of the last task arrival: as the engine's rule starts afresh there,
+        #: nothing confirms convergence up to it (``problems`` is the final task set's)
+        self.last_arrival = last_arrival
         self.problems = problems
         self.mode = mode
         self.max_iterations = max_iterations
@@ -238,7 +242,8 @@ class Monitor:
         self._prev_paths = paths
         out = Checked(t, paths, got)
         cap = self.max_iterations
-        if self.rule.confirms(key, paths, ready=faults_over and not self.rejoining):
+        ready = faults_over and not self.rejoining and t > self.last_arrival
+        if self.rule.confirms(key, paths, ready=ready):
             out.verdict = Verdict(STATUS_CONVERGED, SyncConvergence.iterations(t))
         elif t >= cap:
             out.verdict = Verdict(STATUS_TIMEOUT, cap, f"max_iterations ({cap}) reached")

@@ -7,7 +7,10 @@ a fresh recording id per run, the run name as the recording name). Entity paths:
                                (robots that differ: "r0 A v0.5", type letter and speed,
                                the marker's size growing with the speed)
   world/tasks                  Points2D, static: task positions, labels t0, t1, ...
-                               (with task types: "t0 b")
+                               (with task types: "t0 b"); with arrivals, the tasks known
+                               at the start
+  world/arrivals/<j>           Points2D at the arrival's iteration: tasks j, j+1, ... that
+                               arrived then (orange), with an event "tasks ... arrive"
   world/comm                   LineStrips2D, static: the communication graph's edges
   world/links_up               LineStrips2D (optional, ``log_comm``): links usable now,
                                e.g. during a partition; cleared when healed
@@ -148,8 +151,10 @@ class Recorder:
     def __init__(self, path: str | Path, world: "World", run_name: str, *, algorithm: str = "",
                  serve: bool = False, spawn_viewer: bool = False, web_port: int | None = None,
                  grpc_port: int | None = None, bind_ip: str = "127.0.0.1",
-                 open_browser: bool = False):
+                 open_browser: bool = False, known_tasks: int | None = None):
         import rerun as rr
+
+        self.known_tasks = world.n_tasks if known_tasks is None else int(known_tasks)
 
         self._rr = rr
         self.path = Path(path)
@@ -234,7 +239,8 @@ class Recorder:
         rec.log("world/robots", rr.Points2D(w.robots, labels=robot_labels,
                                             colors=self._colors, radii=2.0 * self._radius * radii,
                                             show_labels=w.n_robots <= 40), static=True)
-        rec.log("world/tasks", rr.Points2D(w.tasks, labels=task_labels,
+        known = self.known_tasks
+        rec.log("world/tasks", rr.Points2D(w.tasks[:known], labels=task_labels[:known],
                                            colors=[[200, 200, 200]], radii=1.5 * self._radius,
                                            show_labels=w.n_tasks <= 60), static=True)
         adj = w.adjacency
@@ -269,6 +275,16 @@ class Recorder:
             self.rec.set_time("iteration", sequence=self._iteration)
         if self._wall is not None:
             self.rec.set_time("wall_time", duration=self._wall)
+
+    @_locked
+    def log_arrival(self, iteration: int, first: int, count: int, *, wall_time_s: float | None = None) -> None:
+        """Tasks ``first`` .. ``first + count - 1`` arrived at ``iteration``."""
+        rr = self._rr
+        self._set_time(iteration, wall_time_s)
+        _, labels, _ = _type_labels(self.world)
+        self.rec.log(f"world/arrivals/{first}", rr.Points2D(
+            self.world.tasks[first:first + count], labels=labels[first:first + count],
+            colors=[[255, 150, 30]], radii=1.8 * self._radius, show_labels=self.world.n_tasks <= 60))
 
     @_locked
     def log_iteration(self, iteration: int, wall_time_s: float, paths, winning_bids=None,

@@ -165,12 +165,13 @@ def optimum(world: World, res: dict, time_limit_s: float | None) -> dict:
     return out
 
 
-def engine_comparison(world: World, spec, res: dict) -> dict:
-    """The in-process synchronous engine on the same world, and whether this run matches
-    it (paths, iterations, convergence)."""
+def engine_comparison(world: World, spec, res: dict, arrivals=None) -> dict:
+    """The in-process synchronous engine on the same world (and the same arrivals), and
+    whether this run matches it (paths, iterations, convergence)."""
     try:
         from swarm.engine import run_sync
-        eng = run_sync(world, spec.algorithm, max_iterations=spec.max_iterations, params=spec.params)
+        eng = run_sync(world, spec.algorithm, max_iterations=spec.max_iterations, params=spec.params,
+                       arrivals=arrivals or None)
         engine = {"paths": [list(p) for p in eng.paths], "iterations": eng.iterations,
                   "converged": eng.converged, "cost": eng.cost, "wall_s": eng.wall_s}
         return {"engine": engine,

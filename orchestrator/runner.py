@@ -58,6 +58,7 @@ import zenoh
 from zenoh.handlers import Callback
 
 from robot_agent.net import Keys, priority, undeclare_all
+from swarm import arrivals as arrivals_
 from swarm import wire
 from swarm.engine import DEFAULT_MAX_ITERATIONS
 from swarm.errors import UserError
@@ -144,6 +145,7 @@ class EmulationSpec:
     optimal_time_limit_s: float | None = 60.0  # the summary's MILP optimum (None: no limit)
     insecure: bool = False                     # no authentication, TLS or access control
     credentials: Path | None = None            # a folder made by `swarm credentials` (None: new ones)
+    arrivals: list = field(default_factory=list)  # swarm.arrivals entries (sync: iterations)
 
 
 def parse_spawn(text: str, n_robots: int) -> str | list[int]:
@@ -175,6 +177,10 @@ class Emulation:
     the outputs (module doc)."""
 
     def __init__(self, world: World, spec: EmulationSpec, out=None):
+        # robots start on ``world``; with arrivals the run is about the final task set
+        self.schedule = arrivals_.parse(spec.arrivals, world, seed=spec.seed)
+        self.start_world = world
+        world = arrivals_.grown(world, self.schedule)
         self.world = world
         self.spec = spec
         self.out = out or sys.stderr
@@ -186,7 +192,8 @@ class Emulation:
         self.supervisor = Supervisor(self.run_id, self.folder / "logs", nice=spec.robot_nice)
         self.monitor = Monitor(self.n, world.check_paths, mode=spec.mode,
                                max_iterations=spec.max_iterations, window=spec.window,
-                               settle_margin=max(0.2, 3.0 * spec.period_s))
+                               settle_margin=max(0.2, 3.0 * spec.period_s),
+                               last_arrival=int(self.schedule[-1].at) if self.schedule else 0)
         self.feed = RecordingFeed(self.say)
         self.history = History(self.folder / "events.jsonl")
         self.log: list[dict] = []
@@ -231,6 +238,13 @@ class Emulation:
             print(line, file=self.out, flush=True)
 
     def _record_iteration(self, t: int, paths, got) -> None:
+        first = self.start_world.n_tasks
+        for a in self.schedule:
+            if a.at == t:
+                wall = time.monotonic() - self.t0
+                self.event(f"tasks t{first}..t{first + len(a.tasks) - 1} arrive", iteration=t)
+                self.feed.arrival(t, first, len(a.tasks), wall)
+            first += len(a.tasks)
         self.history.write("iteration", t=round(time.monotonic() - self.t0, 4), iteration=t,
                            paths=[list(p) for p in paths])
         self.feed.iteration(t, time.monotonic() - self.t0, self.world, paths, got, self.monitor.latest)
@@ -265,23 +279,33 @@ class Emulation:
         self.world.save(self.folder / "world.json")
         if spec.scenario_toml is not None:
             (self.folder / "scenario.toml").write_text(spec.scenario_toml)
-        params = params_for(self.world, spec.params)
+        start = self.start_world
+        params = params_for(start, spec.params)
         self.params = params
         links = spec.links if spec.links is not None else ({} if self.faulty else None)
-        views = [robot_view(self.world, i, params) for i in range(self.n)]
+        views = [robot_view(start, i, params) for i in range(self.n)]
+        # tasks that arrive: each robot is told, with its view, which view it takes up at
+        # which iteration (the schedule is fixed in advance, so every robot switches exactly
+        # where the in-process engine does)
+        stages = []
+        for k, a in enumerate(self.schedule):
+            w = arrivals_.grown(start, self.schedule, upto=k + 1)
+            stages.append((int(a.at), w, params_for(w, spec.params)))
         self._neighbours = [list(v.neighbours) for v in views]
         self._views = [json.dumps({"run": self.run_id, "algorithm": spec.algorithm, "mode": spec.mode,
                                    "seed": spec.seed, "period_s": spec.period_s,
                                    "settle_activations": spec.settle_activations, "links": links,
-                                   "view": v.to_dict()},
-                                  default=json_default) for v in views]
+                                   "view": v.to_dict(),
+                                   "arrivals": [{"at": at, "view": robot_view(w, i, p).to_dict()}
+                                                for at, w, p in stages]},
+                                  default=json_default) for i, v in enumerate(views)]
 
     def _open_recorder(self) -> None:
         """Opened while the robots start (importing rerun costs ~0.6 s)."""
         spec = self.spec
         self.rrd_path = Path(spec.rrd) if spec.rrd else self.folder / "recording.rrd"
         self.feed.open(self.rrd_path, self.world, self.run_id, algorithm=spec.algorithm,
-                       serve=spec.serve, events=self.log)
+                       serve=spec.serve, events=self.log, known_tasks=self.start_world.n_tasks)
 
     def _open_session(self) -> None:
         spec = self.spec
@@ -605,7 +629,11 @@ class Emulation:
             # the synchronous engine is no reference for asynchronous runs or crashes
             compare = spec.mode != "async" and not self.nemesis.node_faults
         if compare:
-            res.update(engine_comparison(w, spec, res))
+            drawn = [{"at": a.at, "tasks": a.tasks.tolist(), **({} if a.capable is None else
+                      {"capable": a.capable.astype(int).tolist()})} for a in self.schedule]
+            res.update(engine_comparison(self.start_world, spec, res, arrivals=drawn))
+        if self.schedule:
+            res["arrivals"] = [{"at_iteration": int(a.at), "tasks": a.tasks.tolist()} for a in self.schedule]
         res["events"] = self.log
         res["recording"] = str(self.rrd_path) if self.rrd_path else None
         return res

@@ -35,7 +35,7 @@ from swarm.engine import DEFAULT_MAX_ITERATIONS
 from swarm.world import World
 
 MODES = ("sync", "async")
-SECTIONS = ("run", "world", "algorithm", "network", "links", "faults", "record")
+SECTIONS = ("run", "world", "algorithm", "network", "links", "faults", "record", "arrivals")
 
 
 class ScenarioError(ConfigError):
@@ -79,6 +79,7 @@ class Scenario:
     links: LinksConfig
     faults: list = field(default_factory=list)
     record: RecordSpec = field(default_factory=RecordSpec)
+    arrivals: list = field(default_factory=list)     # swarm.arrivals entries (iterations)
 
     @property
     def name(self) -> str:
@@ -110,18 +111,20 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
     ``base_dir`` resolves a relative ``[world] file`` (default: the current directory).
     """
     c = Checker(source, ScenarioError)
-    c.sections(data, SECTIONS, {"sweep": f"a sweep file: `swarm sweep {source}`, not `swarm run`",
-                                "arrivals": "not a run the emulator takes yet: its robot processes do "
-                                            "not take up tasks that arrive (`swarm sweep` with "
-                                            "[[arrivals]], `swarm.solve` and `run_async` do)"})
+    c.sections(data, SECTIONS, {"sweep": f"a sweep file: `swarm sweep {source}`, not `swarm run`"})
     run = _parse_run(c, data, path)
     world = config.parse_world(c, data, base_dir=base_dir)
+    arrivals = config.parse_arrivals(c, data, timed=False)
+    if arrivals and run.mode != "sync":
+        c.fail("[[arrivals]]", "tasks that arrive are emulated in synchronous runs ([run] mode = "
+               "'sync', at_iteration); asynchronous robot processes do not take them up yet "
+               "(swarm.async_engine.run_async does)")
     return Scenario(path=path, run=run, world=world,
                     algorithm=config.parse_algorithm(c, data, world.variant, world.heterogeneous),
                     network=config.parse_network(c, data),
                     links=config.parse_links(c, data, world.robots),
                     faults=config.parse_faults(c, data, world.robots),
-                    record=_parse_record(c, data))
+                    record=_parse_record(c, data), arrivals=arrivals)
 
 
 def _parse_run(c: Checker, data: dict, path: Path | None) -> RunSpec:
@@ -285,6 +288,9 @@ def resolved_dict(sc: Scenario) -> dict:
         world["robot_positions"] = [list(p) for p in ws.robot_positions]
     if ws.task_positions is not None:
         world["task_positions"] = [list(p) for p in ws.task_positions]
+    if ws.robot_types is not None:
+        world["robot_types"] = [{"speed": s, "tasks": list(can)} for s, can in ws.robot_types]
+        world["task_types"] = list(ws.task_types)
 
     network: dict[str, Any] = {"graph": sc.network.graph}
     if sc.network.graph == "disk":
@@ -318,6 +324,8 @@ def resolved_dict(sc: Scenario) -> dict:
         "links": links,
         "faults": faults or None,
         "record": {"rrd": sc.record.rrd, "out": sc.record.out, "serve": sc.record.serve},
+        "arrivals": [{"at_iteration": a["at"], **{k: v for k, v in a.items() if k != "at"}}
+                     for a in sc.arrivals] or None,
     }
     return _drop_none(out)
 

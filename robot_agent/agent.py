@@ -202,6 +202,16 @@ class RobotAgent:
             self.horizon = int(info.get("horizon", 0))
         self.layout = wire.BidLayout(run=self.run, alg=self.alg_name, schema=self.schema,
                                      max_bytes=self.max_frame)
+        # tasks that arrive (synchronous runs): from iteration ``at`` on, this robot's view
+        # grows, and so do the frames (a layout per stage; 0-based iterations here)
+        self.stages = []
+        for entry in sorted(info.get("arrivals") or (), key=lambda e: int(e["at"])):
+            view = View.from_dict(entry["view"])
+            schema = self.machine.algorithm.message_schema(len(view.tasks), view.n_robots)
+            self.stages.append((int(entry["at"]) - 1, view, wire.BidLayout(
+                run=self.run, alg=self.alg_name, schema=schema, max_bytes=self.max_frame)))
+        self.stage = 0
+        self.base_layout = self.layout
         self._senders = frozenset(self.neighbours) - {self.robot}
         self.net.declare_robot(self.neighbours, self.view.n_robots, lossless=self.mode == "sync")
         self.counters["cpu_ready_ms"] = int(_cpu_ms())
@@ -295,12 +305,42 @@ class RobotAgent:
     def _on_bid(self, k: int, payload: bytes) -> None:
         self._on_bids([k], [payload])
 
+    def take_up_arrivals(self, t: int) -> None:
+        """Before iteration ``t``'s Phase 1: every stage due by then (``Algorithm.add_tasks``)."""
+        while self.stage < len(self.stages) and self.stages[self.stage][0] <= t:
+            _, view, layout = self.stages[self.stage]
+            self.machine.add_tasks(view)
+            self.view, self.layout = view, layout
+            self.schema = layout.schema
+            self.stage += 1
+            log(self.robot, f"iteration {t}: {len(view.tasks)} tasks known (tasks arrived)")
+
+    def _stage_check(self, k: int, buf: bytes):
+        """A frame that another stage's layout accepts for one of that stage's iterations
+        (a neighbour already past an arrival, or a late copy from before one), else None."""
+        starts = [0] + [s for s, _, _ in self.stages] + [math.inf]
+        layouts = [self.base_layout] + [lay for _, _, lay in self.stages]
+        for i, layout in enumerate(layouts):
+            if layout is self.layout:
+                continue
+            try:
+                rnd, it, frame = layout.check(buf, k)
+            except wire.WireError:
+                continue
+            if starts[i] <= it < starts[i + 1]:
+                return rnd, it, frame
+        return None
+
     def _on_bids(self, ks: list[int], payloads: list[bytes]) -> None:
         """Bid copies from senders ``ks`` reached this robot: checked together
         (``BidLayout.check_many``), then kept for their round or counted as dropped."""
         c, senders, dead, keep = self.counters, self._senders, self.dead, self.logic.keep
         received = 0
-        for k, got in zip(ks, self.layout.check_many(payloads, ks)):
+        checked = self.layout.check_many(payloads, ks)
+        if self.stages:
+            checked = [got if got.__class__ is tuple else (self._stage_check(k, buf) or got)
+                       for k, buf, got in zip(ks, payloads, checked)]
+        for k, got in zip(ks, checked):
             if got.__class__ is tuple and k in senders and k not in dead:     # the usual case
                 dropped = keep(k, *got)
                 if dropped is None:
@@ -620,6 +660,8 @@ class SyncRun:
         while True:
             a._wait(lambda: a.iteration < a.horizon)
             t = a.iteration
+            if a.stages:
+                a.take_up_arrivals(t)
             m.select()
             a._send(t, a.bid_frame(t))
             slot = self.buffer.setdefault(t, {})

@@ -70,7 +70,6 @@ def per_robot_trace(world: World, algorithm: str, max_iterations: int = DEFAULT_
         if rule.confirms([r.convergence_key() for r in robots], paths):
             if done == len(schedule):
                 return history, SyncConvergence.iterations(iteration), True
-            iteration = max(iteration, int(schedule[done].at) - 1)
     return history, max_iterations, False
 
 

@@ -10,8 +10,8 @@ shares). A run that reaches ``max_iterations`` is a timeout, reported with
 ``converged=False``.
 
 Tasks that arrive (``swarm.arrivals``): at iteration K the new tasks join every robot's
-view before Phase 1 (``Algorithm.add_tasks``); a team that converged earlier waits for
-them. Convergence is declared only after the last arrival; ``extra["arrivals"]`` holds,
+view before Phase 1 (``Algorithm.add_tasks``); a team that converged earlier keeps
+iterating until then, as robot processes do. Convergence is declared only after the last arrival; ``extra["arrivals"]`` holds,
 per arrival, the iterations it took to re-converge and the churn (earlier tasks whose
 owner changed because of it). The result's paths and cost refer to the final task set.
 """
@@ -83,7 +83,7 @@ def run_sync(world: World, algorithm: str = "acalm", *, max_iterations: int | No
     history = [] if record_history else None
     rule = SyncConvergence(world.check_paths)
     converged = False
-    iteration = ran = 0
+    iteration = 0
     done = 0                    # arrivals applied
     log: list[dict] = []
     paths = alg.assignment(state)
@@ -92,7 +92,6 @@ def run_sync(world: World, algorithm: str = "acalm", *, max_iterations: int | No
         if done < len(schedule) and schedule[done].at <= iteration:
             state, world, rule = _arrive(alg, state, world, schedule, done, params, paths, iteration, log)
             done = len(log)
-        ran += 1
         state = alg.select(state)
         state = alg.consensus(state, Inbox(alg.outgoing(state), heard))
         paths = alg.assignment(state)
@@ -106,14 +105,13 @@ def run_sync(world: World, algorithm: str = "acalm", *, max_iterations: int | No
             if done == len(schedule):
                 converged = True
                 break
-            iteration = max(iteration, int(schedule[done].at) - 1)   # idle until the next arrival
     iterations = SyncConvergence.iterations(iteration) if converged else cap
     for entry in log:
         entry.pop("before", None)
     extra = {"arrivals": log} if schedule else {}
     return Result(paths=paths, cost=world.team_cost(paths), iterations=iterations,
                   converged=converged, algorithm=algorithm,
-                  wall_s=time.perf_counter() - start, messages=per_round * ran,
+                  wall_s=time.perf_counter() - start, messages=per_round * iteration,
                   history=history, extra=extra)
 
 
