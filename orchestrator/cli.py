@@ -33,10 +33,13 @@ def cmd_run(args) -> int:
         raise UserError(f"{source}: [algorithm] name: {exc}") from None
     from swarm import arrivals
     try:
-        schedule = arrivals.parse(sc.arrivals, world, seed=sc.run.seed)
+        schedule = arrivals.parse(sc.arrivals, world, timed=sc.run.mode == "async", seed=sc.run.seed)
     except ValueError as exc:
         raise UserError(f"{source}: [[arrivals]]: {exc}") from None
-    if schedule and schedule[-1].at > sc.run.max_iterations:
+    if schedule and sc.run.mode == "async" and algorithms.get(sc.algorithm.name).synchronous_rounds:
+        raise UserError(f"{source}: [[arrivals]]: {sc.algorithm.name!r} runs in lockstep rounds; "
+                        "tasks that arrive are emulated for it in synchronous runs only")
+    if schedule and sc.run.mode == "sync" and schedule[-1].at > sc.run.max_iterations:
         raise UserError(f"{source}: [[arrivals]]: at_iteration {schedule[-1].at} is past "
                         f"[run] max_iterations ({sc.run.max_iterations})")
     from .runner import Emulation, EmulationSpec, new_run_id, parse_spawn, summary

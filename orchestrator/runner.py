@@ -178,7 +178,8 @@ class Emulation:
 
     def __init__(self, world: World, spec: EmulationSpec, out=None):
         # robots start on ``world``; with arrivals the run is about the final task set
-        self.schedule = arrivals_.parse(spec.arrivals, world, seed=spec.seed)
+        self.schedule = arrivals_.parse(spec.arrivals, world, timed=spec.mode == "async", seed=spec.seed)
+        self.announced = 0          # async: arrival stages announced on ctl/arrivals
         self.start_world = world
         world = arrivals_.grown(world, self.schedule)
         self.world = world
@@ -267,7 +268,8 @@ class Emulation:
             return
         # What changes during a run (a restarted robot needs it): link state, dead robots.
         dyn = {"started": self.t_start is not None, "horizon": self.monitor.horizon,
-               "dead": self.monitor.dead(), "link_state": self.nemesis.state}
+               "dead": self.monitor.dead(), "link_state": self.nemesis.state,
+               "stage": self.announced}
         query.reply(query.key_expr, (static[:-1] + ", " + json.dumps(dyn)[1:]).encode())
 
     # -- set-up -----------------------------------------------------------------------
@@ -336,7 +338,7 @@ class Emulation:
                                               Callback(self._on_view, indirect=False)))
         self.ctl = {w: s.declare_publisher(k.ctl(w), congestion_control=zenoh.CongestionControl.BLOCK,
                                            priority=priority("control"))
-                    for w in ("start", "horizon", "stop", "links", "final")}
+                    for w in ("start", "horizon", "stop", "links", "final", "arrivals")}
         self._keep += list(self.ctl.values())
         self._keep.append(s.liveliness().declare_token(k.orchestrator_alive))
 
@@ -512,7 +514,10 @@ class Emulation:
     def _evaluate_async(self) -> None:
         """Robots keep bidding until stop; the monitor decides from their settled flags."""
         now = time.monotonic()
-        snap, v = self.monitor.check_async(now, self.nemesis.done, self.t_start + self.nemesis.last_at)
+        due = self.schedule[:self.announced]
+        last = max([self.nemesis.last_at] + [float(a.at) for a in due])
+        snap, v = self.monitor.check_async(now, self.nemesis.done and self.announced == len(self.schedule),
+                                           self.t_start + last)
         if snap is not None:
             self._record_iteration(snap.t, snap.paths, snap.got)
         if v is not None and self.status is None:
@@ -533,6 +538,8 @@ class Emulation:
             self._drain(0.02 if nem.actions and not nem.done else 0.05)
             if not nem.done:
                 nem.step(time.monotonic() - self.t_start)
+            if spec.mode == "async" and self.announced < len(self.schedule):
+                self._announce_arrivals(time.monotonic() - self.t_start)
             self._evaluate()
             if self.status is not None:
                 break
@@ -548,6 +555,18 @@ class Emulation:
             if spec.progress and now - last > 1.0:
                 last = now
                 self._progress(f"iteration {len(self.monitor.history)}  robots {len(self.monitor.alive)}/{self.n}")
+
+    def _announce_arrivals(self, t: float) -> None:
+        """Async mode: the arrivals due by ``t`` seconds after the start, on ctl/arrivals
+        (each robot takes up the stages its view listed, up to the announced count)."""
+        first = self.start_world.n_tasks + sum(len(a.tasks) for a in self.schedule[:self.announced])
+        while self.announced < len(self.schedule) and self.schedule[self.announced].at <= t:
+            a = self.schedule[self.announced]
+            self.announced += 1
+            self._publish("arrivals", {"stage": self.announced})
+            self.event(f"tasks t{first}..t{first + len(a.tasks) - 1} arrive ({t:.2f} s)")
+            self.feed.arrival(None, first, len(a.tasks), time.monotonic() - self.t0)
+            first += len(a.tasks)
 
     def _stop_and_reap(self) -> None:
         try:

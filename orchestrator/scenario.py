@@ -114,11 +114,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>", *, base_dir: Path
     c.sections(data, SECTIONS, {"sweep": f"a sweep file: `swarm sweep {source}`, not `swarm run`"})
     run = _parse_run(c, data, path)
     world = config.parse_world(c, data, base_dir=base_dir)
-    arrivals = config.parse_arrivals(c, data, timed=False)
-    if arrivals and run.mode != "sync":
-        c.fail("[[arrivals]]", "tasks that arrive are emulated in synchronous runs ([run] mode = "
-               "'sync', at_iteration); asynchronous robot processes do not take them up yet "
-               "(swarm.async_engine.run_async does)")
+    arrivals = config.parse_arrivals(c, data, timed=run.mode == "async")
     return Scenario(path=path, run=run, world=world,
                     algorithm=config.parse_algorithm(c, data, world.variant, world.heterogeneous),
                     network=config.parse_network(c, data),
@@ -324,8 +320,8 @@ def resolved_dict(sc: Scenario) -> dict:
         "links": links,
         "faults": faults or None,
         "record": {"rrd": sc.record.rrd, "out": sc.record.out, "serve": sc.record.serve},
-        "arrivals": [{"at_iteration": a["at"], **{k: v for k, v in a.items() if k != "at"}}
-                     for a in sc.arrivals] or None,
+        "arrivals": [{("at" if sc.run.mode == "async" else "at_iteration"): a["at"],
+                      **{k: v for k, v in a.items() if k != "at"}} for a in sc.arrivals] or None,
     }
     return _drop_none(out)
 

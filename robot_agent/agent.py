@@ -211,6 +211,7 @@ class RobotAgent:
             self.stages.append((int(entry["at"]) - 1, view, wire.BidLayout(
                 run=self.run, alg=self.alg_name, schema=schema, max_bytes=self.max_frame)))
         self.stage = 0
+        self.due_stage = min(int(info.get("stage", 0)), len(self.stages))   # async: announced
         self.base_layout = self.layout
         self._senders = frozenset(self.neighbours) - {self.robot}
         self.net.declare_robot(self.neighbours, self.view.n_robots, lossless=self.mode == "sync")
@@ -305,15 +306,21 @@ class RobotAgent:
     def _on_bid(self, k: int, payload: bytes) -> None:
         self._on_bids([k], [payload])
 
-    def take_up_arrivals(self, t: int) -> None:
-        """Before iteration ``t``'s Phase 1: every stage due by then (``Algorithm.add_tasks``)."""
-        while self.stage < len(self.stages) and self.stages[self.stage][0] <= t:
+    def take_up_arrivals(self, t: int | None = None) -> bool:
+        """Take up the arrival stages due (``Algorithm.add_tasks``): in sync mode those of
+        iterations up to ``t`` (before its Phase 1), in async mode those the orchestrator
+        announced on ``ctl/arrivals``. Returns whether any was taken up."""
+        took = False
+        while self.stage < len(self.stages) and (
+                self.stages[self.stage][0] <= t if t is not None else self.stage < self.due_stage):
             _, view, layout = self.stages[self.stage]
             self.machine.add_tasks(view)
             self.view, self.layout = view, layout
             self.schema = layout.schema
             self.stage += 1
-            log(self.robot, f"iteration {t}: {len(view.tasks)} tasks known (tasks arrived)")
+            took = True
+            log(self.robot, f"iteration {self.iteration}: {len(view.tasks)} tasks known (tasks arrived)")
+        return took
 
     def _stage_check(self, k: int, buf: bytes):
         """A frame that another stage's layout accepts for one of that stage's iterations
@@ -327,6 +334,8 @@ class RobotAgent:
                 rnd, it, frame = layout.check(buf, k)
             except wire.WireError:
                 continue
+            if self.mode != "sync":          # async: a frame of another stage is only stale
+                return OTHER_STAGE
             if starts[i] <= it < starts[i + 1]:
                 return rnd, it, frame
         return None
@@ -341,7 +350,9 @@ class RobotAgent:
             checked = [got if got.__class__ is tuple else (self._stage_check(k, buf) or got)
                        for k, buf, got in zip(ks, payloads, checked)]
         for k, got in zip(ks, checked):
-            if got.__class__ is tuple and k in senders and k not in dead:     # the usual case
+            if got is OTHER_STAGE:
+                dropped = "messages_stale"
+            elif got.__class__ is tuple and k in senders and k not in dead:     # the usual case
                 dropped = keep(k, *got)
                 if dropped is None:
                     received += 1
@@ -370,6 +381,8 @@ class RobotAgent:
             self.horizon = max(self.horizon, value)
         elif what == "stop":
             self.stop_reason = f"stop ({value})"
+        elif what == "arrivals":
+            self.due_stage = max(self.due_stage, min(value, len(self.stages)))
 
     def _poll_control(self) -> None:
         self._handle_pending()
@@ -564,6 +577,10 @@ class RobotAgent:
 
     def close(self) -> None:
         self.net.close()
+
+
+#: ``_stage_check``'s answer for an asynchronous robot's frame of another arrival stage.
+OTHER_STAGE = object()
 
 
 class SyncRun:
@@ -762,6 +779,11 @@ class AsyncRun:
             a.counters["period_ms_max"] = max(a.counters["period_ms_max"], round(1000 * period))
             next_act = max(next_act + period, now + 0.2 * period)
             a.counters["activations"] += 1
+            if a.stages and a.take_up_arrivals():     # announced: older frames describe fewer tasks
+                self.mailbox = Mailbox(a.lockstep)
+                m.select()
+                settler.reset()
+                settler.key = settle_keys(m.algorithm, m.state)[0]
             take = self.mailbox.take(live, m.round)
             if take is not None:
                 for k in take:

@@ -23,7 +23,7 @@ MAX_PAYLOAD_BYTES = 1 << 20
 MAX_ENTRIES = 1 << 16
 MAX_REASON = 200
 
-_KINDS = ("start", "horizon", "stop", "links", "final")
+_KINDS = ("start", "horizon", "stop", "links", "final", "arrivals")
 _SPEC = {f.name: f.type for f in fields(LinkSpec)}
 
 
@@ -97,7 +97,8 @@ def link_state(body) -> dict | None:
 def parse_control(key: str, payload: bytes, robot: int):
     """A ``ctl/<what>`` payload as (what, value), or None when malformed, out of bounds
     or unknown: ("links", link state dict), ("final", whether it lists ``robot``),
-    ("start" or "horizon", horizon int), ("stop", reason)."""
+    ("start" or "horizon", horizon int), ("stop", reason), ("arrivals", how many of the
+    arrival stages its view listed are due)."""
     what = key.rsplit("/", 1)[-1]
     if what not in _KINDS or len(payload) > MAX_PAYLOAD_BYTES:
         return None
@@ -113,6 +114,9 @@ def parse_control(key: str, payload: bytes, robot: int):
     if what == "final":
         robots = body.get("robots", ())
         return what, isinstance(robots, list) and any(r == robot and _index(r) is not None for r in robots)
+    if what == "arrivals":
+        stage = _index(body.get("stage"))
+        return None if stage is None else (what, stage)
     if what == "stop":
         reason = body.get("reason", "orchestrator")
         return what, (reason if isinstance(reason, str) else "orchestrator")[:MAX_REASON]

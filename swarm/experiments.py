@@ -37,14 +37,11 @@ from .metrics import percent_optimality
 from .options import count
 from .executors import add_executor_options, completed, executor_options, runs_here
 from . import arrivals as arrivals_
-from .results import (ARRIVALS_FILE, RESULT_COLUMNS, append_arrivals, format_rows, optimum_path,
-                      read_results, world_hash)
+from .results import (ARRIVALS_FILE, RESULT_COLUMNS, STATIC_SUFFIX, append_arrivals, format_rows,
+                      optimum_path, read_results, world_hash)
 from .world import VARIANTS
 
 SECTIONS = ("sweep", "world", "network", "links", "faults", "arrivals")
-#: In a sweep with ``[[arrivals]]`` each algorithm also runs with every task at the start,
-#: as the algorithm name plus this suffix (the dynamic run's paired static reference).
-STATIC_SUFFIX = "/static"
 SWEEP_KEYS = ("name", "variant", "sizes", "worlds", "seed", "algorithms", "reference",
               "max_iterations", "sample_size", "optimal_time_limit")
 #: A sweep draws every world: its robot counts come from ``[sweep] sizes``.

@@ -30,7 +30,8 @@ from . import stats  # noqa: E402
 from .errors import UserError  # noqa: E402
 from .metrics import percent_optimality  # noqa: E402
 from .plots import route_figure, save as _save  # noqa: E402
-from .results import ARRIVALS_FILE, optimum_path, read_arrivals, read_results, world_hash  # noqa: E402
+from .results import (ARRIVALS_FILE, STATIC_SUFFIX, optimum_path, read_arrivals, read_results,  # noqa: E402
+                      world_hash)
 
 COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2")
 LABELS = {"cbaa": "CBAA", "gcaa": "GCAA", "acalm": "ACALM", "cbba": "CBBA",
@@ -406,7 +407,6 @@ def _arrivals_section(rows: list[dict], arrivals: list[dict]) -> list[str]:
     """report.md lines on a dynamic sweep: per size and algorithm, the paired gap to the
     same algorithm given every task at the start, and per arrival the iterations to
     re-converge (and their ratio to that static run's iterations) and the churn."""
-    from .experiments import STATIC_SUFFIX
     by = {(r["size"], r["world"], r["algorithm"]): r for r in rows}
     groups: dict[tuple[int, str], list[dict]] = {}
     for a in arrivals:

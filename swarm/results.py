@@ -118,6 +118,10 @@ def optimum_path(folder: Path, size: int, k: int) -> Path:
     return Path(folder) / "optimum" / str(size) / f"{k}.json"
 
 
+#: In a sweep with ``[[arrivals]]`` each algorithm also runs with every task at the start,
+#: under its name plus this suffix (the dynamic run's paired static reference).
+STATIC_SUFFIX = "/static"
+
 #: A sweep with ``[[arrivals]]``: one row per (size, world, algorithm, arrival).
 ARRIVALS_FILE = "arrivals.csv"
 ARRIVAL_COLUMNS = ("size", "world", "algorithm", "arrival", "at", "known_tasks",

@@ -231,10 +231,30 @@ def test_emulator_takes_up_arrivals_as_the_engine_does(alg, graph, variant, tmp_
     assert f"tasks t{first}..t{first} arrive" in rec["events"]
 
 
-def test_async_scenarios_refuse_arrivals_in_one_line(tmp_path):
+def test_async_emulator_announces_arrivals_on_a_control_key(tmp_path):
+    """Asynchronous robot processes over lossy links take up the arrivals the orchestrator
+    announces on ctl/arrivals; at the end every task of the final set is held once."""
+    import json
     sc = tmp_path / "arr.toml"
-    sc.write_text('[run]\nmode = "async"\n[world]\nrobots = 4\ntasks = 3\n[algorithm]\nname = "acalm"\n'
-                  '[[arrivals]]\nat_iteration = 3\ncount = 1\n')
+    sc.write_text('[run]\nname = "arra"\nmode = "async"\nseed = 2\n[world]\nrobots = 6\ntasks = 4\n'
+                  '[algorithm]\nname = "cbaa"\n[links]\ndrop = 0.1\ndelay_ms = 5\n'
+                  '[[arrivals]]\nat = 0.3\ncount = 1\n[[arrivals]]\nat = 0.8\ntasks = [[3.0, 4.0]]\n')
+    out = tmp_path / "run"
+    proc = _swarm("run", str(sc), "--out", str(out), "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads((out / "results.json").read_text())
+    assert res["status"] == "converged" and res["feasible"] and res["n_tasks"] == 6
+    assert _owners(res["paths"]) == list(range(6))
+    assert sum("arrive" in e["text"] for e in res["events"]) == 2
+
+
+def test_async_scenarios_count_seconds_and_refuse_lockstep(tmp_path):
+    sc = tmp_path / "arr.toml"
+    body = ('[run]\nmode = "async"\n[world]\nrobots = 4\ntasks = 3\n[algorithm]\nname = "{alg}"\n'
+            '[[arrivals]]\n{at}\ncount = 1\n')
+    sc.write_text(body.format(alg="acalm", at="at_iteration = 3"))
     proc = _swarm("run", str(sc))
-    assert proc.returncode == 2 and "synchronous runs" in proc.stderr
-    assert proc.stderr.strip().count("\n") == 0
+    assert proc.returncode == 2 and "this run counts seconds: use at" in proc.stderr
+    sc.write_text(body.format(alg="gcaa", at="at = 0.2"))
+    proc = _swarm("run", str(sc))
+    assert proc.returncode == 2 and "lockstep" in proc.stderr and proc.stderr.strip().count("\n") == 0
