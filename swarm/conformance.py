@@ -242,6 +242,10 @@ def check_result(world: World, algorithm: str) -> None:
     assert abs(r.cost - world.team_cost(r.paths)) < 1e-9
 
 
+#: The iteration cap of the arrival checks (converging runs here take a few dozen).
+ARRIVALS_CAP = 400
+
+
 def arrival_schedule(world: World) -> list[dict]:
     """Two arrivals for a conformance world: one task at iteration 2, two at iteration 6
     (as many as its robots can still take), inside its square."""
@@ -263,8 +267,12 @@ def check_arrivals(world: World, algorithm: str) -> None:
     if not schedule:
         return
     where = f"{algorithm} with arrivals on {world.n_robots}x{world.n_tasks} ({world.meta})"
-    engine = run_sync(world, algorithm, record_history=True, params={"seed": 0}, arrivals=schedule)
-    history, iterations, converged = per_robot_trace(world, algorithm, arrivals=schedule)
+    # a greedy auction can strand a task that only busy robots can do (typed worlds): the
+    # traces are compared up to a cap that leaves room for every converging run
+    cap = ARRIVALS_CAP
+    engine = run_sync(world, algorithm, record_history=True, params={"seed": 0}, arrivals=schedule,
+                      max_iterations=cap)
+    history, iterations, converged = per_robot_trace(world, algorithm, cap, arrivals=schedule)
     assert converged == engine.converged, f"{where}: converged {converged} != engine {engine.converged}"
     assert iterations == engine.iterations, f"{where}: iterations {iterations} != engine {engine.iterations}"
     for t, (a, b) in enumerate(zip(history, engine.history)):

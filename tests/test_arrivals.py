@@ -201,25 +201,31 @@ def test_a_sweep_whose_arrivals_overflow_the_robots_is_one_line(tmp_path):
     assert proc.returncode == 2 and "capacity" in proc.stderr and "Traceback" not in proc.stderr
 
 
+def _run_scenario(tmp_path, text: str):
+    """``swarm run`` on a scenario (the defaults: recording and security on): its run
+    folder and results."""
+    import json
+    sc = tmp_path / "arr.toml"
+    sc.write_text(text)
+    out = tmp_path / "run"
+    proc = _swarm("run", str(sc), "--out", str(out), "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    return out, json.loads((out / "results.json").read_text())
+
+
 @pytest.mark.parametrize("alg, graph, variant", [("acalm", "complete", "st"), ("cbaa", "ring", "st"),
                                                  ("gcaa", "disk", "st"), ("cbba", "complete", "mt")])
 def test_emulator_takes_up_arrivals_as_the_engine_does(alg, graph, variant, tmp_path):
     """Real robot processes (recording and security on): each takes the arrivals up at
     the scheduled iteration; the run equals the in-process engine, every task once."""
-    import json
-
     from orchestrator.recording import read_recording
     robots = 6 if variant == "st" else 4
     tasks = "tasks = 4" if variant == "st" else "tasks = 6"
-    sc = tmp_path / "arr.toml"
-    sc.write_text(f'[run]\nname = "arr"\nseed = 2\n[world]\nvariant = "{variant}"\nrobots = {robots}\n'
-                  f'{tasks}\n[network]\ngraph = "{graph}"\n[algorithm]\nname = "{alg}"\n'
-                  '[[arrivals]]\nat_iteration = 3\ncount = 1\n'
-                  '[[arrivals]]\nat_iteration = 9\ntasks = [[3.0, 4.0]]\n')
-    out = tmp_path / "run"
-    proc = _swarm("run", str(sc), "--out", str(out), "--quiet")
-    assert proc.returncode == 0, proc.stderr
-    res = json.loads((out / "results.json").read_text())
+    out, res = _run_scenario(tmp_path, (
+        f'[run]\nname = "arr"\nseed = 2\n[world]\nvariant = "{variant}"\nrobots = {robots}\n'
+        f'{tasks}\n[network]\ngraph = "{graph}"\n[algorithm]\nname = "{alg}"\n'
+        '[[arrivals]]\nat_iteration = 3\ncount = 1\n'
+        '[[arrivals]]\nat_iteration = 9\ntasks = [[3.0, 4.0]]\n'))
     world = World.load(out / "world.json")
     assert res["n_tasks"] == world.n_tasks == (6 if variant == "st" else 8)
     assert res["converged"] and res["matches_engine"] is True, res.get("engine")
@@ -234,15 +240,10 @@ def test_emulator_takes_up_arrivals_as_the_engine_does(alg, graph, variant, tmp_
 def test_async_emulator_announces_arrivals_on_a_control_key(tmp_path):
     """Asynchronous robot processes over lossy links take up the arrivals the orchestrator
     announces on ctl/arrivals; at the end every task of the final set is held once."""
-    import json
-    sc = tmp_path / "arr.toml"
-    sc.write_text('[run]\nname = "arra"\nmode = "async"\nseed = 2\n[world]\nrobots = 6\ntasks = 4\n'
-                  '[algorithm]\nname = "cbaa"\n[links]\ndrop = 0.1\ndelay_ms = 5\n'
-                  '[[arrivals]]\nat = 0.3\ncount = 1\n[[arrivals]]\nat = 0.8\ntasks = [[3.0, 4.0]]\n')
-    out = tmp_path / "run"
-    proc = _swarm("run", str(sc), "--out", str(out), "--quiet")
-    assert proc.returncode == 0, proc.stderr
-    res = json.loads((out / "results.json").read_text())
+    _, res = _run_scenario(tmp_path, (
+        '[run]\nname = "arra"\nmode = "async"\nseed = 2\n[world]\nrobots = 6\ntasks = 4\n'
+        '[algorithm]\nname = "cbaa"\n[links]\ndrop = 0.1\ndelay_ms = 5\n'
+        '[[arrivals]]\nat = 0.3\ncount = 1\n[[arrivals]]\nat = 0.8\ntasks = [[3.0, 4.0]]\n'))
     assert res["status"] == "converged" and res["feasible"] and res["n_tasks"] == 6
     assert _owners(res["paths"]) == list(range(6))
     assert sum("arrive" in e["text"] for e in res["events"]) == 2

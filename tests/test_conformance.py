@@ -27,5 +27,8 @@ def _more_worlds(variant: str) -> list:
 @pytest.mark.heavy
 @pytest.mark.parametrize("algorithm", algorithms.names())
 def test_conformance_over_more_and_bigger_worlds(algorithm):
-    worlds = [w for v in algorithms.get(algorithm).variants for w in _more_worlds(v)]
+    alg = algorithms.get(algorithm)
+    worlds = [w for v in alg.variants for w in _more_worlds(v)
+              if alg.heterogeneous or not w.is_heterogeneous]
+    assert any(w.is_heterogeneous for w in worlds) == alg.heterogeneous
     assert conformance.run_all(algorithm, worlds) == len(worlds) * len(conformance.ALL_CHECKS)
