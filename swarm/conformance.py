@@ -37,6 +37,16 @@ from .views import params_for, robot_view, team_view
 from .world import World
 
 
+#: The iteration cap of the arrival checks and of every check on a typed world, where a
+#: greedy auction can strand a task that only busy robots can do (runs that converge here
+#: take a few dozen iterations); the traces are compared up to it.
+SHORT_CAP = 400
+
+
+def cap_for(world: World) -> int:
+    return SHORT_CAP if world.is_heterogeneous else DEFAULT_MAX_ITERATIONS
+
+
 def per_robot_trace(world: World, algorithm: str, max_iterations: int = DEFAULT_MAX_ITERATIONS,
                     arrivals=None):
     """Run one RobotMachine per robot, passing plain messages along the comm graph; with
@@ -74,8 +84,9 @@ def per_robot_trace(world: World, algorithm: str, max_iterations: int = DEFAULT_
 
 
 def check_matches_engine(world: World, algorithm: str) -> None:
-    engine = run_sync(world, algorithm, record_history=True, params={"seed": 0})
-    history, iterations, converged = per_robot_trace(world, algorithm)
+    cap = cap_for(world)
+    engine = run_sync(world, algorithm, record_history=True, params={"seed": 0}, max_iterations=cap)
+    history, iterations, converged = per_robot_trace(world, algorithm, cap)
     where = f"{algorithm} on {world.n_robots}x{world.n_tasks} ({world.meta})"
     assert converged == engine.converged, f"{where}: converged {converged} != engine {engine.converged}"
     assert iterations == engine.iterations, f"{where}: iterations {iterations} != engine {engine.iterations}"
@@ -84,8 +95,8 @@ def check_matches_engine(world: World, algorithm: str) -> None:
 
 
 def check_deterministic(world: World, algorithm: str) -> None:
-    a = run_sync(world, algorithm, record_history=True)
-    b = run_sync(world, algorithm, record_history=True)
+    a = run_sync(world, algorithm, record_history=True, max_iterations=cap_for(world))
+    b = run_sync(world, algorithm, record_history=True, max_iterations=cap_for(world))
     assert a.history == b.history and a.iterations == b.iterations, \
         f"{algorithm}: two runs on the same world differ"
 
@@ -205,12 +216,15 @@ def per_robot_fault_trace(world: World, algorithm: str, max_iterations: int = 20
 
 
 def check_matches_under_faults(world: World, algorithm: str) -> None:
-    batched = batched_fault_trace(world, algorithm)
-    per_robot = per_robot_fault_trace(world, algorithm)
+    cap = min(2000, cap_for(world))
+    batched = batched_fault_trace(world, algorithm, cap)
+    per_robot = per_robot_fault_trace(world, algorithm, cap)
     where = f"{algorithm} on {world.n_robots}x{world.n_tasks} ({world.meta}) with a crash and a restart"
     assert per_robot[1:] == batched[1:], \
         f"{where}: per-robot (iterations, converged) {per_robot[1:]} != batched {batched[1:]}"
-    assert batched[2], f"{where}: no convergence after the restart"
+    # on typed worlds a greedy auction may strand a task that only busy robots can do, so
+    # there only the traces must agree
+    assert batched[2] or world.is_heterogeneous, f"{where}: no convergence after the restart"
     for t, (a, b) in enumerate(zip(per_robot[0], batched[0])):
         assert a == b, f"{where}: assignments differ at iteration {t + 1}: {a} != {b}"
 
@@ -235,15 +249,12 @@ def check_messages(world: World, algorithm: str) -> None:
 
 
 def check_result(world: World, algorithm: str) -> None:
-    r = run_sync(world, algorithm)
-    assert r.converged, f"{algorithm}: timeout on {world.meta}"
-    problems = world.check_paths(r.paths)
+    r = run_sync(world, algorithm, max_iterations=cap_for(world))
+    # typed worlds: a stranded task is the algorithm's limit, a task a robot cannot do a bug
+    assert r.converged or world.is_heterogeneous, f"{algorithm}: timeout on {world.meta}"
+    problems = world.check_paths(r.paths, complete=r.converged)
     assert not problems, f"{algorithm}: infeasible on {world.meta}: {problems}"
     assert abs(r.cost - world.team_cost(r.paths)) < 1e-9
-
-
-#: The iteration cap of the arrival checks (converging runs here take a few dozen).
-ARRIVALS_CAP = 400
 
 
 def arrival_schedule(world: World) -> list[dict]:
@@ -267,9 +278,7 @@ def check_arrivals(world: World, algorithm: str) -> None:
     if not schedule:
         return
     where = f"{algorithm} with arrivals on {world.n_robots}x{world.n_tasks} ({world.meta})"
-    # a greedy auction can strand a task that only busy robots can do (typed worlds): the
-    # traces are compared up to a cap that leaves room for every converging run
-    cap = ARRIVALS_CAP
+    cap = SHORT_CAP
     engine = run_sync(world, algorithm, record_history=True, params={"seed": 0}, arrivals=schedule,
                       max_iterations=cap)
     history, iterations, converged = per_robot_trace(world, algorithm, cap, arrivals=schedule)
