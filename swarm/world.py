@@ -198,10 +198,12 @@ class World:
         return graphs.diameter(self.adjacency)
 
     # -- heterogeneous robots -----------------------------------------------------
-    @property
+    @cached_property
     def is_heterogeneous(self) -> bool:
-        """Whether robots differ in speed or in the tasks they can do."""
-        return self.speeds is not None or self.capable is not None
+        """Whether robots are other than the thesis' identical unit-speed robots (a speed
+        other than 1, or a task some robot cannot do)."""
+        return ((self.speeds is not None and bool((self.speeds != 1.0).any()))
+                or (self.capable is not None and not bool(self.capable.all())))
 
     @cached_property
     def speed(self) -> np.ndarray:

@@ -199,3 +199,12 @@ def test_a_scenario_refuses_a_learned_bidder_on_typed_robots(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "swarm", "run", str(sc)], capture_output=True,
                           text=True, timeout=60)
     assert proc.returncode == 2 and "identical robots only" in proc.stderr, proc.stderr
+
+
+def test_unit_speeds_and_full_capabilities_are_identical_robots():
+    w = generate(4, 8, variant="mt", max_tasks=3, side=30.0, seed=1)
+    same = World(w.robots, w.tasks, "mt", 3, speeds=[1.0] * 4, capable=np.ones((4, 8)))
+    assert not same.is_heterogeneous
+    assert solve(same, "learned-nam").paths == solve(w, "learned-nam").paths
+    assert optimal(same).cost == pytest.approx(optimal(w).cost)
+    assert World(w.robots, w.tasks, "mt", 3, speeds=[2.0] * 4).is_heterogeneous

@@ -95,10 +95,6 @@ class TeamView:
     def task_task_distances(self) -> np.ndarray:
         return np.linalg.norm(self.tasks[:, None, :] - self.tasks[None, :, :], axis=-1)
 
-    @property
-    def is_heterogeneous(self) -> bool:
-        return self.speeds is not None or self.capable is not None
-
     def speed(self) -> np.ndarray:
         """(R,) the batch's speeds (1 for identical robots)."""
         return np.ones(self.size) if self.speeds is None else np.asarray(self.speeds, dtype=float)
