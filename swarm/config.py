@@ -641,8 +641,9 @@ ARRIVAL_ENTRY_KEYS = ("at_iteration", "at", "tasks", "count")
 def parse_arrivals(c: Checker, data: dict, *, timed: bool | None = None) -> list[dict]:
     """``[[arrivals]]`` as ``swarm.arrivals`` entries: ``at_iteration = K`` (synchronous
     runs) or ``at = SECONDS``, with ``tasks = [[x, y], ...]`` or ``count = N`` (drawn from
-    the world's square with the world's seed). ``timed``: only ``at`` (True), only
-    ``at_iteration`` (False) or either (None). Checked again against each world."""
+    the world's square with the world's seed). ``timed``: the run counts seconds (True:
+    ``at`` only) or iterations (False: ``at_iteration``, or ``at`` read as the iteration,
+    as ``swarm.solve`` reads it); None takes either. Checked again against each world."""
     raw = data.get("arrivals", [])
     if not isinstance(raw, list):
         c.fail("[[arrivals]]", f"expected an array of tables ([[arrivals]] entries), got {show(raw)}")
@@ -656,12 +657,17 @@ def parse_arrivals(c: Checker, data: dict, *, timed: bool | None = None) -> list
             c.fail(label, "give exactly one of at_iteration (an iteration) or at (seconds)")
         if ("tasks" in a) == ("count" in a):
             c.fail(label, "give exactly one of tasks (positions) or count")
-        if timed is not None and ("at" in a) != timed:
-            need, got = ("at", "at_iteration") if timed else ("at_iteration", "at")
-            c.fail(f"{label} {got}", f"this run counts {'seconds' if timed else 'iterations'}: use {need}")
+        if timed and "at_iteration" in a:
+            c.fail(f"{label} at_iteration", "this run counts seconds: use at")
         entry: dict = {}
         if "at_iteration" in a:
             entry["at"] = c.integer(f"{label} at_iteration", a["at_iteration"], lo=1)
+        elif timed is False:
+            v = a["at"]
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                c.fail(f"{label} at", f"this run counts iterations, as swarm.solve does: expected an "
+                       f"integer >= 1 (or at_iteration), got {show(v)}; seconds are for asynchronous runs")
+            entry["at"] = v
         else:
             entry["at"] = c.number(f"{label} at", a["at"], lo=0.0)
         if "count" in a:

@@ -190,7 +190,7 @@ def test_a_sweep_counts_iterations_not_seconds(tmp_path):
     sweep.write_text(SWEEP.format(types="").replace("at_iteration = 30", "at = 0.5"))
     proc = _swarm("sweep", str(sweep), "--out", str(tmp_path / "o"))
     assert proc.returncode == 2
-    assert "[[arrivals]] #1 at: this run counts iterations: use at_iteration" in proc.stderr
+    assert "[[arrivals]] #1 at: this run counts iterations" in proc.stderr
     assert proc.stderr.strip().count("\n") == 0
 
 
@@ -256,6 +256,17 @@ def test_async_scenarios_count_seconds_and_refuse_lockstep(tmp_path):
     sc.write_text(body.format(alg="acalm", at="at_iteration = 3"))
     proc = _swarm("run", str(sc))
     assert proc.returncode == 2 and "this run counts seconds: use at" in proc.stderr
+    sync = body.replace('mode = "async"', 'mode = "sync"')
+    sc.write_text(sync.format(alg="acalm", at="at = 0.5"))
+    proc = _swarm("run", str(sc))
+    assert proc.returncode == 2 and "this run counts iterations, as swarm.solve does" in proc.stderr
     sc.write_text(body.format(alg="gcaa", at="at = 0.2"))
     proc = _swarm("run", str(sc))
     assert proc.returncode == 2 and "lockstep" in proc.stderr and proc.stderr.strip().count("\n") == 0
+
+
+def test_a_synchronous_scenario_reads_at_as_the_iteration_as_solve_does():
+    from orchestrator.scenario import scenario_from_dict
+    sc = scenario_from_dict({"world": {"robots": 4, "tasks": 3}, "algorithm": {"name": "acalm"},
+                             "arrivals": [{"at": 5, "count": 1}, {"at_iteration": 7, "tasks": [[1, 1]]}]})
+    assert [a["at"] for a in sc.arrivals] == [5, 7]
