@@ -374,13 +374,13 @@ def test_the_policy_names_every_identity_once_and_denies_by_default():
 
 # -- fuzz: control payloads and frames never raise ---------------------------------------
 
-CTL = ("start", "horizon", "stop", "links", "final", "view/0", "other")
+CTL = ("start", "horizon", "stop", "links", "final", "arrivals", "view/0", "other")
 json_values = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True) | st.text(max_size=8)
     | st.sampled_from([1e400, -1e400, 2**64, -1, "3->5", "*->*", "x->y"]),
     lambda children: st.lists(children, max_size=4) | st.dictionaries(
         st.sampled_from(["horizon", "down", "retune", "robots", "reason", "drop", "delay_ms",
-                         "reorder_window", "down", "delay_kind", "x"]), children, max_size=4),
+                         "reorder_window", "down", "delay_kind", "stage", "x"]), children, max_size=4),
     max_leaves=12)
 
 
@@ -389,7 +389,7 @@ def _check_control(what: str, payload: bytes) -> None:
     if out is not None and out[0] == "links":
         # what the robot then does with it must not raise either
         LinkTable.from_config({}, seed=0).apply_state(out[1], [(0, 1), (2, 1)])
-    if out is not None and out[0] in ("start", "horizon"):
+    if out is not None and out[0] in ("start", "horizon", "arrivals"):
         assert isinstance(out[1], int) and 0 <= out[1] < 2**32
 
 
@@ -412,6 +412,9 @@ def test_control_known_attacks():
                      b'{"retune": [["0->1", {"drop": 7}]]}', b"\xff\xfe", b"x" * (2 << 20)):
             _check_control(what, body)
     assert parse_control("a/ctl/horizon", b'{"horizon": 7}', 0) == ("horizon", 7)
+    assert parse_control("a/ctl/arrivals", b'{"stage": 2}', 0) == ("arrivals", 2)
+    for bad in (b'{"stage": -1}', b'{"stage": true}', b'{"stage": 1e400}', b'{"stage": "2"}', b"{}"):
+        assert parse_control("a/ctl/arrivals", bad, 0) is None
 
 
 def _valid_frames():
