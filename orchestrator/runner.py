@@ -180,6 +180,7 @@ class Emulation:
         # robots start on ``world``; with arrivals the run is about the final task set
         self.schedule = arrivals_.parse(spec.arrivals, world, timed=spec.mode == "async", seed=spec.seed)
         self.announced = 0          # async: arrival stages announced on ctl/arrivals
+        self.arrival_first = arrivals_.first_tasks(world, self.schedule)
         self.start_world = world
         world = arrivals_.grown(world, self.schedule)
         self.world = world
@@ -239,13 +240,11 @@ class Emulation:
             print(line, file=self.out, flush=True)
 
     def _record_iteration(self, t: int, paths, got) -> None:
-        first = self.start_world.n_tasks
-        for a in self.schedule:
-            if a.at == t:
-                wall = time.monotonic() - self.t0
-                self.event(f"tasks t{first}..t{first + len(a.tasks) - 1} arrive", iteration=t)
-                self.feed.arrival(t, first, len(a.tasks), wall)
-            first += len(a.tasks)
+        if self.spec.mode == "sync":
+            for a, first in zip(self.schedule, self.arrival_first):
+                if a.at == t:
+                    self.event(f"tasks t{first}..t{first + len(a.tasks) - 1} arrive", iteration=t)
+                    self.feed.arrival(t, first, len(a.tasks), time.monotonic() - self.t0)
         self.history.write("iteration", t=round(time.monotonic() - self.t0, 4), iteration=t,
                            paths=[list(p) for p in paths])
         self.feed.iteration(t, time.monotonic() - self.t0, self.world, paths, got, self.monitor.latest)
@@ -559,14 +558,13 @@ class Emulation:
     def _announce_arrivals(self, t: float) -> None:
         """Async mode: the arrivals due by ``t`` seconds after the start, on ctl/arrivals
         (each robot takes up the stages its view listed, up to the announced count)."""
-        first = self.start_world.n_tasks + sum(len(a.tasks) for a in self.schedule[:self.announced])
-        while self.announced < len(self.schedule) and self.schedule[self.announced].at <= t:
-            a = self.schedule[self.announced]
-            self.announced += 1
-            self._publish("arrivals", {"stage": self.announced})
+        now_due = arrivals_.due(self.schedule, self.announced, t)
+        for k in range(self.announced, now_due):
+            a, first = self.schedule[k], self.arrival_first[k]
+            self._publish("arrivals", {"stage": k + 1})
             self.event(f"tasks t{first}..t{first + len(a.tasks) - 1} arrive ({t:.2f} s)")
             self.feed.arrival(None, first, len(a.tasks), time.monotonic() - self.t0)
-            first += len(a.tasks)
+        self.announced = now_due
 
     def _stop_and_reap(self) -> None:
         try:
@@ -652,7 +650,8 @@ class Emulation:
                       {"capable": a.capable.astype(int).tolist()})} for a in self.schedule]
             res.update(engine_comparison(self.start_world, spec, res, arrivals=drawn))
         if self.schedule:
-            res["arrivals"] = [{"at_iteration": int(a.at), "tasks": a.tasks.tolist()} for a in self.schedule]
+            unit = "at" if spec.mode == "async" else "at_iteration"
+            res["arrivals"] = [{unit: a.at, "tasks": a.tasks.tolist()} for a in self.schedule]
         res["events"] = self.log
         res["recording"] = str(self.rrd_path) if self.rrd_path else None
         return res

@@ -104,6 +104,22 @@ def _capable(a: dict, here: str, world: World, n: int) -> np.ndarray | None:
     return c.astype(bool)
 
 
+def due(arrivals: list[Arrival], done: int, now: float) -> int:
+    """How many arrivals are due by ``now`` (an iteration or seconds), given ``done`` applied."""
+    while done < len(arrivals) and arrivals[done].at <= now:
+        done += 1
+    return done
+
+
+def first_tasks(world: World, arrivals: list[Arrival]) -> list[int]:
+    """The index of each arrival's first task (new tasks take the next indices)."""
+    out, first = [], world.n_tasks
+    for a in arrivals:
+        out.append(first)
+        first += len(a.tasks)
+    return out
+
+
 def grown(world: World, arrivals: list[Arrival], upto: int | None = None) -> World:
     """The world after the first ``upto`` arrivals (all by default): the new tasks
     appended in order, each robot keeping its speed; ValueError if it cannot be covered."""

@@ -218,13 +218,14 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
                 link_timeline.append((round(t, 9), fault_state.link_state()))
         # 1b. tasks that arrive by now: every robot takes them up at once (the orchestrator's
         # announcement), older messages are dropped, everyone bids again
-        if arr_i < len(incoming) and incoming[arr_i].at <= t:
-            while arr_i < len(incoming) and incoming[arr_i].at <= t:
+        now_due = arrivals_.due(incoming, arr_i, t)
+        if now_due > arr_i:
+            for a in incoming[arr_i:now_due]:
                 known = world.n_tasks
-                world = arrivals_.grown(world, incoming[arr_i:arr_i + 1])
-                arrival_log.append({"at": incoming[arr_i].at, "tasks": list(range(known, world.n_tasks)),
+                world = arrivals_.grown(world, [a])
+                arrival_log.append({"at": a.at, "tasks": list(range(known, world.n_tasks)),
                                     "known": known, "before": list(assignment)})
-                arr_i += 1
+            arr_i = now_due
             team = team_view(world, params_for(world, params))
             state = alg.add_tasks(state, team)
             schema = alg.message_schema(world.n_tasks, n)

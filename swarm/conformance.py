@@ -62,9 +62,9 @@ def per_robot_trace(world: World, algorithm: str, max_iterations: int = DEFAULT_
     done = iteration = 0
     while iteration < max_iterations:
         iteration += 1
-        if done < len(schedule) and schedule[done].at <= iteration:
-            while done < len(schedule) and schedule[done].at <= iteration:
-                done += 1
+        now_due = arrivals_.due(schedule, done, iteration)
+        if now_due > done:
+            done = now_due
             world = arrivals_.grown(start, schedule[:done])
             grown_params = params_for(world, {"seed": 0})
             for i, r in enumerate(robots):

@@ -89,9 +89,11 @@ def run_sync(world: World, algorithm: str = "acalm", *, max_iterations: int | No
     paths = alg.assignment(state)
     while iteration < cap:
         iteration += 1
-        if done < len(schedule) and schedule[done].at <= iteration:
-            state, world, rule = _arrive(alg, state, world, schedule, done, params, paths, iteration, log)
-            done = len(log)
+        now_due = arrivals_.due(schedule, done, iteration)
+        if now_due > done:
+            state, world, rule = _arrive(alg, state, world, schedule[done:now_due], params, paths,
+                                         iteration, log)
+            done = now_due
         state = alg.select(state)
         state = alg.consensus(state, Inbox(alg.outgoing(state), heard))
         paths = alg.assignment(state)
@@ -115,14 +117,13 @@ def run_sync(world: World, algorithm: str = "acalm", *, max_iterations: int | No
                   history=history, extra=extra)
 
 
-def _arrive(alg, state, world, schedule, done, params, paths, iteration, log):
-    """Apply every arrival due by ``iteration``: the grown world, the state over it, a
+def _arrive(alg, state, world, arriving, params, paths, iteration, log):
+    """Apply the ``arriving`` tasks at ``iteration``: the grown world, the state over it, a
     fresh convergence rule, and one log entry per arrival."""
-    while done < len(schedule) and schedule[done].at <= iteration:
+    for a in arriving:
         known = world.n_tasks
-        world = arrivals_.grown(world, schedule[done:done + 1])
+        world = arrivals_.grown(world, [a])
         state = alg.add_tasks(state, team_view(world, params_for(world, params)))
         log.append({"at": iteration, "tasks": list(range(known, world.n_tasks)), "known": known,
                     "before": paths})
-        done += 1
     return state, world, SyncConvergence(world.check_paths)

@@ -303,8 +303,6 @@ def run_world(sweep: Sweep, size: int, k: int, algs: list[str],
         }
 
     for a in algs:
-        if a.endswith(STATIC_SUFFIX):
-            continue
         if not sweep.arrivals:
             rows.append(row(a, solve(world, a, seed=seed, max_iterations=sweep.max_iterations)))
             continue

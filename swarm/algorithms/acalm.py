@@ -93,7 +93,7 @@ def initial_losses(c: np.ndarray, n_robots: int) -> tuple[np.ndarray, np.ndarray
     idle = n_robots > c.shape[1]
     rows = np.arange(len(c))
     nxt = np.concatenate([sorted_c[:, 1:], np.zeros((len(c), 1))], axis=1)
-    nxt[rows, np.maximum(options - 1, 0)] = np.where(idle, 0.0, -np.inf)
+    nxt[rows, np.maximum(options - 1, 0)] = 0.0 if idle else -np.inf
     with np.errstate(invalid="ignore"):
         sorted_loss = sorted_c - nxt
     sorted_loss[np.arange(c.shape[1])[None, :] >= options[:, None]] = -np.inf

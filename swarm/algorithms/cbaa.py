@@ -49,7 +49,8 @@ def reward_matrix(team: TeamView) -> np.ndarray:
 class CBAA(DeadBids, Algorithm):
     name = "cbaa"
     variants = ("st",)
-    #: on an arrival a robot keeps its task and the bids it knows; free robots bid on
+    #: on an arrival a robot keeps its task and the bids it knows; free robots bid on the
+    #: new tasks
     kept_on_arrival = (("y", "z", "e"), ("task",))
 
     def message_schema(self, n_tasks, n_robots):
