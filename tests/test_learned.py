@@ -217,7 +217,7 @@ def test_robot_machine_carries_memory_per_robot():
     m.select()
     assert h1.any() and not np.array_equal(h1, m.state.memory_h)     # memory moves on each select
     msg = json.loads(json.dumps(m.outgoing()))
-    assert set(msg["fields"]) == {"y", "z", "s"}
+    assert set(msg["fields"]) == {"y", "z", "s", "pos", "bundle"}      # CBBA's and the team context
 
 
 def test_execution_path_does_not_import_torch():
@@ -293,13 +293,15 @@ def test_evaluate_pairs_algorithms_and_keeps_unproved_optima_out(tmp_path):
 
 
 def test_choice_policy_starts_at_the_reference_and_trains(tmp_path):
-    """The choice policy with its zero-initialised head runs exactly the reference bidder,
-    both in PPO's evaluation and in the robots' bidder (whole runs, 8 worlds); a tiny PPO
+    """The choice policy with its zero-initialised head over the thesis' local features runs
+    exactly the reference bidder, both in PPO's evaluation and in the robots' bidder (whole
+    runs, 8 worlds); one that reads the team context takes nothing in the first iteration; a tiny PPO
     run of the choice policy completes and its checkpoint loads with its head settings."""
     pytest.importorskip("torch")
     from swarm.learn import ppo
     from swarm.learn.models import Actor
-    actor = Actor("lstm", hidden=8, seed=2, anneal=5, policy="choice")
+    from swarm.algorithms.learned_features import LOCAL_FEATURES
+    actor = Actor("lstm", hidden=8, seed=2, anneal=5, policy="choice", n_features=LOCAL_FEATURES)
     actor.save_npz(tmp_path / "c0.npz")
     args = ppo.Args(policy="choice", anneal=5)
     for seed in range(8):
@@ -313,6 +315,11 @@ def test_choice_policy_starts_at_the_reference_and_trains(tmp_path):
         assert ep.converged and ep.iterations == ref.iterations == mine.iterations == base.iterations
         assert ep.cost == pytest.approx(ref.cost) and mine.paths == base.paths
         assert mine.cost == pytest.approx(ep.cost)
+    team = Actor("lstm", hidden=8, seed=2, anneal=5, policy="choice")
+    team.save_npz(tmp_path / "c1.npz")
+    r = run_sync(generate_mt(5, seed=100), "learned-lstm", params={"checkpoint": str(tmp_path / "c1.npz")},
+                 record_history=True)
+    assert r.converged and not any(r.history[0]) and any(r.history[1])
     out = tmp_path / "runs"
     ppo.train(ppo.Args(name="tinyc", arch="nam", hidden=4, policy="choice", runs=str(out),
                        cache=str(tmp_path / "cache"), train_worlds=3, dev_worlds=2, max_iterations=12,
@@ -349,7 +356,96 @@ def test_bad_training_arguments_fail_before_any_work(tmp_path, capsys):
     from swarm.cli import main
     for argv, what in ((["--policy", "foo"], "--policy"), (["--updates", "0"], "--updates"),
                        (["--arch", "mlp"], "--arch"), (["--policy", "choice", "--bc-rounds", "1"], "--bc-rounds"),
-                       (["--executor", "dask"], "--executor"), (["--address", "h:1"], "--address")):
+                       (["--executor", "dask"], "--executor"), (["--address", "h:1"], "--address"),
+                       (["--imitation-rounds", "1"], "--imitation-rounds"), (["--train-sizes", "5,x"], "--train-sizes"),
+                       (["--train-sizes", "1"], "--train-sizes")):
         assert main(["train", "--runs", str(tmp_path), "--cache", str(tmp_path / "c")] + argv) == 2
         assert what in capsys.readouterr().err
     assert not (tmp_path / "c").exists()          # nothing was solved
+
+
+def test_team_context_is_the_best_teammate_insertion_from_their_messages(random_ckpt):
+    """After one consensus each robot knows its teammates' starts and paths from their bid
+    messages; M_ij is the least insertion cost over teammates that can still take task j,
+    computed here by brute force from the true paths."""
+    from swarm.algorithms.learned import team_context
+    from swarm.algorithms.protocol import Inbox
+    w = generate_mt(4, seed=11)
+    alg, st = _state(w, random_ckpt)
+    assert np.isinf(team_context(st)).all()                # nobody heard from yet
+    st = alg.select(st)
+    st = alg.consensus(st, Inbox(alg.outgoing(st), None))
+    m = team_context(st)
+    d_robot = st.d_robot
+    for r in range(4):
+        for j in range(w.n_tasks):
+            best = np.inf
+            for k in range(4):
+                path = [int(t) for t in st.path[k, :st.length[k]]]
+                if k == r or j in path or len(path) >= st.max_tasks:
+                    continue
+                for at in range(len(path) + 1):
+                    new = path[:at] + [j] + path[at:]
+                    cost = lambda p: (d_robot[k, p[0]] + sum(st.d_task[a, b] for a, b in zip(p, p[1:]))) if p else 0.0
+                    best = min(best, cost(new) - cost(path))
+            assert m[r, j] == pytest.approx(best), (r, j)
+    x, _ = observe(st)
+    saving = x[..., FEATURE_NAMES.index("team_saving")]
+    assert ((saving >= -1) & (saving <= 1)).all() and np.isfinite(x).all()
+
+
+def test_forged_team_fields_are_ignored_not_fatal(random_ckpt):
+    """A bid message whose start is NaN or whose path names unknown tasks, repeats one, or
+    has a gap leaves the receiver's team context as it was; it never raises."""
+    from swarm.algorithms.learned import valid_team_fields
+    T = 5
+    pos = np.array([[0.0, 0.0], [np.nan, 1.0], [1.0, 2.0], [1.0, 2.0], [1.0, 2.0], [0.0, np.inf], [3.0, 3.0]])
+    path = np.array([[0, 1, -1, -1, -1], [0, -1, -1, -1, -1], [0, 7, -1, -1, -1], [2, 2, -1, -1, -1],
+                     [1, -1, 3, -1, -1], [0, -1, -1, -1, -1], [4, 3, 2, 1, 0]])
+    assert valid_team_fields(pos, path, T, max_tasks=4).tolist() == [True, False, False, False, False,
+                                                                     False, False]
+    w = generate_mt(3, seed=2)
+    m = RobotMachine(get("learned-lstm"), robot_view(w, 0, params={**params_for(w), "checkpoint": str(random_ckpt)}))
+    m.select()
+    before = m.state.team_pos.copy()
+    msg = json.loads(json.dumps(m.outgoing()))
+    msg["sender"], msg["fields"]["pos"] = 1, [float("nan"), 0.0]
+    msg["fields"]["bundle"] = [10 ** 9] + [-1] * (w.n_tasks - 1)
+    m.consensus({1: msg})
+    assert np.array_equal(m.state.team_pos, before, equal_nan=True)
+    m.select()                                              # and the robot still bids
+
+
+@pytest.mark.slow
+def test_imitation_of_the_optimum_over_mixed_sizes(tmp_path):
+    """The imitation phase (choice policy) on 3- and 4-robot worlds: its cross-entropy is
+    finite and falls below the uniform choice's, the dev figures come per size, and the
+    checkpoint reads the team-context columns."""
+    pytest.importorskip("torch")
+    from swarm.learn import ppo
+    args = ppo.Args(name="im", arch="nam", hidden=8, policy="choice", anneal=4, runs=str(tmp_path / "runs"),
+                    cache=str(tmp_path / "cache"), train_sizes="3,4", train_worlds=6, dev_worlds=3,
+                    max_iterations=20, eval_max_iterations=30, imitation_rounds=2, imitation_episodes=12,
+                    imitation_epochs=3, updates=1, episodes_per_update=3, minibatches=1, update_epochs=1,
+                    progress=False)
+    hist = ppo.train(args)
+    losses = [r["loss"] for r in hist["imitation"]]
+    assert len(losses) == 2 and all(np.isfinite(losses))
+    assert set(hist["eval"][-1]["sizes"]) == {"3", "4"}
+    assert [e["update"] for e in hist["eval"]] == [-1, 0, 1]
+    arch, p, cfg = nets.load_npz(tmp_path / "runs" / "im" / "best.npz")
+    assert nets.n_inputs(p) == N_FEATURES and cfg["policy"] == "choice"
+    r = run_sync(generate_mt(4, seed=3), "learned-nam", params={"checkpoint": str(tmp_path / "runs" / "im" / "best.npz")},
+                 max_iterations=100)
+    assert r.converged
+
+
+def test_imitation_loss_prefers_the_optimum_owner():
+    torch = pytest.importorskip("torch")
+    from swarm.learn.ppo import imitation_loss
+    live = torch.tensor([[True, True, True, False]])
+    target = torch.tensor([[False, True, False, True]])        # a target that is not live does not count
+    good = imitation_loss(torch.tensor([[0.0, 5.0, 0.0, 0.0]]), target, live)
+    bad = imitation_loss(torch.tensor([[5.0, 0.0, 0.0, 9.0]]), target, live)
+    assert float(good) < 0.02 < float(bad)
+    assert float(imitation_loss(torch.zeros(1, 4), torch.zeros(1, 4, dtype=torch.bool), live)) == 0.0

@@ -21,6 +21,17 @@ greedy-insertion reference bid plus a learned correction for the first ``anneal`
 reference's bid capped at the bundle's last bid from then on. That cap lives in the policy's
 output layer, not in Phase 2.
 
+Information model. An actor sees only what its robot knows: its own start, bundle and path,
+every task position, and what arrives in bid messages. CBBA's message carries the winning
+bids y, winners z and timestamps s; a learned bidder's message adds the sender's start
+``pos`` (2 floats) and ``bundle`` (task ids in the order it added them, -1 padded to N_t): 16 + 8 N_t bytes on CBBA's
+16 N_t + 8 N_r (``bench/learned_messages.py`` reports both). From them each robot computes
+the *team context* of ``learned_features`` (columns 22-24): for every task, the cheapest
+insertion any teammate it has heard from could make. A robot keeps the latest start and
+bundle of each sender (a crashed robot's are dropped by ``forget``) and ignores team fields
+that are malformed (``valid_team_fields``). Nothing else of the world travels. The critic
+of training sees everything (CTDE; ``swarm.learn.ppo``).
+
 Execution is deterministic (the policy's mean bid, no sampling) and runs in NumPy: the
 shipped checkpoints are ``.npz`` weights and ``swarm.algorithms.learned_nets`` holds the one definition of
 each architecture's math, shared with the PyTorch training code. This module never imports
@@ -44,8 +55,8 @@ import numpy as np
 
 from . import learned_nets as nets
 from .cbba import CBBA, CBBAState, insertion_costs
-from .learned_features import REF_ANNEAL, in_bundle_mask, phi, reference_bids
-from .protocol import TeamView, copy_state
+from .learned_features import REF_ANNEAL, in_bundle_mask, phi, reference_bids, teammate_insertion
+from .protocol import Bids, Inbox, TeamView, copy_state
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "learn" / "checkpoints"
 
@@ -74,6 +85,8 @@ class LearnedState(CBBAState):
     memory_h: np.ndarray = None    # (R, N_t, H) recurrent state (H = 0 when memoryless)
     memory_c: np.ndarray = None
     model: str = ""                # resolved checkpoint path (the bid function of this state)
+    team_pos: np.ndarray = None    # (R, N_r, 2) teammates' start positions as last heard (NaN: not heard)
+    team_bundle: np.ndarray = None # (R, N_r, L) teammates' bundles as last heard (-1 padded)
 
 
 def learned_state(base: CBBAState, team: TeamView, hidden: int = 0, model: str = "") -> LearnedState:
@@ -83,7 +96,38 @@ def learned_state(base: CBBAState, team: TeamView, hidden: int = 0, model: str =
     return LearnedState(**vars(base), tasks=np.asarray(team.tasks, dtype=float).copy(),
                         positions=np.asarray(team.positions, dtype=float).copy(),
                         n_robots=int(team.n_robots), memory_h=np.zeros((R, T, hidden)),
-                        memory_c=np.zeros((R, T, hidden)), model=model)
+                        memory_c=np.zeros((R, T, hidden)), model=model,
+                        team_pos=np.full((R, team.n_robots, 2), np.nan),
+                        team_bundle=np.full((R, team.n_robots, base.max_tasks), -1, dtype=np.int64))
+
+
+def team_context(state: LearnedState) -> np.ndarray:
+    """M (R, N_t): each robot's best known teammate insertion cost (``learned_features``)."""
+    return teammate_insertion(state.ids, state.tasks, state.d_task, state.team_pos,
+                              state.team_bundle, state.max_tasks, state.z)
+
+
+def _fit(paths: np.ndarray, width: int) -> np.ndarray:
+    """Paths (S, n) cut or -1 padded to ``width`` columns."""
+    if paths.shape[1] >= width:
+        return paths[:, :width]
+    return np.concatenate([paths, np.full((len(paths), width - paths.shape[1]), -1, paths.dtype)], axis=1)
+
+
+def valid_team_fields(pos: np.ndarray, path: np.ndarray, n_tasks: int, max_tasks: int) -> np.ndarray:
+    """(S,) bool: a message's start and bundle are usable (finite position; task ids in range,
+    -1 only as padding after them, at most ``max_tasks`` of them, none twice). A robot
+    ignores the team fields of any other message (what it received is not trusted)."""
+    finite = np.isfinite(pos).all(axis=1)
+    in_range = ((path >= -1) & (path < n_tasks)).all(axis=1)
+    real = path >= 0
+    prefix = (np.cumsum(~real, axis=1) == 0) == real
+    n = real.sum(axis=1)
+    ok = finite & in_range & prefix.all(axis=1) & (n <= max_tasks)
+    for k in np.flatnonzero(ok):
+        p = path[k][real[k]]
+        ok[k] = len(np.unique(p)) == len(p)
+    return ok
 
 
 def observe(state: LearnedState) -> tuple[np.ndarray, np.ndarray]:
@@ -91,7 +135,8 @@ def observe(state: LearnedState) -> tuple[np.ndarray, np.ndarray]:
     return phi(state.ids, state.positions, state.tasks, state.d_robot, state.d_task, state.y,
                state.z, state.bundle, state.path, state.length, state.round, state.n_robots,
                state.max_tasks,
-               state.bids[np.arange(len(state.ids)), np.maximum(state.length - 1, 0)])
+               state.bids[np.arange(len(state.ids)), np.maximum(state.length - 1, 0)],
+               team_context(state))
 
 
 def build_bundles(state: LearnedState, bids: np.ndarray, memory=None) -> LearnedState:
@@ -143,6 +188,40 @@ class LearnedBidder(CBBA):
 
     def __init__(self, checkpoint: str | Path | None = None):
         self._checkpoint = checkpoint
+
+    def message_schema(self, n_tasks: int, n_robots: int):
+        """CBBA's fields plus the sender's start ``pos`` and ``bundle`` (task ids, -1 padded
+        to N_t): the team context of ``learned_features`` (16 + 8 N_t bytes more than CBBA)."""
+        return {**super().message_schema(n_tasks, n_robots), "pos": (np.float64, (2,)),
+                "bundle": (np.int64, (n_tasks,))}
+
+    def outgoing(self, state: LearnedState) -> Bids:
+        out = super().outgoing(state)
+        return Bids(sender=out.sender, round=out.round,
+                    fields={**out.fields, "pos": state.positions,
+                            "bundle": _fit(state.bundle, state.y.shape[1])})
+
+    def consensus(self, state: LearnedState, inbox: Inbox) -> LearnedState:
+        s = super().consensus(state, inbox)
+        bids = inbox.bids
+        if not len(bids):
+            return s
+        T = s.y.shape[1]
+        pos, bundle = bids.fields["pos"], bids.fields["bundle"]
+        ok = valid_team_fields(pos, bundle, T, s.max_tasks)
+        heard = np.ones((len(s.ids), len(bids)), bool) if inbox.everyone else np.asarray(inbox.heard, bool)
+        heard = heard & ok[None, :] & (bids.sender >= 0)[None, :] & (bids.sender < s.team_pos.shape[1])[None, :]
+        rows, k = np.nonzero(heard)
+        s.team_pos[rows, bids.sender[k]] = pos[k]
+        s.team_bundle[rows, bids.sender[k]] = _fit(bundle, s.max_tasks)[k]
+        return s
+
+    def forget(self, state: LearnedState, dead_ids):
+        s = super().forget(state, dead_ids)
+        dead = [int(i) for i in dead_ids if 0 <= int(i) < s.team_pos.shape[1]]
+        s.team_pos[:, dead] = np.nan
+        s.team_bundle[:, dead] = -1
+        return s
 
     def _path(self, params):
         return params.get("checkpoint") or self._checkpoint or CHECKPOINT_DIR / self.default_checkpoint

@@ -30,7 +30,18 @@ col   feature
 19    1(j is the cheapest insertion among the tasks of col 18): the reference greedy choice
 20    the same as 19 with the reference bid capped at col 17 (the DMG-capped greedy choice)
 21    1(min(K_REF - Delta D_ij / S, col 17) > y_ij)
+22    min(M_ij, 2 S) / S: M_ij = the least added path length of j over the teammates this
+      robot has heard from (their start and bundle come in their bid messages; a teammate
+      whose bundle is full, or that already holds j, cannot take it); 2 when none can
+23    clip((M_ij - Delta D_ij) / S, -1, 1): what the team saves if this robot takes j rather
+      than its best teammate (the regret of a sequential auction); 1 when no teammate can
+24    1(Delta D_ij < M_ij): this robot is the cheapest known inserter of j
 ====  ====================================================================================
+
+Columns 22-24 are the *team context* (``TEAM_FEATURES``): they need the sender's start
+position and bundle in every bid message, the learned bidders' addition to CBBA's message
+(``swarm.algorithms.learned``). Checkpoints trained on the first ``LOCAL_FEATURES`` columns
+(own state and consensus only, the thesis' information model) read only those.
 
 Columns 17-21 use a fixed reference bid scale ``K_REF - Delta D / S`` (K_REF = 3, above any
 Delta D / S in practice). They are features, not bids: the policy is free to bid on any
@@ -44,16 +55,19 @@ from __future__ import annotations
 import numpy as np
 
 from .cbba import insertion_costs
-from .learned_nets import K_REF
+from .learned_nets import K_REF, TEAM_COLUMN
 from .protocol import NO_ROBOT
 
-N_FEATURES = 22
+N_FEATURES = 25
+#: the columns of the thesis' information model (own state, winning bids and winners)
+LOCAL_FEATURES = TEAM_COLUMN
+TEAM_FEATURES = ("team_insert", "team_saving", "team_cheapest")
 #: The reference bidder stops raising bids above its DMG cap after this many iterations
 #: (the default of ``swarm.learn.ppo.Args.anneal``; a checkpoint stores its own).
 REF_ANNEAL = 10
 FEATURE_NAMES = ("dist", "insert", "insert_rel", "y", "z_me", "z_other", "z_none", "in_bundle",
                  "rel_x", "rel_y", "q_x", "q_y", "fill", "unassigned", "load", "nearest", "round", "last_bid", "win_ref", "best_ref",
-                 "best_cap", "win_cap")
+                 "best_cap", "win_cap") + TEAM_FEATURES
 
 
 def scale_of(d_task: np.ndarray) -> float:
@@ -71,9 +85,64 @@ def in_bundle_mask(bundle: np.ndarray, n_tasks: int) -> np.ndarray:
     return m[:, :n_tasks]
 
 
+def replay_paths(d_robot: np.ndarray, d_task: np.ndarray, bundle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Paths (K, L) and lengths (K,) of robots that inserted their ``bundle`` (K, L; task ids in
+    the order they were added, -1 padded) one by one at the least-added-distance position,
+    the rule of Algorithm 1 (``swarm.algorithms.learned.build_bundles``). An insertion never
+    reorders the tasks before it, so a bundle prefix replays to the path its robot keeps
+    after releasing the rest."""
+    K, L = bundle.shape
+    path = np.full((K, L), -1, dtype=np.int64)
+    length = np.zeros(K, dtype=np.int64)
+    cols = np.arange(L)[None, :]
+    for step in range(L):
+        rows = np.flatnonzero(bundle[:, step] >= 0)
+        if not len(rows):
+            break
+        J = bundle[rows, step]
+        _, where = insertion_costs(d_robot[rows], d_task, path[rows], length[rows])
+        at = where[np.arange(len(rows)), J][:, None]
+        p = path[rows]
+        shifted = np.concatenate([p[:, :1], p[:, :-1]], axis=1)
+        path[rows] = np.where(cols < at, p, np.where(cols == at, J[:, None], shifted))
+        length[rows] += 1
+    return path, length
+
+
+def teammate_insertion(ids, tasks, d_task, team_pos, team_bundle, max_tasks: int, z=None) -> np.ndarray:
+    """(R, N_t): M_ij, the least added open-path length of task j over robot i's teammates,
+    from the start positions ``team_pos`` (R, N_r, 2; NaN = not heard from) and bundles
+    ``team_bundle`` (R, N_r, L; -1 padded) that robot i last received; inf where no known
+    teammate can take j (bundle full, or j already in it). With ``z`` (R, N_t), the winners
+    robot i believes in after consensus, a teammate's bundle is cut at the first task robot
+    i no longer believes it holds (CBBA's release; a bundle is sent before the consensus
+    that may outbid it), and its path is replayed from what is left (``replay_paths``)."""
+    R, N, L = team_bundle.shape
+    T = d_task.shape[0]
+    known = ~np.isnan(team_pos[..., 0])
+    known[np.arange(R), np.asarray(ids)] = False
+    if not known.any():
+        return np.full((R, T), np.inf)
+    rows, mates = np.nonzero(known)
+    pos, bundle = team_pos[rows, mates], team_bundle[rows, mates]
+    if z is not None:
+        held = (bundle >= 0) & (np.asarray(z)[rows[:, None], np.maximum(bundle, 0)] == mates[:, None])
+        bundle = np.where(np.cumprod(held, axis=1).astype(bool), bundle, -1)
+    d = np.hypot(*(np.asarray(tasks, dtype=float)[None, :, :] - pos[:, None, :]).transpose(2, 0, 1))
+    path, length = replay_paths(d, d_task, bundle)
+    delta, _ = insertion_costs(d, d_task, path, length)
+    taken = in_bundle_mask(path, T) | (length >= max_tasks)[:, None]
+    delta = np.where(taken, np.inf, delta)
+    out = np.full((R, T), np.inf)
+    np.minimum.at(out, rows, delta)
+    return out
+
+
 def phi(ids, positions, tasks, d_robot, d_task, y, z, bundle, path, length, round_,
-        n_robots: int, max_tasks: int, bids_last=None) -> tuple[np.ndarray, np.ndarray]:
-    """Observations (R, N_t, N_FEATURES) float64 and the in-bundle mask (R, N_t) bool."""
+        n_robots: int, max_tasks: int, bids_last=None, team=None) -> tuple[np.ndarray, np.ndarray]:
+    """Observations (R, N_t, N_FEATURES) float64 and the in-bundle mask (R, N_t) bool.
+
+    ``team``: M (R, N_t) of ``teammate_insertion`` (None: no teammate heard from)."""
     R, T = d_robot.shape
     S = scale_of(d_task)
     inb = in_bundle_mask(bundle, T)
@@ -124,6 +193,10 @@ def phi(ids, positions, tasks, d_robot, d_task, y, z, bundle, path, length, roun
         one[np.arange(R), first] = best[np.arange(R), first]
         out[..., col_win] = win
         out[..., col_best] = one
+    mates = np.full((R, T), np.inf) if team is None else team
+    out[..., 22] = np.minimum(mates, 2 * S) / S
+    out[..., 23] = np.where(inb, 0.0, np.clip((mates - delta) / S, -1.0, 1.0))
+    out[..., 24] = (delta < mates) & ~inb
     return out, inb
 
 

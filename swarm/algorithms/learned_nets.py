@@ -234,6 +234,8 @@ def reference(x, ops=NP, anneal: int = LEGACY_ANNEAL):
                      ops.where(x[..., 19] > 0, ref, ref * 0.0 - 1.0))
 
 
+#: the first team-context column of the observation (``learned_features.LOCAL_FEATURES``)
+TEAM_COLUMN = 22
 #: temperature of the choice policy: scores are (g_theta - Delta D / S) / tau
 CHOICE_TAU = 0.05
 #: output layers: "bid" (residual bid vector, Gaussian exploration) or "choice" (which task to
@@ -252,12 +254,17 @@ def choice_scores(arch: str, p, x, mask, memory, ops=NP, tau: float = CHOICE_TAU
     """The choice policy: scores (..., N_t), the live tasks (..., N_t) bool, next memory.
 
     Live tasks are those the reference bid K_REF - Delta D / S would win (feature 18) and
-    that are not in the bundle; score = (g_theta(o) - Delta D / S) / tau: the network
+    that are not in the bundle (none in the first iteration for a network that reads the team
+    context); score = (g_theta(o) - Delta D / S) / tau: the network
     corrects the insertion cost (in units of S) by which the robot ranks its candidates, so
     with its zero-initialised head the top score is the reference's greedy choice.
     """
     out, memory = _network(arch, p, x, mask, memory, ops)
     live = (x[..., 18] > 0) & (x[..., 7] == 0) & (mask > 0)
+    if n_inputs(p) > TEAM_COLUMN:
+        # a bidder that reads the team context first hears its teammates: it takes nothing in
+        # the first auction iteration, whose messages bring their starts
+        live = live & (x[..., 16] > 0)
     return (out - x[..., 1]) / tau, live, memory
 
 
@@ -305,7 +312,16 @@ def forward(arch: str, p, x, mask, memory, ops=NP, anneal: int = LEGACY_ANNEAL, 
     return ops.where(late, ref, ref + RESIDUAL_SCALE * out), memory
 
 
+def n_inputs(p) -> int:
+    """How many leading observation columns a network reads (a checkpoint trained on the
+    thesis' local features reads fewer than ``phi`` now computes)."""
+    return int((p["nam_w1"] if "nam_w1" in p else p["enc_w"]).shape[0])
+
+
 def _network(arch: str, p, x, mask, memory, ops=NP):
+    F = n_inputs(p)
+    if x.shape[-1] != F:
+        x = x[..., :F]
     if arch == "nam":
         # g_f(x_f) for every feature f at once: (..., T, F, h)
         h1 = ops.relu(x[..., None] * p["nam_w1"] + p["nam_b1"])
@@ -325,6 +341,7 @@ def _network(arch: str, p, x, mask, memory, ops=NP):
 
 def nam_contributions(p, x):
     """NumPy only: (..., T, F) per-feature contributions g_f(x_f) of a NAM (interpretability)."""
+    x = x[..., :n_inputs(p)]
     h1 = np.maximum(x[..., None] * p["nam_w1"] + p["nam_b1"], 0.0)
     h2 = np.maximum(np.einsum("...fi,fij->...fj", h1, p["nam_w2"]) + p["nam_b2"], 0.0)
     return (h2 * p["nam_w3"]).sum(axis=-1)

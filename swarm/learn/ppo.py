@@ -4,10 +4,11 @@ One readable file, CleanRL style: ``Args`` (every field documented), the environ
 auction-consensus run itself), the shaped reward of eq. 5.2, behaviour cloning as a
 documented warm start, PPO, evaluation, checkpoints and the training curve.
 
-Environment. An episode is one auction on one training world (5 robots, 10-20 tasks, sides
-25-55; ``swarm.learn.data``). At iteration t every robot observes o_i(t) = phi(...), the
-actor gives its mean bid vector, PPO adds Gaussian noise (sigma = exp(log_std)) to the bids
-of the tasks that are not in the bundle, and the *same* code the robots run executes Algorithm
+Environment. An episode is one auction on one training world (``train_sizes`` robots, 2-4
+tasks per robot, sides 25-55; ``swarm.learn.data``). At iteration t every robot observes
+o_i(t) = phi(...), the actor gives its mean bid vector, PPO adds Gaussian noise (sigma =
+exp(log_std)) to the bids that could win (free tasks whose bid plus 3 sigma beats the winning
+bid; only those carry log-probability), and the *same* code the robots run executes Algorithm
 1's bundle construction (``swarm.algorithms.learned.build_bundles``) and CBBA's consensus.
 The episode ends by the engine's convergence rule, or at ``max_iterations`` (a timeout).
 
@@ -26,7 +27,8 @@ quality (telescoping): the dense signal says which iteration improved or spoiled
 timeout ``timeout_penalty`` is subtracted (an addition to eq. 5.2, documented as such).
 
 CTDE: the actor sees only o_i(t); the critic sees ``global_obs``: pooled features of all
-robots, C(t), A(t), D(t), the conflict rate and the iteration, which no robot knows.
+robots, C(t), A(t), D(t), the conflict rate of the last bids (``conflict_rate``) and the
+iteration, which no robot knows.
 All robots of a world share the team reward and the advantage (one value per world-step);
 each robot-step is one PPO sample whose action is its whole bid vector.
 
@@ -47,6 +49,16 @@ samples the task to add from a softmax over them (one categorical decision per r
 iteration) and the bid is the reference's, so exploration does change the allocation. On
 this budget neither beat the reference on the dev worlds (swarm/learn/checkpoints/README.md).
 
+Imitation (``imitation_rounds``, choice policy). DAgger towards the MILP optimum: the
+current policy runs on training worlds, and at each of a robot's decisions the target is the
+set of live tasks the optimum gives that robot (``optimum_targets``); the loss is the
+cross-entropy of choosing any of them (``imitation_loss``). The data of every round is kept
+and trained on again.
+
+Advantage (``advantage``). ``gae``: the critic's GAE. ``greedy``: self-critical, an episode's
+return minus the deterministic policy's on the same world. ``group``: POMO-style, several
+sampled rollouts of each world, each against its group's mean return.
+
 Outputs under ``runs/<name>/``: ``checkpoint.pt`` (everything needed to resume), ``best.npz``
 (the NumPy actor with the best dev-set score), ``last.npz``, ``history.json`` and
 ``curve.png`` (percent optimality on the dev worlds vs PPO updates).
@@ -66,7 +78,7 @@ import numpy as np
 
 from ..algorithms import learned_nets as nets
 from ..algorithms.cbba import CBBA
-from ..algorithms.learned import build_bundles, learned_state, observe
+from ..algorithms.learned import LearnedBidder, build_bundles, learned_state, observe
 from ..algorithms.learned_features import N_FEATURES, REF_ANNEAL, reference_bids
 from ..convergence import SyncConvergence
 from ..executors import EXECUTORS
@@ -94,10 +106,13 @@ class Args:
     """where missing optima are solved: local (a process pool) or ray (a Ray cluster)"""
     address: str = ""
     """with --executor ray: the cluster to join (default: a private local Ray instance)"""
+    train_sizes: str = "5"
+    """robot counts of the training and dev worlds, comma-separated (e.g. 5,10: mixed sizes;
+    a PPO update, and every minibatch, takes its worlds from one size)"""
     train_worlds: int = 1000
-    """number of training worlds (5 robots, 10-20 tasks, sides 25-55)"""
+    """number of training worlds per size (2-4 tasks per robot, sides 25-55)"""
     dev_worlds: int = 100
-    """worlds of the separate dev set used for periodic evaluation and checkpoint choice"""
+    """worlds per size of the separate dev set used for periodic evaluation and checkpoint choice"""
     max_iterations: int = 60
     """auction iteration cap of a training episode (reaching it is a timeout)"""
     eval_max_iterations: int = 200
@@ -111,6 +126,15 @@ class Args:
     """passes over the aggregated behaviour-cloning data per round"""
     bc_lr: float = 3e-3
     """learning rate of behaviour cloning"""
+    imitation_rounds: int = 0
+    """choice policy: DAgger rounds of imitation of the MILP optimum before PPO (each
+    decision's target: the live tasks the optimum gives this robot; 0: none)"""
+    imitation_episodes: int = 200
+    """episodes (worlds) collected per imitation round, spread over the training sizes"""
+    imitation_epochs: int = 4
+    """passes over the aggregated imitation data per round"""
+    imitation_lr: float = 3e-3
+    """learning rate of the imitation phase"""
     updates: int = 100
     """PPO updates"""
     episodes_per_update: int = 32
@@ -144,8 +168,11 @@ class Args:
     the reference's; swarm.algorithms.learned_nets.choice_scores)"""
     advantage: str = "gae"
     """gae (the critic's GAE, CTDE) | greedy (self-critical: an episode's return minus the
-    return of the deterministic policy on the same world, for every step; the critic is
-    still trained but not used)"""
+    return of the deterministic policy on the same world, for every step) | group (POMO-style:
+    ``group_size`` sampled rollouts of each world, an episode's return minus its group's
+    mean); with greedy and group the critic is still trained but not used"""
+    group_size: int = 4
+    """with --advantage group: rollouts per world (episodes_per_update / group_size worlds)"""
     choice_tau: float = nets.CHOICE_TAU
     """temperature of the choice policy's scores (g_theta - Delta D / S) / tau"""
     w_distance: float = 1.0
@@ -212,6 +239,13 @@ def global_obs(x: np.ndarray, pot: np.ndarray, conflicts: float, t: int, args: A
 N_GLOBAL = 2 * N_FEATURES + 3 + 4
 
 
+def conflict_rate(bundle: np.ndarray, n_tasks: int) -> float:
+    """Fraction of tasks in more than one robot's bundle (after the robots' bids, before
+    consensus resolves them): the critic's conflict input for the next step."""
+    held = bundle[bundle >= 0]
+    return float((np.bincount(held, minlength=n_tasks) > 1).mean()) if n_tasks else 0.0
+
+
 def run_episode(world, opt: dict | None, policy, args: Args, sigma: float, rng, cap: int,
                 record: bool = True) -> Episode:
     """Run one auction with ``policy(x, memory) -> (mean bids, memory)``.
@@ -219,9 +253,9 @@ def run_episode(world, opt: dict | None, policy, args: Args, sigma: float, rng, 
     With sigma > 0 the bids are sampled (training); sigma = 0 is the deterministic bidder
     that the robots run. Follows the engine's convergence rule and iteration count.
     """
-    alg = CBBA()
+    alg = LearnedBidder()          # the robots' own consensus and messages (team context included)
     team = team_view(world, params_for(world))
-    base = alg.init(team)
+    base = CBBA.init(alg, team)
     R, T = team.size, team.n_tasks
     state = learned_state(base, team)
     opt_cost = float(opt["cost"]) if opt else float("nan")
@@ -235,6 +269,7 @@ def run_episode(world, opt: dict | None, policy, args: Args, sigma: float, rng, 
     prev_pot = np.zeros(3)
     rule = SyncConvergence(world.check_paths)
     w = np.array([args.w_distance, args.w_coverage, args.w_agreement])
+    conflicts = 0.0
     for it in range(1, cap + 1):
         x, inb = observe(state)
         mean, memory = policy(x, memory)
@@ -243,21 +278,24 @@ def run_episode(world, opt: dict | None, policy, args: Args, sigma: float, rng, 
             act, logp, chosen, scored = _sample_choice(x, *mean, args.anneal, sigma > 0, rng)
             taken = chosen                         # one-hot choice among the live tasks
         else:
-            scored = ~inb
+            # the bids that can change the allocation: a free task whose bid, with the noise,
+            # could beat its winning bid (the rest stay at the mean and carry no log-probability)
+            scored = ~inb & (mean + 3.0 * sigma > x[..., 3])
             if sigma > 0:
-                act = mean + sigma * rng.standard_normal(mean.shape)
+                act = np.where(scored, mean + sigma * rng.standard_normal(mean.shape), mean)
                 lp = (-0.5 * ((act - mean) / sigma) ** 2 - math.log(sigma) - 0.5 * math.log(2 * math.pi))
                 logp = np.where(scored, lp, 0.0).sum(axis=1)
             else:
                 act, logp = mean, np.zeros(R)
             taken = act
         if record:
-            ep.g.append(global_obs(x, prev_pot, 0.0, it - 1, args, R))
+            ep.g.append(global_obs(x, prev_pot, conflicts, it - 1, args, R))
             ep.x.append(x.astype(np.float32))
             ep.inb.append(~scored)                 # _pad_batch's action mask is ~inb
             ep.act.append(taken.astype(np.float32))
             ep.logp.append(logp)
         state = build_bundles(state, act)
+        conflicts = conflict_rate(state.bundle, T)
         state = alg.consensus(state, _inbox(alg, state))
         paths = alg.assignment(state)
         done = rule.confirms(alg.convergence_key(state), paths)
@@ -414,9 +452,65 @@ def _log_prob(actor, mu, A, M):
 # training
 # ------------------------------------------------------------------------------------
 
-def evaluate(arch: str, params: dict, worlds, optima, args: Args) -> dict:
-    """Deterministic bidder on the dev worlds: percent optimality, iterations, timeouts."""
-    return evaluate_policy(_policy_of(args, params), worlds, optima, args)
+def explained_variance(values: np.ndarray, returns: np.ndarray) -> float:
+    """1 - Var(returns - values) / Var(returns): how much of the return the critic predicts
+    (1 perfect, 0 no better than a constant, NaN when the returns do not vary)."""
+    var = float(np.var(returns))
+    return float("nan") if var == 0 else 1.0 - float(np.var(returns - values)) / var
+
+
+def sizes_of(args: Args) -> tuple[int, ...]:
+    """The training robot counts of ``args.train_sizes``."""
+    try:
+        sizes = tuple(int(t) for t in str(args.train_sizes).split(",") if t.strip())
+    except ValueError:
+        raise ValueError(f"train_sizes: expected robot counts like 5,10, got {args.train_sizes!r}") from None
+    if not sizes or any(n < 2 or n > 50 for n in sizes):
+        raise ValueError(f"train_sizes: expected robot counts from 2 to 50, got {args.train_sizes!r}")
+    return tuple(dict.fromkeys(sizes))
+
+
+def _pool(ws, args: Args, where: dict) -> tuple[list, dict]:
+    """The worlds of a set and their optima (solved and cached now where missing)."""
+    return ws.worlds(), data.precompute(ws, args.cache, progress=args.progress, **where)
+
+
+def optimum_targets(ep: Episode, opt: dict) -> list[np.ndarray]:
+    """Per recorded step, (R, N_t) float: the live tasks (what the robot could choose) that the
+    optimum gives that robot: the imitation phase's targets."""
+    T = ep.x[0].shape[1]
+    R = ep.x[0].shape[0]
+    mine = np.zeros((R, T), bool)
+    for i, p in enumerate(opt["paths"]):
+        mine[i, list(p)] = True
+    return [(~inb & mine).astype(np.float32) for inb in ep.inb]
+
+
+def imitation_loss(scores, target, live):
+    """Cross-entropy of choosing any target among the live tasks: mean over decisions that
+    have a target of logsumexp(live scores) - logsumexp(target scores)."""
+    import torch
+    neg = torch.full_like(scores, -1e9)
+    target = target & live
+    has = target.any(-1)
+    if not bool(has.any()):
+        return scores.sum() * 0.0
+    lse_all = torch.logsumexp(torch.where(live, scores, neg), dim=-1)
+    lse_t = torch.logsumexp(torch.where(target, scores, neg), dim=-1)
+    return (lse_all - lse_t)[has].mean()
+
+
+def evaluate_sizes(policy, pools: dict, args: Args) -> dict:
+    """A deterministic policy (None: CBBA) on the dev worlds of every size: the mean over
+    sizes of percent optimality, iterations and timeouts, and each size's own figures."""
+    per = {n: (evaluate_cbba(*pools[n]) if policy is None else evaluate_policy(policy, *pools[n], args))
+           for n in pools}
+    out = {key: float(np.mean([per[n][key] for n in per])) for key in ("pct", "pct_median", "iterations")
+           if all(key in per[n] for n in per)}
+    out["timeouts"] = int(sum(per[n].get("timeouts", 0) for n in per))
+    out["worlds"] = int(sum(per[n].get("worlds", 0) for n in per))
+    out["sizes"] = {str(n): per[n] for n in per}
+    return out
 
 
 def _score(ev: dict) -> float:
@@ -453,8 +547,8 @@ def check_args(args: Args) -> None:
     """Bad arguments fail here, before any optimum is solved (ValueError naming the argument)."""
     if args.arch not in nets.ARCHS:
         raise ValueError(f"arch: expected one of {', '.join(nets.ARCHS)}, got {args.arch!r}")
-    if args.advantage not in ("gae", "greedy"):
-        raise ValueError(f"advantage: expected gae or greedy, got {args.advantage!r}")
+    if args.advantage not in ("gae", "greedy", "group"):
+        raise ValueError(f"advantage: expected gae, greedy or group, got {args.advantage!r}")
     if args.policy not in nets.POLICIES:
         raise ValueError(f"policy: expected one of {', '.join(nets.POLICIES)}, got {args.policy!r}")
     if args.executor not in EXECUTORS:
@@ -463,8 +557,11 @@ def check_args(args: Args) -> None:
         raise ValueError("address: only with executor ray")
     if args.policy == "choice" and args.bc_rounds:
         raise ValueError("bc_rounds: behaviour cloning is for the bid policy (the choice policy starts at the reference)")
+    if args.policy != "choice" and args.imitation_rounds:
+        raise ValueError("imitation_rounds: imitation of the optimum is for the choice policy (--policy choice)")
+    sizes_of(args)
     for name in ("updates", "episodes_per_update", "update_epochs", "minibatches", "train_worlds",
-                 "dev_worlds", "max_iterations", "eval_every", "hidden", "anneal"):
+                 "dev_worlds", "max_iterations", "eval_every", "hidden", "anneal", "group_size"):
         if getattr(args, name) < 1:
             raise ValueError(f"{name}: expected a positive integer, got {getattr(args, name)}")
 
@@ -480,14 +577,11 @@ def train(args: Args) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
 
-    # worlds and their cached optima (solved now if missing)
-    train_ws = data.train_set(args.train_worlds)
-    dev_ws = data.dev_set(args.dev_worlds)
+    # worlds and their cached optima (solved now if missing), one pool per training size
     where = {"executor": args.executor, "address": args.address or None}
-    train_opt = data.precompute(train_ws, args.cache, progress=args.progress, **where)
-    dev_opt = data.precompute(dev_ws, args.cache, progress=args.progress, **where)
-    train_worlds = train_ws.worlds()
-    dev_worlds = dev_ws.worlds()
+    sizes = sizes_of(args)
+    train_pool = {n: _pool(data.train_set(args.train_worlds, n), args, where) for n in sizes}
+    dev_pool = {n: _pool(data.dev_set(args.dev_worlds, n), args, where) for n in sizes}
 
     from .models import Actor, Critic
     actor = Actor(args.arch, args.hidden, seed=args.seed, init_log_std=args.init_log_std,
@@ -521,7 +615,7 @@ def train(args: Args) -> dict:
         plot_curve(history, out / "curve.png", f"{args.arch} actor ({args.name})")
 
     def do_eval(update: int):
-        ev = evaluate(args.arch, actor.numpy_params(), dev_worlds, dev_opt, args)
+        ev = evaluate_sizes(_policy_of(args, actor.numpy_params()), dev_pool, args)
         ev["update"] = update
         ev["elapsed_s"] = elapsed0 + time.perf_counter() - started
         history["eval"].append(ev)
@@ -533,9 +627,8 @@ def train(args: Args) -> dict:
               f"iterations {ev['iterations']:.1f}, timeouts {ev['timeouts']}/{ev['worlds']}", file=sys.stderr)
 
     if "reference" not in history:
-        history["reference"] = evaluate_policy(teacher_policy(args.anneal), dev_worlds, dev_opt,
-                                                   replace(args, policy="bid"))
-        history["cbba"] = evaluate_cbba(dev_worlds, dev_opt)
+        history["reference"] = evaluate_sizes(teacher_policy(args.anneal), dev_pool, replace(args, policy="bid"))
+        history["cbba"] = evaluate_sizes(None, dev_pool, args)
 
     # -- phase 1: behaviour cloning warm start (DAgger towards reference_bids) -------------
     if history["phase"] == "bc":
@@ -545,9 +638,10 @@ def train(args: Args) -> dict:
         for rnd in range(len(history["bc"]), args.bc_rounds):
             pol = (teacher_policy(args.anneal) if rnd == 0
                    else _policy_of(args, actor.numpy_params()))
-            ks = rng.choice(len(train_worlds), size=args.bc_episodes, replace=False)
+            worlds, optima = train_pool[sizes[rnd % len(sizes)]]
+            ks = rng.choice(len(worlds), size=min(args.bc_episodes, len(worlds)), replace=False)
             for k in tqdm(ks, desc=f"BC round {rnd + 1} rollouts", disable=not args.progress, file=sys.stderr):
-                ep = run_episode(train_worlds[k], train_opt.get(int(k)), pol, args, 0.0, None, args.max_iterations)
+                ep = run_episode(worlds[k], optima.get(int(k)), pol, args, 0.0, None, args.max_iterations)
                 buffer.append(ep)
                 targets.append([reference_bids(x.astype(np.float64), args.anneal) for x in ep.x])
             losses = []
@@ -568,8 +662,47 @@ def train(args: Args) -> dict:
                                   "episodes": len(buffer)})
             print(f"[{args.name}] BC round {rnd + 1}: mse {history['bc'][-1]['loss']:.4f}", file=sys.stderr)
             save()
+        history["phase"] = "imitation"
+        save()
+
+    # -- phase 1b: imitation of the MILP optimum (choice policy; DAgger) ---------------------
+    if history["phase"] == "imitation":
+        history.setdefault("imitation", [])
+        im_opt = torch.optim.Adam(actor.p.parameters(), lr=args.imitation_lr)
+        buffers: dict[int, list] = {n: [] for n in sizes}
+        for rnd in range(len(history["imitation"]), args.imitation_rounds):
+            pol = _policy_of(args, actor.numpy_params())
+            for n in sizes:
+                worlds, optima = train_pool[n]
+                ks = rng.choice(len(worlds), size=min(max(1, args.imitation_episodes // len(sizes)), len(worlds)),
+                                replace=False)
+                for k in tqdm(ks, desc=f"imitation round {rnd + 1}, {n} robots", disable=not args.progress,
+                              file=sys.stderr):
+                    if int(k) in optima:
+                        ep = run_episode(worlds[k], optima[int(k)], pol, args, 0.0, None, args.max_iterations)
+                        buffers[n].append((ep, optimum_targets(ep, optima[int(k)])))
+            losses = []
+            for _ in range(args.imitation_epochs):
+                batches = [(n, idx) for n in sizes for idx in np.array_split(
+                    rng.permutation(len(buffers[n])), max(1, len(buffers[n]) // 16))]
+                for q in rng.permutation(len(batches)):
+                    n, idx = batches[q]
+                    X, Y, M, TM, SM, _ = _pad_batch([buffers[n][i][0] for i in idx], [buffers[n][i][1] for i in idx])
+                    loss = imitation_loss(_actor_means(actor, X, TM), Y > 0, M)
+                    im_opt.zero_grad()
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(actor.p.parameters(), 1.0)
+                    im_opt.step()
+                    losses.append(loss.item())
+            history["imitation"].append({"round": rnd + 1, "loss": float(np.mean(losses[-20:])),
+                                         "episodes": sum(len(b) for b in buffers.values())})
+            print(f"[{args.name}] imitation round {rnd + 1}: cross-entropy {history['imitation'][-1]['loss']:.4f}",
+                  file=sys.stderr)
+            do_eval(rnd + 1 - args.imitation_rounds)      # the last round is update 0, PPO's start
+            save()
         history["phase"] = "ppo"
-        do_eval(0)
+        if not args.imitation_rounds:
+            do_eval(0)
         save()
 
     # -- phase 2: PPO with the shaped reward of eq. 5.2 --------------------------------------
@@ -581,7 +714,11 @@ def train(args: Args) -> dict:
             break
         sigma = float(torch.exp(actor.log_std).detach())
         pol = _policy_of(args, actor.numpy_params())
-        ks = rng.choice(len(train_worlds), size=args.episodes_per_update, replace=False)
+        train_worlds, train_opt = train_pool[sizes[history["update"] % len(sizes)]]
+        group = args.group_size if args.advantage == "group" else 1
+        ks = rng.choice(len(train_worlds), size=min(max(1, args.episodes_per_update // group), len(train_worlds)),
+                        replace=False)
+        ks = np.repeat(ks, group)
         eps = [run_episode(train_worlds[k], train_opt.get(int(k)), pol, args, sigma, rng, args.max_iterations)
                for k in ks]
         # values and GAE (one value per world-step, shared by the robots)
@@ -605,6 +742,12 @@ def train(args: Args) -> dict:
             greedy = {int(k): run_episode(train_worlds[k], train_opt.get(int(k)), pol, args, 0.0, None,
                                           args.max_iterations) for k in set(ks.tolist())}
             advs = [np.full(len(e), sum(e.rew) - sum(greedy[int(k)].rew)) for e, k in zip(eps, ks)]
+        elif args.advantage == "group":
+            # world difficulty cancels: each rollout against the mean of its world's rollouts
+            # (Kwon et al. 2020's shared baseline)
+            total = np.array([sum(e.rew) for e in eps])
+            mean = {int(k): total[ks == k].mean() for k in set(ks.tolist())}
+            advs = [np.full(len(e), t - mean[int(k)]) for e, t, k in zip(eps, total, ks)]
         stats = []
         for _ in range(args.update_epochs):
             order = rng.permutation(len(eps))
@@ -651,7 +794,9 @@ def train(args: Args) -> dict:
                 opt.step()
                 with torch.no_grad():
                     clipfrac = float((((ratio - 1).abs() > args.clip_coef).float() * w).sum() / w.sum())
-                stats.append((pg_loss.item(), v_loss.item(), clipfrac))
+                    # CleanRL's approx-KL (Schulman's k3 estimator) over the steps that decided
+                    approx_kl = float(((((ratio - 1) - ratio_log.clamp(-20, 20)) * w).sum() / w.sum()))
+                stats.append((pg_loss.item(), v_loss.item(), clipfrac, approx_kl))
         history["update"] += 1
         conv = [e for e in eps if e.converged]
         history["train"].append({
@@ -659,7 +804,9 @@ def train(args: Args) -> dict:
             "pct": float(np.mean([e.pct for e in conv])) if conv else float("nan"),
             "timeouts": len(eps) - len(conv), "iterations": float(np.mean([e.iterations for e in eps])),
             "sigma": sigma, "pg_loss": float(np.mean([s[0] for s in stats])),
-            "v_loss": float(np.mean([s[1] for s in stats])), "clipfrac": float(np.mean([s[2] for s in stats]))})
+            "v_loss": float(np.mean([s[1] for s in stats])), "clipfrac": float(np.mean([s[2] for s in stats])),
+            "approx_kl": float(np.mean([s[3] for s in stats])),
+            "explained_variance": explained_variance(np.concatenate(vals), np.concatenate(rets))})
         bar.update(1)
         bar.set_postfix(ret=f"{history['train'][-1]['return']:.3f}", pct=f"{history['train'][-1]['pct']:.1f}")
         if history["update"] % args.eval_every == 0 or history["update"] == args.updates:
@@ -699,7 +846,9 @@ def evaluate_cbba(worlds, optima) -> dict:
         if k in optima:
             pct.append(percent_optimality(r.cost, optima[k]["cost"]))
         its.append(r.iterations)
-    return {"pct": float(np.mean(pct)) if pct else float("nan"), "iterations": float(np.mean(its))}
+    return {"pct": float(np.mean(pct)) if pct else float("nan"),
+            "pct_median": float(np.median(pct)) if pct else float("nan"),
+            "iterations": float(np.mean(its)), "timeouts": 0, "worlds": len(worlds)}
 
 
 def args_from_namespace(ns) -> Args:
