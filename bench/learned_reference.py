@@ -3,6 +3,7 @@
     .venv/bin/python bench/learned_reference.py anneal                 # settling iteration 4..12
     .venv/bin/python bench/learned_reference.py anneal --set valid10 --worlds 100
     .venv/bin/python bench/learned_reference.py perturb                # one-feature rule changes
+    .venv/bin/python bench/learned_reference.py team --set dev10 --worlds 200   # the team context
 
 ``anneal``: percent optimality and iterations of the reference bidder
 (``swarm.algorithms.learned_features.reference_bids``) for several settling iterations: the trade-off
@@ -12,6 +13,13 @@ behind ``swarm train --anneal`` (fewer iterations for an earlier DMG cap).
 to the second-best insertion; re-ranking the candidate tasks by one feature), each run with
 ``swarm.learn.ppo``'s evaluation on the same worlds. It asks whether the reference is a
 local optimum that PPO would have to climb out of (swarm/learn/checkpoints/README.md).
+
+``team``: what the team context (``swarm.algorithms.learned_features`` columns 22-24, from
+the teammates' messages) is worth to a hand-made rule: the choice rule that takes the live
+task minimising Delta D / S - beta x team_saving (the regret to the best teammate), waiting
+one iteration for the teammates' starts as the team-context bidders do, against the
+reference at the same settling iteration. It sizes what a learned bidder could get from
+that information.
 
 Worlds: a ``swarm.learn.data`` set (dev5 by default) whose optima are cached (run
 ``swarm train`` or ``python -m swarm.learn.data`` first; worlds without a proven optimum
@@ -73,9 +81,19 @@ def reranked(feature: str, weight: float, anneal: int):
     return policy
 
 
+def regret(beta: float, anneal: int):
+    """The choice rule: live task minimising Delta D / S - beta x team_saving; nothing in the
+    first iteration (the team-context bidders' rule, ``learned_nets.choice_scores``)."""
+    def policy(x, memory):
+        live = (x[..., F["win_ref"]] > 0) & (x[..., F["in_bundle"]] == 0) & (x[..., F["round"]] > 0)
+        chosen = nets.top_choice(beta * x[..., F["team_saving"]] - x[..., F["insert"]], live)
+        return nets.bids_for_choice(x, chosen, anneal), None
+    return policy
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("study", choices=["anneal", "perturb"])
+    ap.add_argument("study", choices=["anneal", "perturb", "team"])
     ap.add_argument("--set", default="dev5", help="world set: dev5, valid5, valid10, ...")
     ap.add_argument("--worlds", type=int, default=300)
     ap.add_argument("--anneal", type=int, default=6, help="settling iteration of the perturb study")
@@ -86,6 +104,9 @@ def main(argv=None) -> int:
     args = replace(ppo.Args(), policy="bid")
     if a.study == "anneal":
         variants = [(f"anneal {k}", ppo.teacher_policy(k)) for k in (4, 6, 8, 10, 12)]
+    elif a.study == "team":
+        variants = [("reference", ppo.teacher_policy(a.anneal))]
+        variants += [(f"team regret beta {b:g}", regret(b, a.anneal)) for b in (0.0, 1.0, 2.0, 3.0, 4.0)]
     else:
         variants = [("reference", ppo.teacher_policy(a.anneal))]
         variants += [(f"regret shading {s:+.2f}", shaded(s, a.anneal)) for s in (0.25, 0.5, 1.0, -0.25)]

@@ -170,7 +170,7 @@ def test_tiny_training_run_writes_a_loadable_checkpoint(tmp_path):
     pytest.importorskip("torch")
     from swarm.learn.ppo import Args, train
     args = Args(name="tiny", arch="lstm", hidden=8, runs=str(tmp_path / "runs"), cache=str(tmp_path / "cache"),
-                train_worlds=3, dev_worlds=2, max_iterations=12, eval_max_iterations=12, bc_rounds=1,
+                policy="bid", advantage="gae", imitation_rounds=0, train_sizes="5", train_worlds=3, dev_worlds=2, max_iterations=12, eval_max_iterations=12, bc_rounds=1,
                 bc_episodes=2, bc_epochs=1, updates=2, episodes_per_update=2, minibatches=1,
                 update_epochs=1, eval_every=1, progress=False)
     history = train(args)
@@ -303,7 +303,7 @@ def test_choice_policy_starts_at_the_reference_and_trains(tmp_path):
     from swarm.algorithms.learned_features import LOCAL_FEATURES
     actor = Actor("lstm", hidden=8, seed=2, anneal=5, policy="choice", n_features=LOCAL_FEATURES)
     actor.save_npz(tmp_path / "c0.npz")
-    args = ppo.Args(policy="choice", anneal=5)
+    args = ppo.Args(policy="choice", anneal=5, fill=False)
     for seed in range(8):
         w = generate_mt(5, seed=100 + seed)
         ep = ppo.run_episode(w, None, ppo.numpy_policy("lstm", actor.numpy_params(), 5, "choice"), args,
@@ -321,8 +321,8 @@ def test_choice_policy_starts_at_the_reference_and_trains(tmp_path):
                  record_history=True)
     assert r.converged and not any(r.history[0]) and any(r.history[1])
     out = tmp_path / "runs"
-    ppo.train(ppo.Args(name="tinyc", arch="nam", hidden=4, policy="choice", runs=str(out),
-                       cache=str(tmp_path / "cache"), train_worlds=3, dev_worlds=2, max_iterations=12,
+    ppo.train(ppo.Args(name="tinyc", arch="nam", hidden=4, policy="choice", runs=str(out), imitation_rounds=0,
+                       train_sizes="5", cache=str(tmp_path / "cache"), train_worlds=3, dev_worlds=2, max_iterations=12,
                        eval_max_iterations=12, updates=2, episodes_per_update=2, minibatches=1,
                        update_epochs=1, eval_every=1, progress=False))
     arch, _, cfg = nets.load_npz(out / "tinyc" / "best.npz")
@@ -449,3 +449,26 @@ def test_imitation_loss_prefers_the_optimum_owner():
     bad = imitation_loss(torch.tensor([[5.0, 0.0, 0.0, 9.0]]), target, live)
     assert float(good) < 0.02 < float(bad)
     assert float(imitation_loss(torch.zeros(1, 4), torch.zeros(1, 4, dtype=torch.bool), live)) == 0.0
+
+
+def test_a_settled_bidder_fills_its_bundle_in_one_iteration(tmp_path):
+    """With ``fill`` a robot past the settling iteration adds capped greedy insertions until
+    its bundle is full or nothing is left it would win, in one iteration; the run stays
+    conflict-free and needs fewer iterations than adding one task per iteration."""
+    from swarm.algorithms.learned import fill_settled
+    from swarm.algorithms.learned_features import LOCAL_FEATURES
+    from swarm.algorithms.learned import LearnedNAM
+    params = nets.init_params("nam", LOCAL_FEATURES, 8, np.random.default_rng(0))
+    for fill in (False, True):
+        nets.save_npz(tmp_path / f"f{fill}.npz", "nam", params,
+                      {"hidden": 8, "n_features": LOCAL_FEATURES, "anneal": 1, "policy": "choice", "fill": fill})
+    w = generate_mt(5, seed=21)
+    alg = LearnedNAM(checkpoint=tmp_path / "fTrue.npz")
+    st = alg.init(team_view(w, params_for(w)))
+    filled = fill_settled(replace(st, round=np.full_like(st.round, 1)), anneal=1)
+    assert (filled.length == np.minimum(st.max_tasks, w.n_tasks)).any() and filled.length.max() > 1
+    runs = {fill: run_sync(w, "learned-nam", params={"checkpoint": str(tmp_path / f"f{fill}.npz")})
+            for fill in (False, True)}
+    for r in runs.values():
+        assert r.converged and not w.check_paths(r.paths)
+    assert runs[True].iterations < runs[False].iterations

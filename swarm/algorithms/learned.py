@@ -175,6 +175,25 @@ def build_bundles(state: LearnedState, bids: np.ndarray, memory=None) -> Learned
     return s
 
 
+def fill_settled(state: LearnedState, anneal: int) -> LearnedState:
+    """Several tasks per iteration once the auction has settled: a robot past iteration
+    ``anneal`` keeps adding the reference's DMG-capped greedy insertion (the bid that
+    ``learned_nets.reference`` gives then) until its bundle is full or no task is left that
+    it would win, as CBBA builds its bundle. Capped bids do not increase along a bundle, so
+    this keeps the settled auction's convergence; it only saves iterations."""
+    s = state
+    while True:
+        x, _ = observe(s)
+        late = nets.is_late(x, anneal)[:, 0] & (s.length < s.max_tasks)
+        if not late.any():
+            return s
+        bids = np.where(late[:, None], reference_bids(x, anneal), -1.0)
+        grown = build_bundles(s, bids)
+        if np.array_equal(grown.length, s.length):
+            return s
+        s = grown
+
+
 class LearnedBidder(CBBA):
     """CBBA with a learned bid function (Algorithm 1 of chapter V); see the module docstring."""
 
@@ -253,7 +272,14 @@ class LearnedBidder(CBBA):
 
     def select(self, state: LearnedState) -> LearnedState:
         bids, memory = self.bids(state)
-        return build_bundles(state, bids, memory)
+        s = build_bundles(state, bids, memory)
+        config = self.settings(state)
+        return fill_settled(s, int(config["anneal"])) if nets.fills_late(config) else s
+
+    def settings(self, state: LearnedState) -> dict:
+        """The checkpoint's output-layer settings (``learned_nets.head_settings``, ``fill``)."""
+        config = load_model(state.model)[2]
+        return {**nets.head_settings(config), "fill": nets.fills_late(config)}
 
 
 class LearnedNAM(LearnedBidder):
@@ -292,4 +318,7 @@ class LearnedReference(LearnedBidder):
     def bids(self, state: LearnedState) -> tuple[np.ndarray, tuple]:
         x, _ = observe(state)
         return reference_bids(x, int(state.model.split(":")[1])), ()
+
+    def settings(self, state: LearnedState) -> dict:
+        return {"anneal": int(state.model.split(":")[1]), "fill": False}
 

@@ -243,6 +243,12 @@ CHOICE_TAU = 0.05
 POLICIES = ("bid", "choice")
 
 
+def fills_late(config: dict) -> bool:
+    """Whether a checkpoint was trained to fill its bundle in one iteration once settled
+    (``swarm.algorithms.learned.fill_settled``); the first checkpoints add one task per iteration."""
+    return bool(config.get("fill", False))
+
+
 def head_settings(config: dict) -> dict:
     """The output-layer settings a checkpoint was trained with, as ``forward`` keywords
     (a setting a checkpoint does not store has the value the first checkpoints used)."""

@@ -79,8 +79,9 @@ class Actor(nn.Module):
 
     def __init__(self, arch: str, hidden: int = 32, n_features: int = N_FEATURES, seed: int = 0,
                  init_log_std: float = math.log(0.2), anneal: int = REF_ANNEAL, policy: str = "bid",
-                 tau: float = nets.CHOICE_TAU):
+                 tau: float = nets.CHOICE_TAU, fill: bool = False):
         super().__init__()
+        self.fill = bool(fill)
         if arch not in nets.ARCHS:
             raise ValueError(f"unknown architecture {arch!r}; expected one of {nets.ARCHS}")
         self.arch, self.hidden, self.n_features = arch, hidden, n_features
@@ -117,7 +118,7 @@ class Actor(nn.Module):
 
     def config(self) -> dict:
         return {"arch": self.arch, "hidden": self.hidden, "n_features": self.n_features,
-                **self.head(), "format": 1}
+                **self.head(), "fill": self.fill, "format": 1}
 
     def save_npz(self, path) -> None:
         nets.save_npz(path, self.arch, self.numpy_params(), self.config())

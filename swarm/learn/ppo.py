@@ -78,7 +78,7 @@ import numpy as np
 
 from ..algorithms import learned_nets as nets
 from ..algorithms.cbba import CBBA
-from ..algorithms.learned import LearnedBidder, build_bundles, learned_state, observe
+from ..algorithms.learned import LearnedBidder, build_bundles, fill_settled, learned_state, observe
 from ..algorithms.learned_features import N_FEATURES, REF_ANNEAL, reference_bids
 from ..convergence import SyncConvergence
 from ..executors import EXECUTORS
@@ -106,7 +106,7 @@ class Args:
     """where missing optima are solved: local (a process pool) or ray (a Ray cluster)"""
     address: str = ""
     """with --executor ray: the cluster to join (default: a private local Ray instance)"""
-    train_sizes: str = "5"
+    train_sizes: str = "5,10"
     """robot counts of the training and dev worlds, comma-separated (e.g. 5,10: mixed sizes;
     a PPO update, and every minibatch, takes its worlds from one size)"""
     train_worlds: int = 1000
@@ -126,7 +126,7 @@ class Args:
     """passes over the aggregated behaviour-cloning data per round"""
     bc_lr: float = 3e-3
     """learning rate of behaviour cloning"""
-    imitation_rounds: int = 0
+    imitation_rounds: int = 4
     """choice policy: DAgger rounds of imitation of the MILP optimum before PPO (each
     decision's target: the live tasks the optimum gives this robot; 0: none)"""
     imitation_episodes: int = 200
@@ -135,15 +135,15 @@ class Args:
     """passes over the aggregated imitation data per round"""
     imitation_lr: float = 3e-3
     """learning rate of the imitation phase"""
-    updates: int = 100
+    updates: int = 20
     """PPO updates"""
-    episodes_per_update: int = 32
+    episodes_per_update: int = 64
     """episodes (worlds) per PPO rollout"""
     update_epochs: int = 4
     """PPO epochs over each rollout"""
     minibatches: int = 4
     """minibatches per PPO epoch (split by episodes, sequences stay whole)"""
-    lr: float = 1e-4
+    lr: float = 3e-3
     """Adam learning rate of PPO (actor and critic)"""
     gamma: float = 0.99
     """discount factor"""
@@ -159,21 +159,24 @@ class Args:
     """gradient clipping"""
     init_log_std: float = math.log(0.1)
     """initial log standard deviation of the Gaussian over bids"""
-    anneal: int = REF_ANNEAL
+    anneal: int = 4
     """settling iteration: from this auction iteration on, the bid is the reference's
     DMG-capped bid and the learned correction is off (stored in the checkpoint)"""
-    policy: str = "bid"
+    policy: str = "choice"
     """output layer: bid (the network corrects the bid vector; Gaussian exploration on bids) |
     choice (the network scores which live task to add; categorical exploration, the bid is
     the reference's; swarm.algorithms.learned_nets.choice_scores)"""
-    advantage: str = "gae"
+    advantage: str = "group"
     """gae (the critic's GAE, CTDE) | greedy (self-critical: an episode's return minus the
     return of the deterministic policy on the same world, for every step) | group (POMO-style:
     ``group_size`` sampled rollouts of each world, an episode's return minus its group's
     mean); with greedy and group the critic is still trained but not used"""
     group_size: int = 4
     """with --advantage group: rollouts per world (episodes_per_update / group_size worlds)"""
-    choice_tau: float = nets.CHOICE_TAU
+    fill: bool = True
+    """once settled (from iteration ``anneal``), robots fill their bundles in one iteration with
+    the reference's capped bids (``swarm.algorithms.learned.fill_settled``; stored in the checkpoint)"""
+    choice_tau: float = 0.3
     """temperature of the choice policy's scores (g_theta - Delta D / S) / tau"""
     w_distance: float = 1.0
     """w_D of eq. 5.2"""
@@ -183,7 +186,7 @@ class Args:
     """w_A of eq. 5.2"""
     timeout_penalty: float = 1.0
     """subtracted from the reward of the last iteration of a timed-out episode"""
-    eval_every: int = 10
+    eval_every: int = 5
     """PPO updates between dev-set evaluations (and checkpoints)"""
     time_budget_min: float = 0.0
     """stop PPO (saving everything) after this many minutes of wall time; 0 = no limit"""
@@ -295,6 +298,8 @@ def run_episode(world, opt: dict | None, policy, args: Args, sigma: float, rng, 
             ep.act.append(taken.astype(np.float32))
             ep.logp.append(logp)
         state = build_bundles(state, act)
+        if args.fill:
+            state = fill_settled(state, args.anneal)
         conflicts = conflict_rate(state.bundle, T)
         state = alg.consensus(state, _inbox(alg, state))
         paths = alg.assignment(state)
@@ -528,12 +533,18 @@ def plot_curve(history: dict, path: Path, title: str) -> None:
     if not ev:
         return
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot([e["update"] for e in ev], [e["pct"] for e in ev], marker="o", label="dev mean % optimality")
-    if history.get("reference"):
-        ax.axhline(history["reference"]["pct"], ls="--", c="gray", label="reference bidder (the actors' start)")
-    if history.get("cbba"):
-        ax.axhline(history["cbba"]["pct"], ls=":", c="k", label="CBBA")
-    ax.set_xlabel("PPO updates (0 = start of PPO)")
+    sizes = sorted(ev[-1].get("sizes", {}), key=int)
+    for k, n in enumerate(sizes or [None]):
+        colour = f"C{k}"
+        pick = (lambda e: e["sizes"][n]["pct"]) if n else (lambda e: e["pct"])
+        ax.plot([e["update"] for e in ev], [pick(e) for e in ev], marker="o", c=colour,
+                label=f"dev, {n} robots" if n else "dev mean % optimality")
+        for base, ls, name in (("reference", "--", "learned-reference"), ("cbba", ":", "CBBA")):
+            ref = history.get(base)
+            if ref:
+                ax.axhline(ref["sizes"][n]["pct"] if n and "sizes" in ref else ref["pct"], ls=ls, c=colour,
+                           alpha=0.6, label=f"{name}, {n} robots" if n else name)
+    ax.set_xlabel("imitation rounds (<= 0) and PPO updates (> 0)")
     ax.set_ylabel("percent optimality (converged)")
     ax.set_title(title)
     ax.grid(alpha=0.3)
@@ -585,7 +596,7 @@ def train(args: Args) -> dict:
 
     from .models import Actor, Critic
     actor = Actor(args.arch, args.hidden, seed=args.seed, init_log_std=args.init_log_std,
-                  anneal=args.anneal, policy=args.policy, tau=args.choice_tau)
+                  anneal=args.anneal, policy=args.policy, tau=args.choice_tau, fill=args.fill)
     critic = Critic(N_GLOBAL)
     opt = torch.optim.Adam(list(actor.parameters()) + list(critic.parameters()), lr=args.lr, eps=1e-5)
     history = {"args": asdict(args), "eval": [], "train": [], "bc": [], "phase": "bc", "update": 0,
@@ -627,7 +638,7 @@ def train(args: Args) -> dict:
               f"iterations {ev['iterations']:.1f}, timeouts {ev['timeouts']}/{ev['worlds']}", file=sys.stderr)
 
     if "reference" not in history:
-        history["reference"] = evaluate_sizes(teacher_policy(args.anneal), dev_pool, replace(args, policy="bid"))
+        history["reference"] = evaluate_sizes(teacher_policy(args.anneal), dev_pool, replace(args, policy="bid", fill=False))
         history["cbba"] = evaluate_sizes(None, dev_pool, args)
 
     # -- phase 1: behaviour cloning warm start (DAgger towards reference_bids) -------------
