@@ -128,13 +128,18 @@ def teammate_insertion(ids, tasks, d_task, team_pos, team_bundle, max_tasks: int
     if z is not None:
         held = (bundle >= 0) & (np.asarray(z)[rows[:, None], np.maximum(bundle, 0)] == mates[:, None])
         bundle = np.where(np.cumprod(held, axis=1).astype(bool), bundle, -1)
+    # receivers that heard the same teammate say the same thing (the whole batch, on a
+    # complete graph): each distinct (start, bundle) is replayed once
+    key = np.concatenate([pos, bundle.astype(float)], axis=1)
+    key, inverse = np.unique(key, axis=0, return_inverse=True)
+    pos, bundle = key[:, :2], key[:, 2:].astype(np.int64)
     d = np.hypot(*(np.asarray(tasks, dtype=float)[None, :, :] - pos[:, None, :]).transpose(2, 0, 1))
     path, length = replay_paths(d, d_task, bundle)
     delta, _ = insertion_costs(d, d_task, path, length)
     taken = in_bundle_mask(path, T) | (length >= max_tasks)[:, None]
     delta = np.where(taken, np.inf, delta)
     out = np.full((R, T), np.inf)
-    np.minimum.at(out, rows, delta)
+    np.minimum.at(out, rows, delta[np.ravel(inverse)])
     return out
 
 
