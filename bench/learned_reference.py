@@ -4,6 +4,7 @@
     .venv/bin/python bench/learned_reference.py anneal --set valid10 --worlds 100
     .venv/bin/python bench/learned_reference.py perturb                # one-feature rule changes
     .venv/bin/python bench/learned_reference.py team --set dev10 --worlds 200   # the team context
+    .venv/bin/python bench/learned_reference.py uncapped --checkpoint swarm/learn/checkpoints/lstm.npz
 
 ``anneal``: percent optimality and iterations of the reference bidder
 (``swarm.algorithms.learned_features.reference_bids``) for several settling iterations: the trade-off
@@ -20,6 +21,10 @@ task minimising Delta D / S - beta x team_saving (the regret to the best teammat
 one iteration for the teammates' starts as the team-context bidders do, against the
 reference at the same settling iteration. It sizes what a learned bidder could get from
 that information.
+
+``uncapped``: a trained checkpoint as shipped (choice until its settling iteration, then the
+DMG-capped reference) against the thesis' uncapped form of Algorithm 1 (the learned choice at
+every iteration, no cap, no fill): the convergence price of the settling rule.
 
 Worlds: a ``swarm.learn.data`` set (dev5 by default) whose optima are cached (run
 ``swarm train`` or ``python -m swarm.learn.data`` first; worlds without a proven optimum
@@ -93,17 +98,34 @@ def regret(beta: float, anneal: int):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("study", choices=["anneal", "perturb", "team"])
+    ap.add_argument("study", choices=["anneal", "perturb", "team", "uncapped"])
+    ap.add_argument("--checkpoint", default=None, help="the trained bidder of the uncapped study")
     ap.add_argument("--set", default="dev5", help="world set: dev5, valid5, valid10, ...")
     ap.add_argument("--worlds", type=int, default=300)
-    ap.add_argument("--anneal", type=int, default=6, help="settling iteration of the perturb study")
+    ap.add_argument("--anneal", type=int, default=6, help="settling iteration of the perturb and team studies")
+    ap.add_argument("--fill", action="store_true",
+                    help="team study: settled robots fill their bundles in one iteration (the shipped bidders' rule)")
     a = ap.parse_args(argv)
     worlds, optima = world_set(a.set, a.worlds)
     if not worlds:
         raise SystemExit(f"no world of {a.set} has a proven optimum")
-    args = replace(ppo.Args(), policy="bid")
+    args = replace(ppo.Args(), policy="bid", fill=a.fill and a.study == "team")
+    print(f"{len(worlds)} worlds of {a.set} with a proven optimum", file=sys.stderr)
+    print("| variant | % optimality (mean) | iterations (mean) | timeouts |\n|---|---|---|---|")
     if a.study == "anneal":
         variants = [(f"anneal {k}", ppo.teacher_policy(k)) for k in (4, 6, 8, 10, 12)]
+    elif a.study == "uncapped":
+        if not a.checkpoint:
+            raise SystemExit("uncapped: --checkpoint PATH is needed")
+        arch, params, config = nets.load_npz(a.checkpoint)
+        shipped = replace(args, arch=arch, policy=config["policy"], anneal=int(config["anneal"]),
+                          fill=nets.fills_late(config), choice_tau=float(config.get("tau", nets.CHOICE_TAU)))
+        uncapped = replace(shipped, anneal=10 ** 6, fill=False)
+        for name, run in (("as shipped", shipped), ("uncapped (thesis)", uncapped)):
+            ev = ppo.evaluate_policy(ppo.numpy_policy(arch, params, run.anneal, run.policy, run.choice_tau),
+                                     worlds, optima, run)
+            print(f"| {name} | {ev['pct']:.2f} | {ev['iterations']:.2f} | {ev['timeouts']} |", flush=True)
+        return 0
     elif a.study == "team":
         variants = [("reference", ppo.teacher_policy(a.anneal))]
         variants += [(f"team regret beta {b:g}", regret(b, a.anneal)) for b in (0.0, 1.0, 2.0, 3.0, 4.0)]
@@ -113,8 +135,6 @@ def main(argv=None) -> int:
         for feature, weights in (("z_other", (-0.05, -0.15, 0.05)), ("nearest", (-0.1, 0.1)),
                                  ("centroid_distance", (0.05, -0.05)), ("dist", (-0.1, 0.1))):
             variants += [(f"rank by {feature} {w:+.2f}", reranked(feature, w, a.anneal)) for w in weights]
-    print(f"{len(worlds)} worlds of {a.set} with a proven optimum", file=sys.stderr)
-    print("| variant | % optimality (mean) | iterations (mean) | timeouts |\n|---|---|---|---|")
     for name, policy in variants:
         ev = ppo.evaluate_policy(policy, worlds, optima, args)
         print(f"| {name} | {ev['pct']:.2f} | {ev['iterations']:.2f} | {ev['timeouts']} |", flush=True)

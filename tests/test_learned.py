@@ -357,7 +357,7 @@ def test_bad_training_arguments_fail_before_any_work(tmp_path, capsys):
     for argv, what in ((["--policy", "foo"], "--policy"), (["--updates", "0"], "--updates"),
                        (["--arch", "mlp"], "--arch"), (["--policy", "choice", "--bc-rounds", "1"], "--bc-rounds"),
                        (["--executor", "dask"], "--executor"), (["--address", "h:1"], "--address"),
-                       (["--imitation-rounds", "1"], "--imitation-rounds"), (["--train-sizes", "5,x"], "--train-sizes"),
+                       (["--policy", "bid", "--imitation-rounds", "1"], "--imitation-rounds"), (["--train-sizes", "5,x"], "--train-sizes"),
                        (["--train-sizes", "1"], "--train-sizes")):
         assert main(["train", "--runs", str(tmp_path), "--cache", str(tmp_path / "c")] + argv) == 2
         assert what in capsys.readouterr().err
@@ -472,3 +472,17 @@ def test_a_settled_bidder_fills_its_bundle_in_one_iteration(tmp_path):
     for r in runs.values():
         assert r.converged and not w.check_paths(r.paths)
     assert runs[True].iterations < runs[False].iterations
+
+
+def test_uncapped_runs_the_thesis_form_and_rejects_a_non_boolean():
+    """``uncapped`` keeps the learned choice at every iteration (no settling, no fill): on a
+    world where the shipped bidder settles, the uncapped run differs; a string is refused."""
+    w = generate_mt(5, seed=8)
+    shipped = run_sync(w, "learned-hybrid", max_iterations=200)
+    thesis = run_sync(w, "learned-hybrid", params={**params_for(w), "uncapped": True}, max_iterations=200)
+    assert shipped.converged and not w.check_paths(shipped.paths)
+    if thesis.converged:
+        assert not w.check_paths(thesis.paths)
+    assert thesis.iterations != shipped.iterations or thesis.paths != shipped.paths
+    with pytest.raises(ValueError, match="uncapped"):
+        run_sync(w, "learned-hybrid", params={**params_for(w), "uncapped": "yes"})

@@ -43,12 +43,15 @@ Recurrent bidders (LSTM, hybrid) keep their (h, c) in the robot's state (``memor
 auction iterations. The forward pass runs robot by robot, so a batch of one (a robot
 process) computes the same floating-point numbers as the whole-team engine.
 
-``params["checkpoint"]`` overrides the shipped checkpoint path.
+``params["checkpoint"]`` overrides the shipped checkpoint path; ``params["uncapped"] = True``
+runs the thesis' uncapped Algorithm 1 with it (the learned choice at every iteration, no
+DMG cap, no fill): better allocations, about 2.6x the iterations
+(swarm/learn/checkpoints/README.md).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +62,8 @@ from .learned_features import REF_ANNEAL, in_bundle_mask, phi, reference_bids, t
 from .protocol import Bids, Inbox, TeamView, copy_state
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "learn" / "checkpoints"
+#: the settling iteration of the uncapped form (never reached: engine caps are far lower)
+UNCAPPED = 10 ** 6
 
 _MODELS: dict[str, tuple[str, dict, dict]] = {}
 
@@ -85,6 +90,7 @@ class LearnedState(CBBAState):
     memory_h: np.ndarray = None    # (R, N_t, H) recurrent state (H = 0 when memoryless)
     memory_c: np.ndarray = None
     model: str = ""                # resolved checkpoint path (the bid function of this state)
+    uncapped: bool = False         # the thesis' Algorithm 1: the learned choice at every iteration
     team_pos: np.ndarray = None    # (R, N_r, 2) teammates' start positions as last heard (NaN: not heard)
     team_bundle: np.ndarray = None # (R, N_r, L) teammates' bundles as last heard (-1 padded)
 
@@ -202,7 +208,7 @@ class LearnedBidder(CBBA):
     heterogeneous = False
     heterogeneous_refusal = ("its features and checkpoints know identical robots only (no "
                              "speed or capability input); it must be retrained with them first")
-    parameters = CBBA.parameters + ("checkpoint",)
+    parameters = CBBA.parameters + ("checkpoint", "uncapped")
     default_checkpoint = ""
 
     def __init__(self, checkpoint: str | Path | None = None):
@@ -250,12 +256,16 @@ class LearnedBidder(CBBA):
         path = self._path(team.params)
         arch, p, config = load_model(path)
         H = int(config["hidden"]) if nets.RECURRENT[arch] else 0
-        return learned_state(base, team, H, model_key(path))
+        uncapped = team.params.get("uncapped", False)
+        if not isinstance(uncapped, bool):
+            raise ValueError(f"uncapped: expected true or false, got {uncapped!r}")
+        return replace(learned_state(base, team, H, model_key(path)), uncapped=uncapped)
 
     def bids(self, state: LearnedState) -> tuple[np.ndarray, tuple]:
         """The deterministic bid vectors c_i(t) (R, N_t) and the next memory, robot by robot."""
         arch, p, config = load_model(state.model)
-        head = nets.head_settings(config)
+        head = self.settings(state)
+        del head["fill"]
         x, _ = observe(state)
         R, T = state.y.shape
         mask = np.ones((1, T))
@@ -277,8 +287,11 @@ class LearnedBidder(CBBA):
         return fill_settled(s, int(config["anneal"])) if nets.fills_late(config) else s
 
     def settings(self, state: LearnedState) -> dict:
-        """The checkpoint's output-layer settings (``learned_nets.head_settings``, ``fill``)."""
+        """The checkpoint's output-layer settings (``learned_nets.head_settings``, ``fill``);
+        ``params["uncapped"]`` runs the thesis' form instead: no settling iteration, no fill."""
         config = load_model(state.model)[2]
+        if state.uncapped:
+            return {**nets.head_settings(config), "anneal": UNCAPPED, "fill": False}
         return {**nets.head_settings(config), "fill": nets.fills_late(config)}
 
 

@@ -221,8 +221,10 @@ K_REF = 3.0
 
 
 def is_late(x, anneal: int):
-    """1(auction iteration >= anneal), read from feature 16 (= min(t, 20) / 20)."""
-    return x[..., 16] >= min(int(anneal), 20) / 20.0 - 1e-9
+    """1(auction iteration >= anneal), read from feature 16 (= min(t, 20) / 20); never for an
+    ``anneal`` above 20."""
+    # feature 16 stops counting at 20: a settling iteration beyond it means never settling
+    return x[..., 16] >= (int(anneal) / 20.0 - 1e-9 if int(anneal) <= 20 else 2.0)
 
 
 def reference(x, ops=NP, anneal: int = LEGACY_ANNEAL):

@@ -1,16 +1,21 @@
 """PPO with centralized training and decentralized execution for the learned bidders (thesis 5.3-5.4).
 
-One readable file, CleanRL style: ``Args`` (every field documented), the environment (the
-auction-consensus run itself), the shaped reward of eq. 5.2, behaviour cloning as a
-documented warm start, PPO, evaluation, checkpoints and the training curve.
+One readable file, CleanRL style: ``Args`` (every field documented; the defaults are the
+recipe of the shipped checkpoints), the environment (the auction-consensus run itself), the
+shaped reward of eq. 5.2, imitation of the MILP optimum as the warm start, PPO, evaluation,
+checkpoints and the training curve.
 
 Environment. An episode is one auction on one training world (``train_sizes`` robots, 2-4
 tasks per robot, sides 25-55; ``swarm.learn.data``). At iteration t every robot observes
-o_i(t) = phi(...), the actor gives its mean bid vector, PPO adds Gaussian noise (sigma =
-exp(log_std)) to the bids that could win (free tasks whose bid plus 3 sigma beats the winning
-bid; only those carry log-probability), and the *same* code the robots run executes Algorithm
-1's bundle construction (``swarm.algorithms.learned.build_bundles``) and CBBA's consensus.
-The episode ends by the engine's convergence rule, or at ``max_iterations`` (a timeout).
+o_i(t) = phi(...) (its own state, the consensus and the team context its teammates'
+messages bring), the actor acts, and the *same* code the robots run executes Algorithm 1's
+bundle construction (``swarm.algorithms.learned.build_bundles``; with ``fill`` also
+``fill_settled``) and the learned bidders' consensus. With the choice policy (the default)
+the action is which live task the robot adds, sampled from a softmax over its scores; with
+the bid policy it is the bid vector, with Gaussian noise (sigma = exp(log_std)) on the bids
+that could win (free tasks whose bid plus 3 sigma beats the winning bid; only those carry
+log-probability). The episode ends by the engine's convergence rule, or at
+``max_iterations`` (a timeout).
 
 Reward (eq. 5.2) r(t) = w_D r_D(t) + w_C r_C(t) + w_A r_A(t), written as differences of
 three potentials measured on the robots' paths after consensus at iteration t (each
@@ -32,22 +37,14 @@ iteration, which no robot knows.
 All robots of a world share the team reward and the advantage (one value per world-step);
 each robot-step is one PPO sample whose action is its whole bid vector.
 
-Starting point. The actors are residual bidders (``swarm.algorithms.learned_nets.forward``): the reference
-bid ``swarm.algorithms.learned_features.reference_bids`` (sequential greedy insertion, no DMG cap for the
-first ``anneal`` iterations, capped afterwards) plus a learned correction whose last layer starts at
-zero, so PPO starts from the reference bidder. ``bc_rounds`` > 0 adds DAgger-style behaviour
-cloning towards the reference before PPO (off by default: it is redundant for residual
-actors; a non-residual actor warm-started this way timed out, see
-swarm/learn/checkpoints/README.md).
-
-Output layer (``policy``). ``bid`` (the default, the shipped checkpoints): the network
-corrects the reference's bid vector and PPO explores with Gaussian noise on the bids. Because
-the reference bids -1 on every task but its greedy choice, that noise changes the bid of the
-chosen task, never which task is chosen. ``choice``: the network corrects the insertion cost
-by which the robot ranks the tasks it could win (``swarm.algorithms.learned_nets.choice_scores``), PPO
-samples the task to add from a softmax over them (one categorical decision per robot and
-iteration) and the bid is the reference's, so exploration does change the allocation. On
-this budget neither beat the reference on the dev worlds (swarm/learn/checkpoints/README.md).
+Starting point. Every actor starts at the reference bidder
+(``swarm.algorithms.learned_features.reference_bids``; its last layer is zero). Output layer
+(``policy``): ``choice`` (the default) scores the live tasks by g_theta - Delta D / S
+(``swarm.algorithms.learned_nets.choice_scores``) and bids the reference's bid on the top
+one, so exploration changes which task a robot takes; ``bid`` (the first checkpoints) adds
+g_theta to the reference's bid vector, whose -1 on every task but the greedy choice leaves
+exploration nothing to change. ``bc_rounds`` > 0 clones the reference's bids first (bid
+policy only).
 
 Imitation (``imitation_rounds``, choice policy). DAgger towards the MILP optimum: the
 current policy runs on training worlds, and at each of a robot's decisions the target is the
@@ -61,7 +58,9 @@ sampled rollouts of each world, each against its group's mean return.
 
 Outputs under ``runs/<name>/``: ``checkpoint.pt`` (everything needed to resume), ``best.npz``
 (the NumPy actor with the best dev-set score), ``last.npz``, ``history.json`` and
-``curve.png`` (percent optimality on the dev worlds vs PPO updates).
+``curve.png`` (percent optimality on each size's dev worlds vs imitation rounds and PPO
+updates). The dev score that picks ``best.npz`` is the mean over sizes, evaluated after
+every imitation round and every ``eval_every`` updates.
 """
 
 from __future__ import annotations
