@@ -24,7 +24,8 @@ that information.
 
 ``uncapped``: a trained checkpoint as shipped (choice until its settling iteration, then the
 DMG-capped reference) against the thesis' uncapped form of Algorithm 1 (the learned choice at
-every iteration, no cap, no fill): the convergence price of the settling rule.
+every iteration, no cap, no fill) and with a late settling iteration (20, no fill): the
+convergence price of the settling rule.
 
 Worlds: a ``swarm.learn.data`` set (dev5 by default) whose optima are cached (run
 ``swarm train`` or ``python -m swarm.learn.data`` first; worlds without a proven optimum
@@ -120,8 +121,9 @@ def main(argv=None) -> int:
         arch, params, config = nets.load_npz(a.checkpoint)
         shipped = replace(args, arch=arch, policy=config["policy"], anneal=int(config["anneal"]),
                           fill=nets.fills_late(config), choice_tau=float(config.get("tau", nets.CHOICE_TAU)))
+        late = replace(shipped, anneal=20, fill=False)
         uncapped = replace(shipped, anneal=10 ** 6, fill=False)
-        for name, run in (("as shipped", shipped), ("uncapped (thesis)", uncapped)):
+        for name, run in (("as shipped", shipped), ("settling at 20, no fill", late), ("uncapped (thesis)", uncapped)):
             ev = ppo.evaluate_policy(ppo.numpy_policy(arch, params, run.anneal, run.policy, run.choice_tau),
                                      worlds, optima, run)
             print(f"| {name} | {ev['pct']:.2f} | {ev['iterations']:.2f} | {ev['timeouts']} |", flush=True)
