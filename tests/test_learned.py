@@ -486,3 +486,33 @@ def test_uncapped_runs_the_thesis_form_and_rejects_a_non_boolean():
     assert thesis.iterations != shipped.iterations or thesis.paths != shipped.paths
     with pytest.raises(ValueError, match="uncapped"):
         run_sync(w, "learned-hybrid", params={**params_for(w), "uncapped": "yes"})
+
+
+@pytest.mark.slow
+def test_an_interrupted_imitation_resumes_to_the_same_weights(tmp_path, monkeypatch):
+    """Killed after its first imitation round, a run resumed by the same command rebuilds
+    that round's data from the saved rollout weights and ends with exactly the weights of an
+    uninterrupted run."""
+    pytest.importorskip("torch")
+    from swarm.learn import ppo
+    base = dict(arch="nam", hidden=4, policy="choice", anneal=3, cache=str(tmp_path / "cache"), train_sizes="3",
+                train_worlds=5, dev_worlds=2, max_iterations=15, eval_max_iterations=20, imitation_rounds=2,
+                imitation_episodes=4, imitation_epochs=2, updates=1, episodes_per_update=2, group_size=2,
+                minibatches=1, update_epochs=1, progress=False)
+    ppo.train(ppo.Args(name="whole", runs=str(tmp_path / "a"), **base))
+    real, calls = ppo.evaluate_sizes, []
+
+    def dies_in_round_two(*a, **k):
+        calls.append(1)
+        if len(calls) == 4:          # reference, CBBA, round 1, then round 2's evaluation
+            raise KeyboardInterrupt
+        return real(*a, **k)
+    monkeypatch.setattr(ppo, "evaluate_sizes", dies_in_round_two)
+    with pytest.raises(KeyboardInterrupt):
+        ppo.train(ppo.Args(name="cut", runs=str(tmp_path / "b"), **base))
+    monkeypatch.setattr(ppo, "evaluate_sizes", real)
+    hist = ppo.train(ppo.Args(name="cut", runs=str(tmp_path / "b"), **base))
+    assert len(hist["imitation"]) == 2 and hist["update"] == 1
+    _, whole, _ = nets.load_npz(tmp_path / "a" / "whole" / "last.npz")
+    _, cut, _ = nets.load_npz(tmp_path / "b" / "cut" / "last.npz")
+    assert whole.keys() == cut.keys() and all(np.array_equal(whole[k], cut[k]) for k in whole)

@@ -463,6 +463,16 @@ def explained_variance(values: np.ndarray, returns: np.ndarray) -> float:
     return float("nan") if var == 0 else 1.0 - float(np.var(returns - values)) / var
 
 
+def _step(optimiser, loss, params, max_norm: float = 1.0) -> float:
+    """One supervised gradient step (behaviour cloning, imitation), gradients clipped."""
+    import torch
+    optimiser.zero_grad()
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(params, max_norm)
+    optimiser.step()
+    return float(loss.item())
+
+
 def sizes_of(args: Args) -> tuple[int, ...]:
     """The training robot counts of ``args.train_sizes``."""
     try:
@@ -601,6 +611,11 @@ def train(args: Args) -> dict:
     history = {"args": asdict(args), "eval": [], "train": [], "bc": [], "phase": "bc", "update": 0,
                "elapsed_s": 0.0, "best_score": -1.0}
     ckpt = out / "checkpoint.pt"
+    # the actor weights that collected each imitation round (a resumed run rebuilds the
+    # rounds' data from them) and the imitation optimiser
+    rollout_policies: list[dict] = []
+    imitation_opt_state = None
+    im_opt = None
     if ckpt.exists():
         saved = torch.load(ckpt, weights_only=False)
         actor.load_state_dict(saved["actor"])
@@ -610,6 +625,8 @@ def train(args: Args) -> dict:
         rng = np.random.default_rng()
         rng.bit_generator.state = saved["rng"]
         torch.set_rng_state(saved["torch_rng"])
+        rollout_policies = saved.get("imitation_policies", [])
+        imitation_opt_state = saved.get("imitation_opt")
         print(f"resuming {args.name}: phase {history['phase']}, update {history['update']}", file=sys.stderr)
     elapsed0 = history["elapsed_s"]
 
@@ -618,7 +635,8 @@ def train(args: Args) -> dict:
         buf = io.BytesIO()
         torch.save({"actor": actor.state_dict(), "critic": critic.state_dict(), "opt": opt.state_dict(),
                     "history": history, "rng": rng.bit_generator.state,
-                    "torch_rng": torch.get_rng_state()}, buf)
+                    "torch_rng": torch.get_rng_state(), "imitation_policies": rollout_policies,
+                    "imitation_opt": im_opt.state_dict() if im_opt is not None else imitation_opt_state}, buf)
         write_atomic(ckpt, buf.getvalue())
         actor.save_npz(out / "last.npz")
         (out / "history.json").write_text(json.dumps(history, indent=1))
@@ -662,12 +680,8 @@ def train(args: Args) -> dict:
                     X, Y, M, TM, SM, _ = _pad_batch([buffer[i] for i in idx], [targets[i] for i in idx])
                     mu = _actor_means(actor, X, TM)
                     m = M.float()
-                    loss = (((mu - Y) ** 2) * m).sum() / m.sum().clamp(min=1.0)
-                    bc_opt.zero_grad()
-                    loss.backward()
-                    torch.nn.utils.clip_grad_norm_(actor.p.parameters(), 1.0)
-                    bc_opt.step()
-                    losses.append(loss.item())
+                    losses.append(_step(bc_opt, (((mu - Y) ** 2) * m).sum() / m.sum().clamp(min=1.0),
+                                        actor.p.parameters()))
             history["bc"].append({"round": rnd + 1, "loss": float(np.mean(losses[-20:])),
                                   "episodes": len(buffer)})
             print(f"[{args.name}] BC round {rnd + 1}: mse {history['bc'][-1]['loss']:.4f}", file=sys.stderr)
@@ -679,18 +693,29 @@ def train(args: Args) -> dict:
     if history["phase"] == "imitation":
         history.setdefault("imitation", [])
         im_opt = torch.optim.Adam(actor.p.parameters(), lr=args.imitation_lr)
+        if imitation_opt_state is not None:
+            im_opt.load_state_dict(imitation_opt_state)
         buffers: dict[int, list] = {n: [] for n in sizes}
-        for rnd in range(len(history["imitation"]), args.imitation_rounds):
-            pol = _policy_of(args, actor.numpy_params())
+
+        def collect(rnd: int, params: dict, picked: dict) -> None:
+            """Round ``rnd``'s episodes: the policy ``params`` on the worlds ``picked`` (size -> ks)."""
+            pol = _policy_of(args, params)
             for n in sizes:
                 worlds, optima = train_pool[n]
-                ks = rng.choice(len(worlds), size=min(max(1, args.imitation_episodes // len(sizes)), len(worlds)),
-                                replace=False)
-                for k in tqdm(ks, desc=f"imitation round {rnd + 1}, {n} robots", disable=not args.progress,
-                              file=sys.stderr):
+                for k in tqdm(picked[str(n)], desc=f"imitation round {rnd + 1}, {n} robots",
+                              disable=not args.progress, file=sys.stderr):
                     if int(k) in optima:
                         ep = run_episode(worlds[k], optima[int(k)], pol, args, 0.0, None, args.max_iterations)
                         buffers[n].append((ep, optimum_targets(ep, optima[int(k)])))
+
+        for rnd, done in enumerate(history["imitation"]):          # a resumed run: the data so far
+            collect(rnd, rollout_policies[rnd], done["worlds"])
+        for rnd in range(len(history["imitation"]), args.imitation_rounds):
+            picked = {str(n): rng.choice(len(train_pool[n][0]), replace=False,
+                                         size=min(max(1, args.imitation_episodes // len(sizes)),
+                                                  len(train_pool[n][0]))).tolist() for n in sizes}
+            rollout_policies.append(actor.numpy_params())
+            collect(rnd, rollout_policies[rnd], picked)
             losses = []
             for _ in range(args.imitation_epochs):
                 batches = [(n, idx) for n in sizes for idx in np.array_split(
@@ -698,14 +723,10 @@ def train(args: Args) -> dict:
                 for q in rng.permutation(len(batches)):
                     n, idx = batches[q]
                     X, Y, M, TM, SM, _ = _pad_batch([buffers[n][i][0] for i in idx], [buffers[n][i][1] for i in idx])
-                    loss = imitation_loss(_actor_means(actor, X, TM), Y > 0, M)
-                    im_opt.zero_grad()
-                    loss.backward()
-                    torch.nn.utils.clip_grad_norm_(actor.p.parameters(), 1.0)
-                    im_opt.step()
-                    losses.append(loss.item())
+                    losses.append(_step(im_opt, imitation_loss(_actor_means(actor, X, TM), Y > 0, M),
+                                        actor.p.parameters()))
             history["imitation"].append({"round": rnd + 1, "loss": float(np.mean(losses[-20:])),
-                                         "episodes": sum(len(b) for b in buffers.values())})
+                                         "episodes": sum(len(b) for b in buffers.values()), "worlds": picked})
             print(f"[{args.name}] imitation round {rnd + 1}: cross-entropy {history['imitation'][-1]['loss']:.4f}",
                   file=sys.stderr)
             do_eval(rnd + 1 - args.imitation_rounds)      # the last round is update 0, PPO's start
