@@ -516,3 +516,14 @@ def test_an_interrupted_imitation_resumes_to_the_same_weights(tmp_path, monkeypa
     _, whole, _ = nets.load_npz(tmp_path / "a" / "whole" / "last.npz")
     _, cut, _ = nets.load_npz(tmp_path / "b" / "cut" / "last.npz")
     assert whole.keys() == cut.keys() and all(np.array_equal(whole[k], cut[k]) for k in whole)
+
+
+def test_a_scenario_with_a_non_boolean_uncapped_is_one_line(tmp_path, capsys):
+    from swarm.cli import main
+    path = tmp_path / "bad.toml"
+    path.write_text('[run]\nname = "bad"\nmode = "sync"\n\n[world]\nvariant = "mt"\nrobots = 3\nmax_tasks = 4\n\n'
+                    '[algorithm]\nname = "learned-lstm"\nuncapped = "yes"\n')
+    assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "[algorithm] uncapped" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()

@@ -209,6 +209,7 @@ class LearnedBidder(CBBA):
     heterogeneous_refusal = ("its features and checkpoints know identical robots only (no "
                              "speed or capability input); it must be retrained with them first")
     parameters = CBBA.parameters + ("checkpoint", "uncapped")
+    parameter_types = {"uncapped": bool}
     default_checkpoint = ""
 
     def __init__(self, checkpoint: str | Path | None = None):

@@ -184,6 +184,9 @@ class Algorithm:
     #: The ``View.params`` keys it takes, which a scenario's ``[algorithm]`` may set (K and
     #: diameter default to ``swarm.views.params_for``'s, seed to the run's).
     parameters: tuple[str, ...] = ("K", "diameter", "seed")
+    #: The type a parameter must have where it is not a number (a scenario file is checked
+    #: against it before any robot starts).
+    parameter_types: Mapping[str, type] = {}
 
     def init(self, team: TeamView):
         raise NotImplementedError
