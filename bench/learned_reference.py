@@ -66,7 +66,7 @@ def shaded(alpha: float, anneal: int):
     def policy(x, memory):
         b = reference_bids(x, anneal)
         early = ~nets.is_late(x, anneal)
-        win = (x[..., F["win_ref"]] > 0) & (x[..., F["in_bundle"]] == 0)
+        win = nets.live_tasks(x, team_aware=False)
         d = np.sort(np.where(win, x[..., F["insert"]], np.inf), axis=-1)
         second = np.where(np.isfinite(d[..., 1:2]), d[..., 1:2], d[..., 0:1] + 0.5)
         with np.errstate(invalid="ignore"):          # no winnable task: inf - inf
@@ -79,7 +79,7 @@ def reranked(feature: str, weight: float, anneal: int):
     """Reference, choosing the winnable task that minimises insertion - weight x feature
     (the choice output layer's bids, ``swarm.algorithms.learned_nets``, with a hand-made score)."""
     def policy(x, memory):
-        live = (x[..., F["win_ref"]] > 0) & (x[..., F["in_bundle"]] == 0)
+        live = nets.live_tasks(x, team_aware=False)
         value = (np.hypot(x[..., F["q_x"]], x[..., F["q_y"]]) if feature == "centroid_distance"
                  else x[..., F[feature]])
         chosen = nets.top_choice(weight * value - x[..., F["insert"]], live)
@@ -91,7 +91,7 @@ def regret(beta: float, anneal: int):
     """The choice rule: live task minimising Delta D / S - beta x team_saving; nothing in the
     first iteration (the team-context bidders' rule, ``learned_nets.choice_scores``)."""
     def policy(x, memory):
-        live = (x[..., F["win_ref"]] > 0) & (x[..., F["in_bundle"]] == 0) & (x[..., F["round"]] > 0)
+        live = nets.live_tasks(x, team_aware=True)
         chosen = nets.top_choice(beta * x[..., F["team_saving"]] - x[..., F["insert"]], live)
         return nets.bids_for_choice(x, chosen, anneal), None
     return policy

@@ -104,6 +104,15 @@ def insertion_costs(d_robot: np.ndarray, d_task: np.ndarray, path: np.ndarray,
     return np.take_along_axis(delta, best[:, None, :], axis=1)[:, 0], best
 
 
+def insert_tasks(path: np.ndarray, at: np.ndarray, tasks: np.ndarray) -> np.ndarray:
+    """Paths (K, L) with ``tasks[k]`` inserted before position ``at[k]`` of row k (the tail
+    shifts right by one; ``at`` = the path's length appends), as eq. 5.1 places a task."""
+    cols = np.arange(path.shape[1])[None, :]
+    at = np.asarray(at)[:, None]
+    shifted = np.concatenate([path[:, :1], path[:, :-1]], axis=1)
+    return np.where(cols < at, path, np.where(cols == at, np.asarray(tasks)[:, None], shifted))
+
+
 class CBBA(DeadBids, Algorithm):
     name = "cbba"
     variants = ("mt", "st")
@@ -155,12 +164,7 @@ class CBBA(DeadBids, Algorithm):
             k = np.arange(len(rows))
             bid = score[k, J]
             at = where[k, J]
-            # Insert J at position `at` of the path (shift the tail right by one).
-            p = s.path[rows]
-            cols = np.arange(L)[None, :]
-            shifted = np.concatenate([p[:, :1], p[:, :-1]], axis=1)
-            p = np.where(cols < at[:, None], p, np.where(cols == at[:, None], J[:, None], shifted))
-            s.path[rows] = p
+            s.path[rows] = insert_tasks(s.path[rows], at, J)
             s.bundle[rows, n] = J
             s.bids[rows, n] = bid
             s.length[rows] = n + 1

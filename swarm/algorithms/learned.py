@@ -57,7 +57,7 @@ from pathlib import Path
 import numpy as np
 
 from . import learned_nets as nets
-from .cbba import CBBA, CBBAState, insertion_costs
+from .cbba import CBBA, CBBAState, insert_tasks, insertion_costs
 from .learned_features import REF_ANNEAL, in_bundle_mask, phi, reference_bids, teammate_insertion
 from .protocol import Bids, Inbox, TeamView, copy_state
 
@@ -167,10 +167,7 @@ def build_bundles(state: LearnedState, bids: np.ndarray, memory=None) -> Learned
         k = np.arange(len(rows))
         at = where[k, J]
         n = s.length[rows]
-        p = s.path[rows]
-        cols = np.arange(L)[None, :]
-        shifted = np.concatenate([p[:, :1], p[:, :-1]], axis=1)
-        s.path[rows] = np.where(cols < at[:, None], p, np.where(cols == at[:, None], J[:, None], shifted))
+        s.path[rows] = insert_tasks(s.path[rows], at, J)
         s.bundle[rows, n] = J
         s.bids[rows, n] = c[rows, J]
         s.length[rows] = n + 1
@@ -265,8 +262,7 @@ class LearnedBidder(CBBA):
     def bids(self, state: LearnedState) -> tuple[np.ndarray, tuple]:
         """The deterministic bid vectors c_i(t) (R, N_t) and the next memory, robot by robot."""
         arch, p, config = load_model(state.model)
-        head = self.settings(state)
-        del head["fill"]
+        head = self.head(state)
         x, _ = observe(state)
         R, T = state.y.shape
         mask = np.ones((1, T))
@@ -284,16 +280,17 @@ class LearnedBidder(CBBA):
     def select(self, state: LearnedState) -> LearnedState:
         bids, memory = self.bids(state)
         s = build_bundles(state, bids, memory)
-        config = self.settings(state)
-        return fill_settled(s, int(config["anneal"])) if nets.fills_late(config) else s
+        return fill_settled(s, self.head(state)["anneal"]) if self.fills(state) else s
 
-    def settings(self, state: LearnedState) -> dict:
-        """The checkpoint's output-layer settings (``learned_nets.head_settings``, ``fill``);
-        ``params["uncapped"]`` runs the thesis' form instead: no settling iteration, no fill."""
-        config = load_model(state.model)[2]
-        if state.uncapped:
-            return {**nets.head_settings(config), "anneal": UNCAPPED, "fill": False}
-        return {**nets.head_settings(config), "fill": nets.fills_late(config)}
+    def head(self, state: LearnedState) -> dict:
+        """The checkpoint's output-layer settings (``learned_nets.head_settings``);
+        ``params["uncapped"]`` runs the thesis' form instead: no settling iteration."""
+        head = nets.head_settings(load_model(state.model)[2])
+        return {**head, "anneal": UNCAPPED} if state.uncapped else head
+
+    def fills(self, state: LearnedState) -> bool:
+        """Whether a settled robot fills its bundle in one iteration (never when uncapped)."""
+        return not state.uncapped and nets.fills_late(load_model(state.model)[2])
 
 
 class LearnedNAM(LearnedBidder):
@@ -333,6 +330,9 @@ class LearnedReference(LearnedBidder):
         x, _ = observe(state)
         return reference_bids(x, int(state.model.split(":")[1])), ()
 
-    def settings(self, state: LearnedState) -> dict:
-        return {"anneal": int(state.model.split(":")[1]), "fill": False}
+    def head(self, state: LearnedState) -> dict:
+        return {"anneal": int(state.model.split(":")[1])}
+
+    def fills(self, state: LearnedState) -> bool:
+        return False
 

@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .cbba import insertion_costs
+from .cbba import insert_tasks, insertion_costs
 from .learned_nets import K_REF, TEAM_COLUMN
 from .protocol import NO_ROBOT
 
@@ -94,17 +94,13 @@ def replay_paths(d_robot: np.ndarray, d_task: np.ndarray, bundle: np.ndarray) ->
     K, L = bundle.shape
     path = np.full((K, L), -1, dtype=np.int64)
     length = np.zeros(K, dtype=np.int64)
-    cols = np.arange(L)[None, :]
     for step in range(L):
         rows = np.flatnonzero(bundle[:, step] >= 0)
         if not len(rows):
             break
         J = bundle[rows, step]
         _, where = insertion_costs(d_robot[rows], d_task, path[rows], length[rows])
-        at = where[np.arange(len(rows)), J][:, None]
-        p = path[rows]
-        shifted = np.concatenate([p[:, :1], p[:, :-1]], axis=1)
-        path[rows] = np.where(cols < at, p, np.where(cols == at, J[:, None], shifted))
+        path[rows] = insert_tasks(path[rows], where[np.arange(len(rows)), J], J)
         length[rows] += 1
     return path, length
 

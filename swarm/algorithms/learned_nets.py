@@ -268,12 +268,17 @@ def choice_scores(arch: str, p, x, mask, memory, ops=NP, tau: float = CHOICE_TAU
     with its zero-initialised head the top score is the reference's greedy choice.
     """
     out, memory = _network(arch, p, x, mask, memory, ops)
-    live = (x[..., 18] > 0) & (x[..., 7] == 0) & (mask > 0)
-    if n_inputs(p) > TEAM_COLUMN:
-        # a bidder that reads the team context first hears its teammates: it takes nothing in
-        # the first auction iteration, whose messages bring their starts
-        live = live & (x[..., 16] > 0)
+    live = live_tasks(x, n_inputs(p) > TEAM_COLUMN) & (mask > 0)
     return (out - x[..., 1]) / tau, live, memory
+
+
+def live_tasks(x, team_aware: bool):
+    """(..., N_t) bool: the tasks a choice policy may add: those the reference bid would win
+    (feature 18) that are not in the bundle. A bidder that reads the team context first
+    hears its teammates: it takes nothing in the first auction iteration, whose messages
+    bring their starts."""
+    live = (x[..., 18] > 0) & (x[..., 7] == 0)
+    return live & (x[..., 16] > 0) if team_aware else live
 
 
 def bids_for_choice(x, chosen, anneal: int, ops=NP):
