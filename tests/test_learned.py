@@ -527,3 +527,20 @@ def test_a_scenario_with_a_non_boolean_uncapped_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "[algorithm] uncapped" in err and "Traceback" not in err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_crashed_teammate_leaves_the_team_context(random_ckpt):
+    """Once a robot learns that a teammate crashed, that teammate's start and bundle are
+    dropped: the team context is what the survivors alone could do."""
+    from swarm.algorithms.learned import team_context
+    from swarm.algorithms.protocol import Inbox
+    w = generate_mt(4, seed=5)
+    alg, st = _state(w, random_ckpt)
+    st = alg.select(st)
+    st = alg.consensus(st, Inbox(alg.outgoing(st), None))
+    assert not np.isnan(st.team_pos[0, 3]).any()
+    after = alg.forget(st, [3])
+    assert np.isnan(after.team_pos[:, 3]).all() and (after.team_bundle[:, 3] == -1).all()
+    survivors = replace(st, team_pos=st.team_pos.copy())
+    survivors.team_pos[:, 3] = np.nan
+    assert np.array_equal(team_context(after)[:3], team_context(replace(survivors, y=after.y, z=after.z))[:3])
