@@ -9,7 +9,7 @@ $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[test,learn,ray]'
+	$(BIN)/pip install --quiet -e '.[test,learn,ray,bench]'
 	touch $@
 
 venv: $(BIN)/.installed
