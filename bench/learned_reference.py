@@ -5,6 +5,7 @@
     .venv/bin/python bench/learned_reference.py perturb                # one-feature rule changes
     .venv/bin/python bench/learned_reference.py team --set dev10 --worlds 200   # the team context
     .venv/bin/python bench/learned_reference.py uncapped --checkpoint swarm/learn/checkpoints/lstm.npz
+    .venv/bin/python bench/learned_reference.py settle --checkpoint swarm/learn/checkpoints/hybrid.npz
 
 ``anneal``: percent optimality and iterations of the reference bidder
 (``swarm.algorithms.learned_features.reference_bids``) for several settling iterations: the trade-off
@@ -26,6 +27,10 @@ that information.
 DMG-capped reference) against the thesis' uncapped form of Algorithm 1 (the learned choice at
 every iteration, no cap, no fill) and with a late settling iteration (20, no fill): the
 convergence price of the settling rule.
+
+``settle``: a trained checkpoint with its settling iteration moved (3 to 6, each with the
+shipped fill rule): what each iteration of learned choice is worth against the iterations
+it costs.
 
 Worlds: a ``swarm.learn.data`` set (dev5 by default) whose optima are cached (run
 ``swarm train`` or ``python -m swarm.learn.data`` first; worlds without a proven optimum
@@ -99,8 +104,8 @@ def regret(beta: float, anneal: int):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("study", choices=["anneal", "perturb", "team", "uncapped"])
-    ap.add_argument("--checkpoint", default=None, help="the trained bidder of the uncapped study")
+    ap.add_argument("study", choices=["anneal", "perturb", "team", "uncapped", "settle"])
+    ap.add_argument("--checkpoint", default=None, help="the trained bidder of the uncapped and settle studies")
     ap.add_argument("--set", default="dev5", help="world set: dev5, valid5, valid10, ...")
     ap.add_argument("--worlds", type=int, default=300)
     ap.add_argument("--anneal", type=int, default=6, help="settling iteration of the perturb and team studies")
@@ -115,15 +120,19 @@ def main(argv=None) -> int:
     print("| variant | % optimality (mean) | iterations (mean) | timeouts |\n|---|---|---|---|")
     if a.study == "anneal":
         variants = [(f"anneal {k}", ppo.teacher_policy(k)) for k in (4, 6, 8, 10, 12)]
-    elif a.study == "uncapped":
+    elif a.study in ("uncapped", "settle"):
         if not a.checkpoint:
-            raise SystemExit("uncapped: --checkpoint PATH is needed")
+            raise SystemExit(f"{a.study}: --checkpoint PATH is needed")
         arch, params, config = nets.load_npz(a.checkpoint)
         shipped = replace(args, arch=arch, policy=config["policy"], anneal=int(config["anneal"]),
                           fill=nets.fills_late(config), choice_tau=float(config.get("tau", nets.CHOICE_TAU)))
-        late = replace(shipped, anneal=20, fill=False)
-        uncapped = replace(shipped, anneal=10 ** 6, fill=False)
-        for name, run in (("as shipped", shipped), ("settling at 20, no fill", late), ("uncapped (thesis)", uncapped)):
+        if a.study == "uncapped":
+            runs = [("as shipped", shipped), ("settling at 20, no fill", replace(shipped, anneal=20, fill=False)),
+                    ("uncapped (thesis)", replace(shipped, anneal=10 ** 6, fill=False))]
+        else:
+            runs = [(f"settling at {k}" + (" (shipped)" if k == shipped.anneal else ""), replace(shipped, anneal=k))
+                    for k in (3, 4, 5, 6)]
+        for name, run in runs:
             ev = ppo.evaluate_policy(ppo.numpy_policy(arch, params, run.anneal, run.policy, run.choice_tau),
                                      worlds, optima, run)
             print(f"| {name} | {ev['pct']:.2f} | {ev['iterations']:.2f} | {ev['timeouts']} |", flush=True)
