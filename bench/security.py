@@ -90,7 +90,7 @@ def bench_flood(frames: int = 100_000, robots: int = 8) -> dict:
 
     class Flooded(Emulation):
         def _watch(self):
-            schema = algorithms.get(self.spec.algorithm).message_schema(self.world.n_tasks, self.n)
+            schema = algorithms.get(self.spec.algorithm).message_schema(self.world.n_tasks, self.n, self.world.max_tasks)
             fields = {n: np.zeros(shape, dtype=dtype) for n, (dtype, shape) in schema.items()}
             conf = make_config("client", self.router.robot_endpoints, (),
                                str(self.security.robot_config(3)), True)

@@ -181,7 +181,7 @@ class RobotAgent:
         self.alg_name = info["algorithm"]
         self.machine = RobotMachine(algorithms.get(self.alg_name), self.view)
         self.lockstep = self.machine.algorithm.synchronous_rounds
-        self.schema = self.machine.algorithm.message_schema(len(self.view.tasks), self.view.n_robots)
+        self.schema = self.machine.algorithm.message_schema(len(self.view.tasks), self.view.n_robots, self.view.max_tasks)
         self.max_frame = int(info.get("max_frame_bytes", wire.MAX_FRAME_BYTES))
         self.period_s = float(info.get("period_s", self.period_s))
         self.neighbours = tuple(self.view.neighbours)
@@ -207,7 +207,7 @@ class RobotAgent:
         self.stages = []
         for entry in sorted(info.get("arrivals") or (), key=lambda e: int(e["at"])):
             view = View.from_dict(entry["view"])
-            schema = self.machine.algorithm.message_schema(len(view.tasks), view.n_robots)
+            schema = self.machine.algorithm.message_schema(len(view.tasks), view.n_robots, view.max_tasks)
             self.stages.append((int(entry["at"]) - 1, view, wire.BidLayout(
                 run=self.run, alg=self.alg_name, schema=schema, max_bytes=self.max_frame)))
         self.stage = 0

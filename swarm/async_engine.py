@@ -108,7 +108,7 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
     n = world.n_robots
     team = team_view(world, params_for(world, params))
     state = alg.init(team)
-    schema = alg.message_schema(world.n_tasks, n)
+    schema = alg.message_schema(world.n_tasks, n, world.max_tasks)
     nbrs = [world.neighbours(i) for i in range(n)]
     out_links = [[(k, links.link(i, k)) for k in nbrs[i]] for i in range(n)]
     lockstep = alg.synchronous_rounds
@@ -228,7 +228,7 @@ def run_async(world: World, algorithm: str = "acalm", *, links: LinkTable | dict
             arr_i = now_due
             team = team_view(world, params_for(world, params))
             state = alg.add_tasks(state, team)
-            schema = alg.message_schema(world.n_tasks, n)
+            schema = alg.message_schema(world.n_tasks, n, world.max_tasks)
             epoch += 1
             mailboxes = [Mailbox(lockstep) for _ in range(n)]
             for r in range(n):

@@ -245,7 +245,7 @@ def check_messages(world: World, algorithm: str) -> None:
     text = json.dumps(msg)
     assert json.loads(text)["v"] == MESSAGE_VERSION
     assert msg["sender"] == 0 and msg["run"] == "r1" and msg["alg"] == algorithm
-    assert set(msg["fields"]) == set(machine.algorithm.message_schema(world.n_tasks, world.n_robots))
+    assert set(msg["fields"]) == set(machine.algorithm.message_schema(world.n_tasks, world.n_robots, world.max_tasks))
 
 
 def check_result(world: World, algorithm: str) -> None:

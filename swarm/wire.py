@@ -29,7 +29,7 @@ Layout (all integers little-endian)::
     the frame must end exactly after the last array.
 
 A bid frame's arrays are the algorithm's message fields, checked on receipt against
-``Algorithm.message_schema(n_tasks, n_robots)`` (names, dtypes and shapes all equal).
+``Algorithm.message_schema(n_tasks, n_robots, max_tasks)`` (names, dtypes and shapes all equal).
 A state frame carries ``path`` (int64 task ids), ``counters`` (int64, order
 ``STATE_COUNTERS``), ``ckey`` (int64 x 2: a 128-bit BLAKE2b digest of the robot's
 ``convergence_key``, what the convergence test compares between iterations) and

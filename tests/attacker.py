@@ -30,8 +30,8 @@ from robot_agent.net import Keys, make_config
 from swarm import algorithms, wire
 
 
-def _forged_bids(run, alg, sender, n_tasks, n_robots, iteration, value=1e300):
-    schema = algorithms.get(alg).message_schema(n_tasks, n_robots)
+def _forged_bids(run, alg, sender, n_tasks, n_robots, iteration, value=1e300, max_tasks=1):
+    schema = algorithms.get(alg).message_schema(n_tasks, n_robots, max_tasks)
     fields = {}
     for name, (dtype, shape) in schema.items():
         fields[name] = (np.full(shape, value) if np.dtype(dtype).kind == "f"

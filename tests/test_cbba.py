@@ -432,7 +432,7 @@ def test_robot_machines_equal_engine(graph, seed):
 def test_message_schema_and_round_trip():
     w = generate_mt(3, seed=1)
     alg = algorithms.get("cbba")
-    assert set(alg.message_schema(w.n_tasks, w.n_robots)) == {"y", "z", "s"}
+    assert set(alg.message_schema(w.n_tasks, w.n_robots, w.max_tasks)) == {"y", "z", "s"}
     m = RobotMachine(alg, robot_view(w, 1))
     m.select()
     msg = m.outgoing()

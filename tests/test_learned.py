@@ -410,7 +410,7 @@ def test_forged_team_fields_are_ignored_not_fatal(random_ckpt):
     before = m.state.team_pos.copy()
     msg = json.loads(json.dumps(m.outgoing()))
     msg["sender"], msg["fields"]["pos"] = 1, [float("nan"), 0.0]
-    msg["fields"]["bundle"] = [10 ** 9] + [-1] * (w.n_tasks - 1)
+    msg["fields"]["bundle"] = [10 ** 9] + [-1] * (w.max_tasks - 1)
     m.consensus({1: msg})
     assert np.array_equal(m.state.team_pos, before, equal_nan=True)
     m.select()                                              # and the robot still bids
@@ -544,3 +544,21 @@ def test_a_crashed_teammate_leaves_the_team_context(random_ckpt):
     survivors = replace(st, team_pos=st.team_pos.copy())
     survivors.team_pos[:, 3] = np.nan
     assert np.array_equal(team_context(after)[:3], team_context(replace(survivors, y=after.y, z=after.z))[:3])
+
+
+def test_the_team_context_adds_the_same_bytes_to_a_frame_whatever_the_team_size():
+    """A learned bidder's frame is CBBA's plus the start and an L_t-wide bundle: what it adds
+    does not grow with the number of tasks or robots (no design ships the world)."""
+    from swarm import wire
+
+    def frame(algorithm, w):
+        m = RobotMachine(get(algorithm), robot_view(w, 0))
+        m.select()
+        return len(wire.encode_bids(m.outgoing("run"), 0))
+
+    rng = np.random.default_rng(0)
+    added = set()
+    for n in (5, 20):
+        w = World(rng.uniform(0, 50, (n, 2)), rng.uniform(0, 50, (4 * n, 2)), variant="mt", max_tasks=4)
+        added.add(frame("learned-nam", w) - frame("cbba", w))
+    assert len(added) == 1 and 16 + 8 * 4 <= added.pop() <= 16 + 8 * 4 + 64

@@ -419,7 +419,7 @@ def test_control_known_attacks():
 
 def _valid_frames():
     alg = algorithms.get("acalm")
-    schema = alg.message_schema(3, 3)
+    schema = alg.message_schema(3, 3, 1)
     fields = {n: np.zeros(shape, dtype=dtype) for n, (dtype, shape) in schema.items()}
     bids = wire.encode_bids({"alg": "acalm", "run": "r", "sender": 1, "round": 2, "fields": fields}, 4)
     state = wire.encode_state(run="r", alg="acalm", sender=1, iteration=3, round=3, path=[0],

@@ -138,7 +138,7 @@ class ACALM(DeadBids, Algorithm):
     #: (nothing kept on an arrival: losses are gaps between rewards along the preference
     #: vector, which the new tasks change, so robots hold a fresh auction)
 
-    def message_schema(self, n_tasks, n_robots):
+    def message_schema(self, n_tasks, n_robots, max_tasks):
         return bid_schema(n_tasks)
 
     def init(self, team: TeamView) -> ACALMState:

@@ -53,7 +53,7 @@ class CBAA(DeadBids, Algorithm):
     #: new tasks
     kept_on_arrival = (("y", "z", "e"), ("task",))
 
-    def message_schema(self, n_tasks, n_robots):
+    def message_schema(self, n_tasks, n_robots, max_tasks):
         return bid_schema(n_tasks)
 
     def init(self, team: TeamView) -> CBAAState:

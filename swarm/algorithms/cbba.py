@@ -120,7 +120,7 @@ class CBBA(DeadBids, Algorithm):
     #: where they still have room
     kept_on_arrival = (("y", "z"), ("bundle", "path", "length", "bids", "s"))
 
-    def message_schema(self, n_tasks: int, n_robots: int):
+    def message_schema(self, n_tasks: int, n_robots: int, max_tasks: int):
         return {"y": (np.float64, (n_tasks,)), "z": (np.int64, (n_tasks,)),
                 "s": (np.int64, (n_robots,))}
 

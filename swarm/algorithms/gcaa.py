@@ -52,7 +52,7 @@ class GCAA(DeadBids, Algorithm):
     #: on an arrival fixed robots stay fixed; the others bid again on what is open
     kept_on_arrival = (("y", "z", "fixed", "fe"), ("task", "phase"))
 
-    def message_schema(self, n_tasks, n_robots):
+    def message_schema(self, n_tasks, n_robots, max_tasks):
         return {"y": (np.float64, (n_tasks,)), "z": (np.int64, (n_tasks,)),
                 "f": (np.int64, (n_tasks,)), "fe": (np.int64, (n_tasks,))}
 

@@ -24,7 +24,7 @@ output layer, not in Phase 2.
 Information model. An actor sees only what its robot knows: its own start, bundle and path,
 every task position, and what arrives in bid messages. CBBA's message carries the winning
 bids y, winners z and timestamps s; a learned bidder's message adds the sender's start
-``pos`` (2 floats) and ``bundle`` (task ids in the order it added them, -1 padded to N_t): 16 + 8 N_t bytes on CBBA's
+``pos`` (2 floats) and ``bundle`` (task ids in the order it added them, -1 padded to L_t): 16 + 8 L_t bytes on CBBA's
 16 N_t + 8 N_r (``bench/learned_messages.py`` reports both). From them each robot computes
 the *team context* of ``learned_features`` (columns 22-24): for every task, the cheapest
 insertion any teammate it has heard from could make. A robot keeps the latest start and
@@ -212,17 +212,17 @@ class LearnedBidder(CBBA):
     def __init__(self, checkpoint: str | Path | None = None):
         self._checkpoint = checkpoint
 
-    def message_schema(self, n_tasks: int, n_robots: int):
+    def message_schema(self, n_tasks: int, n_robots: int, max_tasks: int):
         """CBBA's fields plus the sender's start ``pos`` and ``bundle`` (task ids, -1 padded
-        to N_t): the team context of ``learned_features`` (16 + 8 N_t bytes more than CBBA)."""
-        return {**super().message_schema(n_tasks, n_robots), "pos": (np.float64, (2,)),
-                "bundle": (np.int64, (n_tasks,))}
+        to L_t): the team context of ``learned_features`` (16 + 8 L_t bytes more than CBBA)."""
+        return {**super().message_schema(n_tasks, n_robots, max_tasks), "pos": (np.float64, (2,)),
+                "bundle": (np.int64, (max_tasks,))}
 
     def outgoing(self, state: LearnedState) -> Bids:
         out = super().outgoing(state)
         return Bids(sender=out.sender, round=out.round,
                     fields={**out.fields, "pos": state.positions,
-                            "bundle": _fit(state.bundle, state.y.shape[1])})
+                            "bundle": _fit(state.bundle, state.max_tasks)})
 
     def consensus(self, state: LearnedState, inbox: Inbox) -> LearnedState:
         s = super().consensus(state, inbox)

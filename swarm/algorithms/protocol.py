@@ -172,7 +172,8 @@ class Algorithm:
     """Base class of a batched algorithm; subclasses implement the five protocol steps.
 
     ``schema`` describes the message fields as {name: (dtype, per-message shape)}, with
-    the shape expressed in terms of ``n_tasks``/``n_robots`` by ``message_schema``.
+    the shape expressed in terms of ``n_tasks``/``n_robots``/``max_tasks`` (L_t) by
+    ``message_schema``.
     """
 
     name: str = ""
@@ -203,7 +204,7 @@ class Algorithm:
     def assignment(self, state) -> list[tuple[int, ...]]:
         raise NotImplementedError
 
-    def message_schema(self, n_tasks: int, n_robots: int) -> dict[str, tuple[Any, tuple]]:
+    def message_schema(self, n_tasks: int, n_robots: int, max_tasks: int) -> dict[str, tuple[Any, tuple]]:
         return {"y": (np.float64, (n_tasks,)), "z": (np.int64, (n_tasks,))}
 
     def round_of(self, state) -> np.ndarray:
@@ -275,7 +276,7 @@ class RobotMachine:
         self.algorithm = algorithm
         self.view = view
         self.state = algorithm.init(TeamView.of([view]))
-        self._schema = algorithm.message_schema(len(view.tasks), view.n_robots)
+        self._schema = algorithm.message_schema(len(view.tasks), view.n_robots, view.max_tasks)
 
     def select(self) -> None:
         self.state = self.algorithm.select(self.state)
@@ -308,7 +309,7 @@ class RobotMachine:
         """Tasks arrived: ``view`` is this robot's view of the grown task set."""
         self.view = view
         self.state = self.algorithm.add_tasks(self.state, TeamView.of([view]))
-        self._schema = self.algorithm.message_schema(len(view.tasks), view.n_robots)
+        self._schema = self.algorithm.message_schema(len(view.tasks), view.n_robots, view.max_tasks)
 
     def forget(self, ids) -> None:
         """Robots ``ids`` crashed (``Algorithm.forget``)."""
