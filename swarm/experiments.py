@@ -354,6 +354,26 @@ def _check_worlds(sweep: Sweep) -> None:
             raise _user_error(f"{sweep.source}: {exc} (size {size})") from None
 
 
+def _identities(sweep: Sweep, out: Path, old: dict | None) -> dict[str, str]:
+    """Each algorithm's ``identity`` (a learned bidder's checkpoint digest), kept in
+    sweep.json; a resume whose algorithm has rows written under another identity is
+    refused, since its rows would mix two versions (an algorithm without rows takes the
+    new one)."""
+    from . import algorithms
+    now = {a: algorithms.get(a).identity() for a in sweep.algorithms}
+    before = dict((old or {}).get("identities") or {})
+    if not before:
+        return now
+    with_rows = {r["algorithm"] for r in read_results(out / "results.csv")[0]}
+    for a, digest in now.items():
+        if a in with_rows and before.get(a, digest) != digest:
+            raise _user_error(
+                f"{out}: the rows of {a} were written with another checkpoint (sha256 "
+                f"{before[a][:12]}, now {digest[:12]}); move its rows out of results.csv or "
+                f"choose another --out")
+    return {**before, **now}
+
+
 def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log, executor, address) -> dict:
     meta_path = out / "sweep.json"
     _check_worlds(sweep)
@@ -367,8 +387,11 @@ def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log, execut
             raise _user_error(
                 f"{out}: holds results of a different sweep (generator, network, seed or "
                 f"limits differ from {sweep.source}); choose another --out or remove the folder")
-    write_json_atomic(meta_path, {"sweep": sweep.to_dict(), "fingerprint": sweep.fingerprint()},
-                      indent=1)
+    else:
+        old = None
+    identities = _identities(sweep, out, old)
+    write_json_atomic(meta_path, {"sweep": sweep.to_dict(), "fingerprint": sweep.fingerprint(),
+                                  "identities": identities}, indent=1)
     # the sample world for the report's route plots
     sample, sample_seed = make_world(sweep, sweep.sample_size, 0)
     sample_data = final_world(sweep, sample, sample_seed).to_dict()

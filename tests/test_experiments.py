@@ -303,3 +303,29 @@ max_tasks = 4
     line = next(x for x in md.splitlines() if x.startswith("| 3 | 1 | 2 |"))
     expect = 100 * 0.9 * rec["cost"] / cbba_cost
     assert line == f"| 3 | 1 | 2 | 10.00 | {expect:.2f} |"
+
+
+def test_a_resume_never_mixes_rows_of_two_checkpoints(tmp_path, capsys):
+    """sweep.json keeps each algorithm's identity (a learned bidder's checkpoint digest):
+    rows written under another checkpoint refuse the resume in one line; once they are
+    moved out, the resume runs them again and records the new digest."""
+    mt = TINY.replace('variant = "st"', 'variant = "mt"').replace('sizes = [3, 4]', 'sizes = [3]') \
+             .replace('algorithms = ["cbaa", "acalm"]', 'algorithms = ["cbba", "learned-nam"]') \
+             .replace('reference = "acalm"', 'reference = "cbba"').replace("sample_size = 4", "sample_size = 3")
+    toml, out = _write(tmp_path, mt), tmp_path / "run"
+    assert _sweep(toml, out) == 0
+    meta = json.loads((out / "sweep.json").read_text())
+    shipped = meta["identities"]["learned-nam"]
+    assert len(shipped) == 64 and meta["identities"]["cbba"] == ""
+    meta["identities"]["learned-nam"] = "0" * 64           # as if written by another checkpoint
+    (out / "sweep.json").write_text(json.dumps(meta))
+    capsys.readouterr()
+    assert _sweep(toml, out) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "learned-nam" in err and "000000000000" in err and "Traceback" not in err
+    table = out / "results.csv"
+    lines = table.read_text().splitlines(keepends=True)
+    table.write_text("".join(line for line in lines if ",learned-nam," not in line))
+    assert _sweep(toml, out) == 0
+    assert json.loads((out / "sweep.json").read_text())["identities"]["learned-nam"] == shipped
+    assert sorted(r["algorithm"] for r in _rows(out)) == ["cbba"] * 3 + ["learned-nam"] * 3

@@ -249,6 +249,11 @@ class LearnedBidder(CBBA):
     def _path(self, params):
         return params.get("checkpoint") or self._checkpoint or CHECKPOINT_DIR / self.default_checkpoint
 
+    def identity(self) -> str:
+        """The sha256 of the checkpoint it loads by default."""
+        import hashlib
+        return hashlib.sha256(Path(self._path({})).read_bytes()).hexdigest()
+
     def init(self, team: TeamView) -> LearnedState:
         base = super().init(team)
         path = self._path(team.params)
@@ -335,4 +340,7 @@ class LearnedReference(LearnedBidder):
 
     def fills(self, state: LearnedState) -> bool:
         return False
+
+    def identity(self) -> str:
+        return ""          # no checkpoint: the code alone
 

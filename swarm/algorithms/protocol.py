@@ -204,6 +204,12 @@ class Algorithm:
     def assignment(self, state) -> list[tuple[int, ...]]:
         raise NotImplementedError
 
+    def identity(self) -> str:
+        """What besides the code decides its results with default parameters (a learned
+        bidder's checkpoint file), as a digest; "" when nothing does. A sweep records it,
+        so that a resume never mixes rows of two versions."""
+        return ""
+
     def message_schema(self, n_tasks: int, n_robots: int, max_tasks: int) -> dict[str, tuple[Any, tuple]]:
         return {"y": (np.float64, (n_tasks,)), "z": (np.int64, (n_tasks,))}
 
