@@ -15,6 +15,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+def legend_above(ax, n_entries: int) -> None:
+    """The legend in one row above the axes: inside them it covers a box whatever the data
+    (box plots of every algorithm side by side)."""
+    ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=max(1, n_entries), fontsize=8,
+              frameon=False, handletextpad=0.3, columnspacing=1.2)
+
+
 def save(fig, out: Path, stem: str, formats=("png", "svg")) -> list[Path]:
     paths = []
     for ext in formats:

@@ -29,7 +29,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from . import stats  # noqa: E402
 from .errors import UserError  # noqa: E402
 from .metrics import percent_optimality  # noqa: E402
-from .plots import route_figure, save as _save  # noqa: E402
+from .plots import legend_above, route_figure, save as _save  # noqa: E402
 from .results import (ARRIVALS_FILE, STATIC_SUFFIX, optimum_path, read_arrivals, read_results,  # noqa: E402
                       world_hash)
 
@@ -97,9 +97,7 @@ def box_figure(an: dict, metric: str, out: Path, title: str) -> list[Path]:
     ax.set_ylabel(METRIC_LABELS.get(metric, metric))
     ax.set_title(title, fontsize=10, pad=20)
     ax.grid(axis="y", alpha=0.3)
-    # above the axes, in one row: inside them it covers a box whatever the data
-    ax.legend(loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=max(1, len(algs)), fontsize=8,
-              frameon=False, handletextpad=0.3, columnspacing=1.2)
+    legend_above(ax, len(algs))
     paired = (f"marks: Wilcoxon signed-rank vs {label(ref)} on the same worlds "
               f"(*** p<0.001, ** p<0.01, * p<0.05, ns); " if len(algs) > 1 else "")
     fig.text(0.01, -0.02, f"{paired}notches: 95% CI of the median; under each box: runs",

@@ -137,9 +137,8 @@ def plot(rows: list[dict], algs: list[str], out: Path) -> list[str]:
     """Box plots per size and algorithm (converged runs; a black median line, a dot for
     the mean, n under each box). A measure with no value at all (percent optimality
     without proven optima) gets no figure; the notes returned say so."""
-    import matplotlib
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from ..plots import legend_above         # (sets the Agg backend)
     sizes = sorted({r["size"] for r in rows})
     notes = []
     for key, fname, ylabel in (("percent_optimality", "percent_optimality.png", "percent optimality (%)"),
@@ -171,9 +170,9 @@ def plot(rows: list[dict], algs: list[str], out: Path) -> list[str]:
         ax.set_xlabel("number of robots (n under each box: converged runs)")
         ax.set_ylabel(ylabel)
         ax.set_title(f"{ylabel.capitalize()} by team size, converged runs (line: median, dot: mean)",
-                     fontsize=10)
+                     fontsize=10, pad=20)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        legend_above(ax, len(algs))
         fig.tight_layout()
         fig.savefig(out / fname, dpi=120)
         plt.close(fig)
