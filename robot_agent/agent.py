@@ -146,6 +146,7 @@ class RobotAgent:
         self.stop_reason: str | None = None
         self.exit_code = EXIT_OK
         self.iteration = 0
+        self._ahead_counted = 0       # of the transport's dropped_ahead, in the counters
         self._last_check = time.monotonic()
         self._router_seen = False
         self._router_lost_at = None
@@ -187,6 +188,7 @@ class RobotAgent:
         self.neighbours = tuple(self.view.neighbours)
         if self.mode == "sync":
             self.logic = SyncRun(self)
+            self.track_ceiling()
         else:
             self.logic = AsyncRun(self, int(info.get("settle_activations", Settler().activations)))
         if info.get("links") is not None:
@@ -200,6 +202,7 @@ class RobotAgent:
             self.restarted = True
             self.started = True
             self.horizon = int(info.get("horizon", 0))
+            self.track_ceiling()
         self.layout = wire.BidLayout(run=self.run, alg=self.alg_name, schema=self.schema,
                                      max_bytes=self.max_frame)
         # tasks that arrive (synchronous runs): from iteration ``at`` on, this robot's view
@@ -377,8 +380,10 @@ class RobotAgent:
         elif what == "start":
             self.started = True
             self.horizon = max(self.horizon, value)
+            self.track_ceiling()
         elif what == "horizon":
             self.horizon = max(self.horizon, value)
+            self.track_ceiling()
         elif what == "stop":
             self.stop_reason = f"stop ({value})"
         elif what == "arrivals":
@@ -514,8 +519,20 @@ class RobotAgent:
         return self.layout.encode(self.robot, int(b.round[0]), iteration,
                                   {name: a[0] for name, a in b.fields.items()})
 
+    def track_ceiling(self) -> None:
+        """Sync frames past max(iteration, horizon) + MAX_AHEAD are dropped (no honest
+        neighbour can be there): the transport drops them on arrival, ``SyncRun.keep``
+        the ones that came through its pump. Called whenever either bound moves."""
+        if isinstance(self.logic, SyncRun):
+            self.net.ceiling = max(self.iteration, self.horizon) + MAX_AHEAD
+
     def publish_state(self, final: bool = False) -> None:
         c = self.counters
+        ahead = self.net.dropped_ahead - self._ahead_counted      # dropped on arrival
+        if ahead:
+            c["messages_invalid"] += ahead
+            c["messages_dropped"] += ahead
+            self._ahead_counted += ahead
         if final:
             c.update(read_proc_status())
         else:       # the peak RSS without reading /proc (which costs ~0.5 ms at 120 robots)
@@ -598,7 +615,7 @@ class SyncRun:
         """Buffer a checked frame; the counter it is dropped under, or None when kept."""
         a = self.agent
         now = a.iteration
-        if it > (now if now > a.horizon else a.horizon) + MAX_AHEAD:
+        if it > a.net.ceiling:
             return "messages_invalid"
         seen = self.seen_iter
         if it > seen.get(k, -1):
@@ -664,6 +681,7 @@ class SyncRun:
         a = self.agent
         a._wait(lambda: self._join_point() is not None)
         a.iteration = self._join_point()
+        a.track_ceiling()
         for it in [x for x in self.buffer if x < a.iteration]:
             del self.buffer[it]
         log(a.robot, f"restarted: joining at iteration {a.iteration}")
@@ -691,6 +709,7 @@ class SyncRun:
                 inbox = self.buffer.pop(t)
             m.consensus_bids(a.stack(inbox))
             a.iteration = t + 1
+            a.track_ceiling()
             a.publish_state()
 
 

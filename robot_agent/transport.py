@@ -1,6 +1,7 @@
 """A robot's Zenoh side: subscriptions, publishers, liveliness, the view query.
 
-Received samples only get enqueued on ``pending`` (raw bytes); decoding, validation and
+Received samples only get enqueued on ``pending`` (raw bytes; a synchronous bid copy of an
+iteration past ``ceiling`` is counted and dropped instead); decoding, validation and
 the algorithm run on the robot's main thread (``robot_agent.agent``), which sleeps on
 ``wake``. A robot that hears every other robot drains one subscriber on
 ``robot/*/bids`` (a FIFO in synchronous runs, a ring in asynchronous ones) from a
@@ -27,6 +28,8 @@ import time
 import zenoh
 from zenoh.handlers import Callback
 
+from swarm import wire
+
 from .net import Keys, priority, undeclare_all
 
 #: the bid pump naps PUMP_GATHER_S after a batch of fewer than PUMP_BATCH copies, so
@@ -38,6 +41,9 @@ PUMP_GATHER_S = 0.001
 #: the rounds of copies per neighbour an asynchronous robot's ring keeps (older ones go)
 FIFO_COPIES = 1 << 16
 RING_ROUNDS = 4
+
+#: a ceiling no iteration field reaches (u32): nothing is dropped on arrival
+NO_CEILING = 1 << 32
 
 #: kinds of queued events: (kind, key, payload); BID is one copy (sender, (frame, arrival
 #: time)), BIDS a batch the pump took at once (senders, (frames, arrival time))
@@ -54,6 +60,10 @@ class Transport:
         self.wake_at = 1
         # copies the pump queued and the main thread took (each written by one thread)
         self.pumped = self.taken = 0
+        # bid copies of a later iteration than ``ceiling`` (the agent's sync bound) are
+        # dropped on arrival, before they are queued: a flood of future frames costs no memory
+        self.ceiling = NO_CEILING
+        self.dropped_ahead = 0
         self.bid_pub = self.state_pub = self.token = None
         self._keep = []            # declared entities, kept alive until close
 
@@ -78,8 +88,12 @@ class Transport:
         pending, wake = self.pending, self.wake
         mono = time.monotonic
 
-        def cb(sample, _k=k, _append=pending.append):
-            _append((BID, _k, (sample.payload.to_bytes(), mono())))
+        def cb(sample, _k=k, _append=pending.append, _iteration=wire.ITERATION_BYTES, _int=int.from_bytes):
+            frame = sample.payload.to_bytes()
+            if _int(frame[_iteration], "little") > self.ceiling:
+                self.dropped_ahead += 1
+                return
+            _append((BID, _k, (frame, mono())))
             if len(pending) >= self.wake_at:
                 wake.set()
         return cb

@@ -62,6 +62,8 @@ MAX_FRAME_BYTES = 4 * 1024 * 1024
 MAX_NDIM = 4
 
 _HEADER = struct.Struct("<4sBBBBIqIBBBB")
+#: where a frame's iteration field lies (header offset 20, u32), for a check before decoding
+ITERATION_BYTES = slice(20, 24)
 _DTYPES = {ord("d"): np.dtype("<f8"), ord("q"): np.dtype("<i8")}
 
 #: Order of the ``counters`` array of a state frame.
