@@ -354,17 +354,14 @@ def _check_worlds(sweep: Sweep) -> None:
             raise _user_error(f"{sweep.source}: {exc} (size {size})") from None
 
 
-def _identities(sweep: Sweep, out: Path, old: dict | None) -> dict[str, str]:
+def _identities(sweep: Sweep, out: Path, old: dict | None, with_rows: set[str]) -> dict[str, str]:
     """Each algorithm's ``identity`` (a learned bidder's checkpoint digest), kept in
-    sweep.json; a resume whose algorithm has rows written under another identity is
-    refused, since its rows would mix two versions (an algorithm without rows takes the
-    new one)."""
+    sweep.json; a resume whose algorithm has rows (``with_rows``) written under another
+    identity is refused, since its rows would mix two versions (an algorithm without rows
+    takes the new one)."""
     from . import algorithms
     now = {a: algorithms.get(a).identity() for a in sweep.algorithms}
     before = dict((old or {}).get("identities") or {})
-    if not before:
-        return now
-    with_rows = {r["algorithm"] for r in read_results(out / "results.csv")[0]}
     for a, digest in now.items():
         if a in with_rows and before.get(a, digest) != digest:
             raise _user_error(
@@ -389,7 +386,14 @@ def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log, execut
                 f"limits differ from {sweep.source}); choose another --out or remove the folder")
     else:
         old = None
-    identities = _identities(sweep, out, old)
+    table = out / "results.csv"
+    done: dict[tuple[int, int], set[str]] = {}
+    dropped = 0
+    if table.exists():
+        rows, dropped = read_results(table, repair=True)
+        for r in rows:
+            done.setdefault((r["size"], r["world"]), set()).add(r["algorithm"])
+    identities = _identities(sweep, out, old, set().union(*done.values()))
     write_json_atomic(meta_path, {"sweep": sweep.to_dict(), "fingerprint": sweep.fingerprint(),
                                   "identities": identities}, indent=1)
     # the sample world for the report's route plots
@@ -399,13 +403,6 @@ def _run_sweep_locked(sweep: Sweep, out: Path, *, workers, progress, log, execut
                                size=sweep.sample_size, world=0, seed=sample_seed)
     write_json_atomic(out / "sample_world.json", sample_data)
 
-    table = out / "results.csv"
-    done: dict[tuple[int, int], set[str]] = {}
-    dropped = 0
-    if table.exists():
-        rows, dropped = read_results(table, repair=True)
-        for r in rows:
-            done.setdefault((r["size"], r["world"]), set()).add(r["algorithm"])
     if not table.exists() or table.stat().st_size == 0:
         table.write_text(",".join(RESULT_COLUMNS) + "\n")
     todo = []
