@@ -382,9 +382,9 @@ def parse_algorithm(c: Checker, data: dict, variant: str, heterogeneous: bool = 
     alg = _algorithm(name)
     if not isinstance(alg, Exception):
         c.keys("[algorithm]", params, ("name",) + tuple(alg.parameters))
-        for k, kind in alg.parameter_types.items():
-            if k in params and not isinstance(params[k], kind):
-                c.fail(f"[algorithm] {k}", f"expected a {kind.__name__}, got {params[k]!r}")
+        wrong = alg.wrong_type(params)
+        if wrong:
+            c.fail(f"[algorithm] {wrong[0]}", wrong[1])
     return AlgorithmSpec(name=name, params=params)
 
 

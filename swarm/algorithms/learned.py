@@ -259,10 +259,10 @@ class LearnedBidder(CBBA):
         path = self._path(team.params)
         arch, p, config = load_model(path)
         H = int(config["hidden"]) if nets.RECURRENT[arch] else 0
-        uncapped = team.params.get("uncapped", False)
-        if not isinstance(uncapped, bool):
-            raise ValueError(f"uncapped: expected true or false, got {uncapped!r}")
-        return replace(learned_state(base, team, H, model_key(path)), uncapped=uncapped)
+        wrong = self.wrong_type(team.params)
+        if wrong:
+            raise ValueError(f"{wrong[0]}: {wrong[1]}")
+        return replace(learned_state(base, team, H, model_key(path)), uncapped=team.params.get("uncapped", False))
 
     def bids(self, state: LearnedState) -> tuple[np.ndarray, tuple]:
         """The deterministic bid vectors c_i(t) (R, N_t) and the next memory, robot by robot."""

@@ -189,6 +189,14 @@ class Algorithm:
     #: against it before any robot starts).
     parameter_types: Mapping[str, type] = {}
 
+    def wrong_type(self, params: Mapping) -> tuple[str, str] | None:
+        """The first of ``params`` whose value is not of its ``parameter_types`` type, and
+        what is wrong with it (the one rule for scenario files and the API)."""
+        for k, kind in self.parameter_types.items():
+            if k in params and not isinstance(params[k], kind):
+                return k, f"expected a {kind.__name__}, got {params[k]!r}"
+        return None
+
     def init(self, team: TeamView):
         raise NotImplementedError
 
