@@ -200,7 +200,6 @@ def _enumerate(costs: _Costs, pi, mu, K: int, thr: np.ndarray, deadline: float |
     others is no better). Returns (robots, tasks (n, K) padded with -1, reduced costs), or
     None when the deadline or the label cap is hit.
     """
-    R, T = costs.R, costs.T
     P1 = costs.first - pi[None, :] - mu[:, None]
     Dt = costs.step - pi[None, None, :]
     B = _completion_bounds(Dt, K)

@@ -156,7 +156,6 @@ def test_subset_row_cuts_are_used_and_the_optimum_agrees_with_the_layered_milp()
 
 
 def test_subset_row_cut_rows_and_penalties_agree():
-    w = generate(3, 8, side=10.0, variant="mt", max_tasks=4, seed=1)
     m = _Master(3, 8, 4, 1)
     routes = [(0, (0, 1, 2), 1.0), (1, (2, 3), 1.0), (2, (4, 5, 6, 7), 1.0), (0, (1, 5), 1.0)]
     m.add(routes)
