@@ -5,12 +5,14 @@ pool's results in every column but timings; bad executor options are one line, e
 from __future__ import annotations
 
 import csv
+import fcntl
 import json
 import os
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -35,6 +37,12 @@ class _Cluster:
     """A one-node Ray cluster of 2 CPUs, as a user starts one (``ray start --head``)."""
 
     def __init__(self, tmp_path: Path):
+        # As the README says: the head needs the cluster's token first (Ray >= 2.61 refuses
+        # to start without one); a client on this host reads the same ~/.ray/auth_token.
+        # Locked: two test workers making it at once could leave each a different token.
+        with open(Path(tempfile.gettempdir()) / "swarm-tests-ray-token.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            subprocess.run([str(RAY), "get-auth-token", "--generate"], check=True, capture_output=True)
         self.port = _free_port()
         self.address = f"127.0.0.1:{self.port}"
         self.log_path = tmp_path / "ray_start.log"

@@ -49,7 +49,7 @@ HOW = [
     (r"^\.venv/bin/python bench/(async_engine|async_vs_sync|mt_optimum|router_acl)\.py", "heavy"),
     (r"^\.venv/bin/python bench/(?!(async_engine|async_vs_sync|mt_optimum|router_acl)\.py)", "started"),
     (r"^\.venv/bin/swarm sweep scenarios/experiments/(st|mt)_thesis\.toml(?!.* --executor)", "started"),
-    (r"^\.venv/bin/ray (start|stop)\b", "starts or stops a Ray cluster across machines; "
+    (r"^\.venv/bin/ray (start|stop|get-auth-token)\b", "starts or stops a Ray cluster across machines; "
                                         "tests/test_executors.py starts and stops a local one"),
     (r"^\.venv/bin/swarm sweep .* --executor ray", "tests/test_executors.py runs sweeps on a Ray cluster it starts"),
 ]
