@@ -32,6 +32,7 @@ from swarm import config
 from swarm.config import (AlgorithmSpec, Checker, ConfigError, FaultSpec, LinksConfig, NetworkSpec,
                           WorldSpec)
 from swarm.engine import DEFAULT_MAX_ITERATIONS
+from swarm.options import SEED_MAX
 from swarm.world import World
 
 MODES = ("sync", "async")
@@ -133,7 +134,7 @@ def _parse_run(c: Checker, data: dict, path: Path | None) -> RunSpec:
                              f"and folder names), got {name!r}")
     run = RunSpec(
         name=name,
-        seed=c.integer("[run] seed", t.get("seed", 0), lo=0),
+        seed=c.integer("[run] seed", t.get("seed", 0), lo=0, hi=SEED_MAX),
         mode=c.choice("[run] mode", t.get("mode", "sync"), MODES),
         max_iterations=c.integer("[run] max_iterations", t.get("max_iterations", DEFAULT_MAX_ITERATIONS), lo=1),
         timeout_s=c.number("[run] timeout_s", t.get("timeout_s", 120.0), lo=0.0),
@@ -234,12 +235,43 @@ def build_world(sc: Scenario, world_file: str | Path | None = None) -> World:
             raise ScenarioError(f"{source}: {where}: {exc}") from None
         if world_file is None:
             _check_counts(source, ws, world)
+        _check_robot_ids(sc, world.n_robots, source, where)
         return world
     try:
         world = config.draw_world(ws, sc.network, sc.run.seed)
     except ValueError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
     return dataclasses.replace(world, meta={**world.meta, "scenario": sc.run.name})
+
+
+def _robot_ids(fault: FaultSpec) -> list[int]:
+    """The robot ids a parsed fault names."""
+    t = fault.targets
+    if fault.what in ("crash", "pause", "restart"):
+        return list(t)
+    if fault.what == "partition":
+        if isinstance(t, str):
+            return [int(t.split(":", 1)[1])] if t.startswith("isolate:") else []
+        return [i for group in t for i in group]
+    if fault.what == "link":
+        return [int(p) for key in t for p in key.split("->") if p.strip() != "*"]
+    return []
+
+
+def _check_robot_ids(sc: Scenario, n_robots: int, source: str, where: str) -> None:
+    """Fault targets and link overrides were checked against ``[world] robots``; a world
+    file (``where``) may hold another number of robots."""
+    def refuse(key: str, i: int) -> None:
+        raise ScenarioError(f"{source}: {key}: robot {i} is not in the world of {where} "
+                            f"(robots 0..{n_robots - 1})")
+    for f in sc.faults:
+        for i in _robot_ids(f):
+            if i >= n_robots:
+                refuse(f"[[faults]] {f.what} at {f.at:g} s", i)
+    for key in sc.links.overrides:
+        for part in key.split("->"):
+            if part.strip() != "*" and int(part) >= n_robots:
+                refuse(f"[links.overrides] {key!r}", int(part))
 
 
 def _check_counts(source: str, ws: WorldSpec, world: World) -> None:

@@ -21,9 +21,9 @@ from . import algorithms, limits
 from .errors import UserError
 from .graphs import GRAPH_KINDS
 from .options import Parser, count, number, one_of, output_file, seconds, seed
-from .jsonable import json_default
+from .jsonable import json_default, strict
 from .metrics import percent_optimality
-from .world import World, generate, generate_mt
+from .world import MAX_COORDINATE, World, generate, generate_mt
 
 #: Core modules that add subcommands (each has ``register(subparsers)``).
 CORE_COMMAND_MODULES = ("swarm.experiments", "swarm.fault_sweep", "swarm.learn.commands")
@@ -41,7 +41,7 @@ def _load_world(path: str) -> World:
 
 
 def _print_json(obj) -> None:
-    print(json.dumps(obj, default=json_default))
+    print(json.dumps(strict(obj), default=json_default, allow_nan=False))
 
 
 def cmd_solve(args) -> int:
@@ -159,7 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--variant", choices=("st", "mt"), default="st",
                    help="st: one task per robot; mt: several (default st)")
     p.add_argument("--max-tasks", type=count(1), default=None, help="tasks one robot may take (default 1 for st, 4 for mt)")
-    p.add_argument("--side", type=number(0.0, above=True), nargs="+", default=[15.0],
+    p.add_argument("--side", type=number(0.0, MAX_COORDINATE, above=True), nargs="+", default=[15.0],
                    help="square side, or LOW HIGH to draw it per world (default 15)")
     p.add_argument("--graph", default="complete", choices=GRAPH_KINDS, help="communication graph (default complete)")
     p.add_argument("--comm-range", type=number(0.0, above=True), default=None,

@@ -22,10 +22,10 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from . import graphs
+from . import graphs, limits
 from .faults import FAULT_KINDS
 from .links import DELAY_KINDS, LinkSpec
-from .world import (MT_DEFAULT_MAX_TASKS, MT_SIDES, MT_TASKS_PER_ROBOT, ST_SIDE, VARIANTS, World,
+from .world import (MAX_COORDINATE, MT_DEFAULT_MAX_TASKS, MT_SIDES, MT_TASKS_PER_ROBOT, ST_SIDE, VARIANTS, World,
                     generate, generate_mt, with_types)
 
 #: ``[links]`` keys: the fields of the core link model a file may set ("down" is the
@@ -321,13 +321,16 @@ def _side(c: Checker, side):
     if side is None:
         return None
     if not isinstance(side, list):
-        return c.positive("[world] side", side)
+        side = c.positive("[world] side", side)
+        if side > MAX_COORDINATE:
+            c.fail("[world] side", f"expected at most {MAX_COORDINATE:g}, got {side:g}")
+        return side
     if len(side) != 2:
         c.fail("[world] side", f"expected a number or a [low, high] pair, got {show(side)}")
     lo = c.number("[world] side[0]", side[0])
     hi = c.number("[world] side[1]", side[1])
-    if not 0 < lo <= hi:
-        c.fail("[world] side", f"expected 0 < low <= high, got {side}")
+    if not 0 < lo <= hi <= MAX_COORDINATE:
+        c.fail("[world] side", f"expected 0 < low <= high <= {MAX_COORDINATE:g}, got {side}")
     return (lo, hi)
 
 
@@ -450,6 +453,11 @@ def draw_world(world: WorldSpec, network: NetworkSpec, seed) -> World:
     """The world ``swarm.world.generate`` (or ``generate_mt``, for an "mt" world without a
     task count) draws from ``seed``. ``world.robots`` must be set. A ValueError names the
     key at fault, e.g. ``[network] comm_range: ...``."""
+    tasks = world.tasks if world.tasks is not None else world.robots * (
+        max(MT_TASKS_PER_ROBOT) if world.variant == "mt" else 1)
+    problem = limits.world_problem(world.robots, tasks)
+    if problem:         # before drawing: a billion robots would fill memory first
+        raise ValueError(f"[world] robots: {problem}")
     common = dict(side=world.effective_side, max_tasks=world.effective_max_tasks, seed=seed,
                   graph=network.graph, comm_range=network.comm_range, p=network.p,
                   robot_positions=world.robot_positions)

@@ -34,7 +34,7 @@ from .engine import DEFAULT_MAX_ITERATIONS
 from .errors import UserError
 from .files import FolderBusy, folder_lock, write_json_atomic
 from .metrics import percent_optimality
-from .options import count
+from .options import SEED_MAX, count
 from .executors import add_executor_options, completed, executor_options, runs_here
 from . import arrivals as arrivals_
 from .results import (ARRIVALS_FILE, RESULT_COLUMNS, STATIC_SUFFIX, append_arrivals, format_rows,
@@ -161,7 +161,7 @@ def parse_sweep(data: dict, source: str = "sweep") -> Sweep:
     return Sweep(name=_name(c, s), variant=variant, sizes=sizes,
                  worlds=c.integer("[sweep] worlds", _need(c, s, "worlds"), lo=1),
                  algorithms=algs, reference=reference,
-                 seed=c.integer("[sweep] seed", s.get("seed", 0), lo=0),
+                 seed=c.integer("[sweep] seed", s.get("seed", 0), lo=0, hi=SEED_MAX),
                  max_iterations=c.integer("[sweep] max_iterations",
                                           s.get("max_iterations", DEFAULT_MAX_ITERATIONS), lo=1),
                  sample_size=sample,

@@ -40,13 +40,21 @@ def _gib(n: float) -> str:
     return f"{n / 2**30:.1f} GiB"
 
 
-def check_world(robots: int, tasks: int, where: str) -> None:
-    """Refuse a world whose matrices would not fit in the memory available."""
+def world_problem(robots: int, tasks: int) -> str | None:
+    """Why a world of this size would not fit in the memory available, or None."""
     need = 8 * robots * tasks * MATRICES + robots * robots
     have = available_bytes()
     if need > have:
-        raise UserError(f"{where}: {robots} robots x {tasks} tasks needs about {_gib(need)} "
-                        f"for its matrices; this machine has {_gib(have)} available")
+        return (f"{robots} robots x {tasks} tasks needs about {_gib(need)} "
+                f"for its matrices; this machine has {_gib(have)} available")
+    return None
+
+
+def check_world(robots: int, tasks: int, where: str) -> None:
+    """Refuse a world whose matrices would not fit in the memory available."""
+    problem = world_problem(robots, tasks)
+    if problem:
+        raise UserError(f"{where}: {problem}")
 
 
 def check_team(robots: int, variant: str, where: str) -> None:

@@ -16,7 +16,7 @@ import numpy as np
 import pulp
 from scipy.optimize import linear_sum_assignment
 
-from .milp import OptimalResult, new_variable, pulp_solver, solver_name
+from .milp import OptimalResult, new_variable, pulp_solver, solver_name, solver_unit
 from .optimal_mt import solve_mt
 from .world import World
 
@@ -47,7 +47,8 @@ def solve_st(world: World, *, time_limit: float | None = None, cross_check: bool
     can = np.isfinite(d)
     x = [[new_variable(prob, f"x_{i}_{j}", low=0, up=1, cat="Binary") if can[i, j] else None
           for j in range(T)] for i in range(R)]
-    prob += pulp.LpAffineExpression([(x[i][j], float(d[i, j])) for i in range(R) for j in range(T)
+    unit = solver_unit(d)
+    prob += pulp.LpAffineExpression([(x[i][j], float(d[i, j]) / unit) for i in range(R) for j in range(T)
                                      if can[i, j]])
     for i in range(R):                                                     # eq. 3.18
         prob += pulp.LpConstraint(pulp.LpAffineExpression([(v, 1.0) for v in x[i] if v is not None]),
@@ -80,17 +81,19 @@ def solve_st(world: World, *, time_limit: float | None = None, cross_check: bool
     cost = world.team_cost(paths) if status == "optimal" else float("nan")
     result = OptimalResult(paths=paths, cost=cost, status=status, solver=solver_name(solver),
                            solve_s=time.perf_counter() - start,
-                           objective=float(pulp.value(prob.objective) or float("nan")))
+                           objective=float(pulp.value(prob.objective) or float("nan")) * unit)
     if cross_check and status == "optimal":
         _, h_cost = hungarian(world)
         result.extra["hungarian_cost"] = h_cost
-        if abs(h_cost - cost) > 1e-6 * max(1.0, abs(cost)):
+        if abs(h_cost - cost) > 1e-9 * max(abs(cost), abs(h_cost)):
             raise RuntimeError(f"MILP optimum {cost} disagrees with the Hungarian method {h_cost}")
     return result
 
 
 def optimal(world: World, **kwargs) -> OptimalResult:
     """The exact optimum of a world (ST or MT), with ``.paths`` and ``.cost``."""
+    if not isinstance(world, World):
+        raise TypeError(f"world: expected a swarm.World, got {type(world).__name__}")
     if world.variant == "st":
         return solve_st(world, **kwargs)
     return solve_mt(world, **kwargs)

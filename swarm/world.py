@@ -31,6 +31,13 @@ MT_DEFAULT_MAX_TASKS = 4
 
 Path_ = tuple[int, ...]
 
+#: the largest coordinate (in absolute value) and the speed range a world may use: within
+#: them every distance and travel time stays far below 2**53, where the reward constant
+#: K = floor(longest) + 1 would no longer exceed the longest cost (and costs overflow
+#: long before float64 does)
+MAX_COORDINATE = 1e9
+SPEED_RANGE = (1e-6, 1e6)
+
 
 def _as_points(name: str, value) -> np.ndarray:
     try:
@@ -44,6 +51,10 @@ def _as_points(name: str, value) -> np.ndarray:
     if not np.isfinite(arr).all():
         bad = int(np.argwhere(~np.isfinite(arr))[0][0])
         raise ValueError(f"{name}[{bad}]: coordinates must be finite, got {arr[bad].tolist()}")
+    if (np.abs(arr) > MAX_COORDINATE).any():
+        bad = int(np.argwhere(np.abs(arr) > MAX_COORDINATE)[0][0])
+        raise ValueError(f"{name}[{bad}]: coordinates must lie within +-{MAX_COORDINATE:g}, "
+                         f"got {arr[bad].tolist()}")
     arr = arr.copy()
     arr.setflags(write=False)
     return arr
@@ -59,6 +70,10 @@ def _as_speeds(value, n_robots: int) -> np.ndarray:
     bad = np.flatnonzero(~np.isfinite(v) | (v <= 0))
     if len(bad):
         raise ValueError(f"speeds[{int(bad[0])}]: must be a finite number > 0, got {v[bad[0]]}")
+    lo, hi = SPEED_RANGE
+    bad = np.flatnonzero((v < lo) | (v > hi))
+    if len(bad):
+        raise ValueError(f"speeds[{int(bad[0])}]: must lie within [{lo:g}, {hi:g}], got {v[bad[0]]}")
     v = v.copy()
     v.setflags(write=False)
     return v
@@ -360,13 +375,17 @@ class World:
     def load(cls, path: str | Path) -> "World":
         path = Path(path)
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise ValueError(f"{path}: cannot read world file ({exc.strerror})") from None
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{path}: not a text file (byte {exc.start} is not UTF-8)") from None
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
             raise ValueError(f"{path}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+        except RecursionError:
+            raise ValueError(f"{path}: invalid JSON (nested too deeply)") from None
         return cls.from_dict(data, source=str(path))
 
     def with_comm(self, comm: np.ndarray | None) -> "World":

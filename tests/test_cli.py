@@ -54,10 +54,15 @@ def test_generate_writes_a_loadable_world(tmp_path):
     ("{oops", "invalid JSON"),
     (json.dumps({"robots": [[0, 0, 1]], "tasks": [[1, 1]]}), "robots: expected shape"),
     (json.dumps({"robots": [[0, 0]], "tasks": [[1, 1], [2, 2]]}), "capacity"),
+    (json.dumps({"robots": [[1e300, 0]], "tasks": [[1, 1]]}), "robots[0]: coordinates must lie within"),
+    ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
+    (b"\xff\xfe{}", "not a text file"),
 ])
 def test_bad_world_files_give_one_clear_line(tmp_path, content, fragment):
     path = tmp_path / "bad.json"
-    if content is not None:
+    if isinstance(content, bytes):
+        path.write_bytes(content)
+    elif content is not None:
         path.write_text(content)
     proc = swarm("solve", "--world", str(path), "--json")
     assert proc.returncode == 2
@@ -116,3 +121,13 @@ def test_a_long_optimum_shows_its_time_against_the_limit_on_a_terminal(tmp_path)
     assert "optimum (highs, optimal)" in seen
     quiet = _on_a_terminal([swarm, "optimal", "--world", str(w), "--time-limit", "60", "--quiet"])
     assert "solving" not in quiet and "/60 s" not in quiet and "optimum (highs, optimal)" in quiet
+
+
+def test_json_output_is_strict_json():
+    """NaN and infinities (an optimum not found, a cost of an incomplete allocation) are
+    written as null: other programs' JSON parsers refuse ``NaN``."""
+    import numpy as np
+    from swarm.jsonable import strict
+    obj = {"cost": float("nan"), "bounds": (np.float64("inf"), 1.0), "bids": np.array([np.nan, 2.0]), "n": 3}
+    assert json.loads(json.dumps(strict(obj), allow_nan=False)) == {"cost": None, "bounds": [None, 1.0],
+                                                                     "bids": [None, 2.0], "n": 3}

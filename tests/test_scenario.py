@@ -169,6 +169,8 @@ def test_links_faults_and_overrides(tmp_path):
     ('[world]\nrobots = 3\nmax_tasks = 2\n[algorithm]\nname = "acalm"\n', "[world] max_tasks", "expected 1"),
     ('[world]\nrobots = 3\ntasks = 5\n[algorithm]\nname = "acalm"\n', "[world] tasks", "cannot be covered"),
     ('[world]\nrobots = 3\nside = -2\n[algorithm]\nname = "acalm"\n', "[world] side", "> 0"),
+    ('[world]\nrobots = 3\nside = 1e300\n[algorithm]\nname = "acalm"\n', "[world] side", "at most 1e+09"),
+    ("[run]\nseed = 99999999999999999999\n" + MINIMAL, "[run] seed", "<= 4294967295"),
     (MINIMAL + "[run]\nmax_iterations = 0\n", "[run] max_iterations", ">= 1"),
     (MINIMAL + '[network]\ngraph = "ring"\ncomm_range = 3.0\n', "[network] comm_range", "only applies"),
     (MINIMAL + '[links.overrides]\n"3-5" = { drop = 0.5 }\n', "[links.overrides]", "'A->B'"),
@@ -213,6 +215,25 @@ def test_missing_file(tmp_path):
 def test_scenario_error_is_a_value_error():
     with pytest.raises(ValueError, match=r"<mine>: \[run\] mode"):
         scenario_from_dict({"run": {"mode": 3}, "world": {"robots": 2}, "algorithm": {"name": "acalm"}}, "<mine>")
+
+
+def test_a_world_too_big_for_memory_is_refused_before_it_is_drawn(tmp_path):
+    p = write(tmp_path, '[world]\nrobots = 1000000000\ntasks = 3\n[algorithm]\nname = "acalm"\n')
+    with pytest.raises(ScenarioError, match=r"\[world\] robots: 1000000000 robots x 3 tasks needs about"):
+        build_world(load_scenario(p))
+
+
+def test_a_world_file_must_hold_the_robots_faults_and_links_name(tmp_path):
+    World(robots=[[0, 0], [1, 1], [2, 0]], tasks=[[0, 1], [2, 2], [3, 3]]).save(tmp_path / "w.json")
+    for extra, key in (('[[faults]]\nat = 1\nwhat = "crash"\ntargets = [3]\n', "[[faults]] crash at 1 s"),
+                       ('[[faults]]\nat = 1\nwhat = "partition"\ntargets = "isolate:3"\n', "[[faults]] partition"),
+                       ('[links.overrides]\n"0->3" = { drop = 0.5 }\n', "[links.overrides] '0->3'")):
+        sc = load_scenario(write(tmp_path, MINIMAL + extra))
+        with pytest.raises(ScenarioError, match=r"robot 3 is not in the world of --world \(robots 0\.\.2\)") as info:
+            build_world(sc, str(tmp_path / "w.json"))
+        assert key in str(info.value)
+    assert build_world(load_scenario(write(tmp_path, MINIMAL + '[[faults]]\nat = 1\nwhat = "crash"\n'
+                                                            'targets = [2]\n')), str(tmp_path / "w.json")).n_robots == 3
 
 
 def test_disconnected_disk_range_is_an_error(tmp_path):

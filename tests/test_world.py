@@ -29,6 +29,8 @@ def test_distances_and_costs_by_hand():
     (dict(robots=[[0, 0], [1, 0]], tasks=[[1, 1]], comm=[[0, 1], [0, 0]]), "symmetric"),
     (dict(robots=[[0, 0], [1, 0]], tasks=[[1, 1]], comm=[[0, 1]]), "comm: expected shape"),
     (dict(robots=[], tasks=[[1, 1]]), "robots"),
+    (dict(robots=[[0, 0]], tasks=[[1e10, 0]]), "tasks[0]: coordinates must lie within +-1e+09"),
+    (dict(robots=[[0, 0]], tasks=[[1, 1]], speeds=[1e-7]), "speeds[0]: must lie within [1e-06, 1e+06]"),
 ])
 def test_validation_errors_name_the_problem(kwargs, fragment):
     with pytest.raises(ValueError, match=None) as info:
@@ -97,3 +99,16 @@ def test_graph_builders():
         graphs.diameter(np.zeros((3, 3), dtype=int))
     with pytest.raises(ValueError, match="unknown graph kind"):
         graphs.build("star", 3)
+
+
+def test_the_api_names_a_wrong_argument():
+    from swarm import optimal, solve
+    w = generate(4, seed=1)
+    with pytest.raises(TypeError, match="world: expected a swarm.World, got dict"):
+        solve({"robots": [[0, 0]], "tasks": [[1, 1]]})
+    with pytest.raises(TypeError, match="world: expected a swarm.World, got str"):
+        optimal("w.json")
+    for bad in (1.7, True, "5"):
+        with pytest.raises(ValueError, match="max_iterations: expected an integer"):
+            solve(w, max_iterations=bad)
+    assert solve(w, max_iterations=np.int64(50)).converged
