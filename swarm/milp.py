@@ -10,7 +10,22 @@ import os
 import sys
 from dataclasses import dataclass, field
 
+import numpy as np
 import pulp
+
+#: the longest robot-task cost a world is solved at as given: the solvers' tolerances are
+#: absolute, so a world of tiny (or huge) distances is solved in units of its longest cost
+#: instead (``solver_unit``), and what it reports is given back in the world's units
+SOLVER_SCALE = (1e-2, 1e7)
+
+
+def solver_unit(cost: np.ndarray) -> float:
+    """The unit a robot-task cost matrix is solved in: 1, or its longest finite cost
+    when that lies outside ``SOLVER_SCALE``."""
+    finite = cost[np.isfinite(cost)]
+    longest = float(finite.max()) if finite.size else 0.0
+    lo, hi = SOLVER_SCALE
+    return longest if (0.0 < longest < lo or longest > hi) else 1.0
 
 
 @dataclass

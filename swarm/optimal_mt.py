@@ -65,13 +65,14 @@ from __future__ import annotations
 import itertools
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 import pulp
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
-from .milp import OptimalResult, highs_outcome, pulp_solver, solver_name
+from .milp import OptimalResult, highs_outcome, pulp_solver, solver_name, solver_unit
 from .optimal_mt_routes import solve_routes
 from .world import World, capable_assignment
 
@@ -658,10 +659,32 @@ def _paths_from_arcs(world: World, arcs: _Arcs, on: np.ndarray) -> Paths:
     return paths
 
 
-def solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
-             threads: int | None = None, heuristic_s: float | None = None,
-             prune: bool = True, seed=0, method: str = "routes") -> OptimalResult:
-    """The exact MT-SR-IA optimum (eq. 3.23-3.29); see the module doc.
+#: what an MT solve reports in cost units (given back in the world's units by ``solve_mt``)
+COST_OUTPUTS = ("incumbent_cost", "heuristic_cost", "warm_start_cost", "restricted_cost", "lower_bound",
+                "lp_bound", "lp_bound_nocuts", "lagrangian_bound", "threshold")
+
+
+def solve_mt(world: World, **kwargs) -> OptimalResult:
+    """The exact MT-SR-IA optimum (eq. 3.23-3.29); see the module doc and ``_solve_mt``.
+    A world whose costs lie outside ``milp.SOLVER_SCALE`` is solved in units of its
+    longest cost (``milp.solver_unit``); the result is in the world's units."""
+    unit = solver_unit(world.robot_task_cost)
+    if unit == 1.0:
+        return _solve_mt(world, **kwargs)
+    res = _solve_mt(replace(world, robots=world.robots / unit, tasks=world.tasks / unit), **kwargs)
+    if math.isfinite(res.cost):
+        res.cost = world.team_cost(res.paths)
+    res.objective *= unit
+    for key in COST_OUTPUTS:
+        if isinstance(res.extra.get(key), float):
+            res.extra[key] *= unit
+    return res
+
+
+def _solve_mt(world: World, *, time_limit: float | None = None, warm_start=None,
+              threads: int | None = None, heuristic_s: float | None = None,
+              prune: bool = True, seed=0, method: str = "routes") -> OptimalResult:
+    """The exact MT-SR-IA optimum of a world in the solver's units.
 
     ``time_limit`` bounds the whole call (heuristic, LP and MILP); ``warm_start`` is an
     optional feasible allocation (one path per robot) used as an incumbent; ``threads`` is

@@ -298,3 +298,23 @@ def test_cbc_fallback(monkeypatch):
     res = mod.solve_mt(w, method="arcs")
     assert res.status == "optimal"
     assert res.cost == pytest.approx(solve_mt(w).cost, abs=1e-6)
+
+
+@pytest.mark.parametrize("scale", [1e-9, 1e-7, 1e8])
+def test_the_optimum_does_not_depend_on_the_unit_of_length(scale):
+    """The solvers' tolerances are absolute: a world of tiny or huge distances is solved in
+    units of its longest cost, and reported in its own."""
+    g = np.random.default_rng(2)
+    st = World(robots=g.random((6, 2)), tasks=g.random((6, 2)))
+    mt = World(robots=g.random((3, 2)), tasks=g.random((7, 2)), variant="mt", max_tasks=3)
+    for w in (st, mt):
+        ref = optimal(w)
+        small = optimal(World(robots=w.robots * scale, tasks=w.tasks * scale, variant=w.variant,
+                              max_tasks=w.max_tasks))
+        assert small.status == "optimal"
+        assert small.cost == pytest.approx(ref.cost * scale, rel=1e-9)
+        assert small.objective == pytest.approx(ref.objective * scale, rel=1e-6)
+        if w.variant == "mt":
+            assert small.extra["lower_bound"] == pytest.approx(ref.extra["lower_bound"] * scale, rel=1e-6)
+        else:
+            assert small.extra["hungarian_cost"] == pytest.approx(small.cost, rel=1e-12)
