@@ -18,7 +18,7 @@ from pathlib import Path
 from robot_agent.net import read_proc_status
 from swarm.files import write_json_atomic
 from swarm.metrics import percent_optimality
-from swarm.jsonable import json_default
+from swarm.jsonable import json_default, strict
 from swarm.world import World
 
 from .monitor import SNAPSHOT_S
@@ -29,7 +29,7 @@ TOTALS = ("messages_sent", "messages_received", "messages_dropped", "messages_lo
 
 
 def write_json(path: Path, obj) -> None:
-    write_json_atomic(path, obj, indent=2, default=json_default, allow_nan=True)
+    write_json_atomic(path, strict(obj), indent=2, default=json_default, allow_nan=False)
 
 
 def final_paths(paths, latest: dict, n: int) -> list[list[int]]:
