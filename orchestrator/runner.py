@@ -663,10 +663,22 @@ class Emulation:
             raise ValueError(f"mode {spec.mode!r}: expected 'sync' or 'async'")
         try:
             with folder_lock(self.folder):
+                self._refuse_an_earlier_run()
                 return self._execute_locked()
         except FolderBusy as exc:
             raise UserError(f"{self.folder}: another run (pid {exc.holder}) is using this folder; "
                             "wait for it or choose another --out") from None
+
+    def _refuse_an_earlier_run(self) -> None:
+        """A run folder holds one run: writing a second into it would mix their files."""
+        earlier = self.folder / "results.json"
+        if earlier.exists():
+            try:
+                run = json.loads(earlier.read_text()).get("run", "?")
+            except (OSError, ValueError, AttributeError):
+                run = "?"
+            raise UserError(f"{self.folder}: holds an earlier run ({run}); choose another --out "
+                            "or remove that folder")
 
     def _execute_locked(self) -> dict:
         spec = self.spec

@@ -1,6 +1,6 @@
 """Run folders are unique per run and have one writer: two `swarm run` started at the
 same moment write two folders whose results and recordings are whole; a run pointed at a
-folder another run holds is refused with one line."""
+folder another run holds, or one that holds an earlier run, is refused with one line."""
 
 from __future__ import annotations
 
@@ -39,6 +39,14 @@ def test_two_runs_started_together_write_two_whole_folders(tmp_path):
         assert res["status"] == "converged" and folder.name == res["run"]
         rec = read_recording(folder / "recording.rrd")
         assert rec["iterations"] and "converged" in " ".join(rec["events"])
+    # a folder holds one run: another run into it would mix the two runs' files
+    before = (folders[0] / "results.json").read_bytes()
+    again = subprocess.run(cmd + ["--out", str(folders[0])], capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2
+    lines = again.stderr.strip().splitlines()
+    run = json.loads(before)["run"]
+    assert len(lines) == 1 and "holds an earlier run" in lines[0] and run in lines[0], again.stderr
+    assert (folders[0] / "results.json").read_bytes() == before
 
 
 def test_a_folder_in_use_is_refused(tmp_path):
@@ -66,3 +74,4 @@ def test_a_folder_in_use_is_refused(tmp_path):
         first.communicate(timeout=60)
     assert first.returncode == 143      # 128 + SIGTERM, as a shell reports it
     assert json.loads((out / "results.json").read_text())["status"] == "interrupted"
+
