@@ -562,3 +562,25 @@ def test_the_team_context_adds_the_same_bytes_to_a_frame_whatever_the_team_size(
         w = World(rng.uniform(0, 50, (n, 2)), rng.uniform(0, 50, (4 * n, 2)), variant="mt", max_tasks=4)
         added.add(frame("learned-nam", w) - frame("cbba", w))
     assert len(added) == 1 and 16 + 8 * 4 <= added.pop() <= 16 + 8 * 4 + 64
+
+
+def test_the_reference_bid_stays_positive_and_ordered_beyond_its_knee():
+    d = np.linspace(0.0, 40.0, 4001)
+    b = nets.reference_bid(d)
+    below = d <= nets.REF_KNEE
+    assert np.array_equal(b[below], nets.K_REF - d[below])      # the thesis-size worlds: unchanged
+    assert (b > 0).all() and (np.diff(b) < 0).all()
+    assert nets.reference_bid(np.array([nets.REF_KNEE + 1e-12]))[0] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("world", [
+    # tasks close together, far from the robots: Delta D / S above K_REF for every robot
+    World(robots=[[13.15, 14.36], [14.26, 7.62]], tasks=[[8.97, 4.50], [8.21, 4.69]], variant="mt", max_tasks=3),
+    World(robots=[[0, 0], [5, 5]], tasks=[[2, 2]] * 4, variant="mt", max_tasks=2),     # one spot, S = 0
+])
+@pytest.mark.parametrize("algorithm", ["learned-reference", "learned-nam", "learned-lstm", "learned-st",
+                                       "learned-hybrid"])
+def test_learned_bidders_allocate_tasks_that_lie_far_from_every_robot(world, algorithm):
+    r = run_sync(world, algorithm, max_iterations=200)
+    assert r.converged
+    assert sorted(j for p in r.paths for j in p) == list(range(world.n_tasks))

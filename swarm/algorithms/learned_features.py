@@ -55,7 +55,7 @@ from __future__ import annotations
 import numpy as np
 
 from .cbba import insert_tasks, insertion_costs
-from .learned_nets import K_REF, TEAM_COLUMN
+from .learned_nets import K_REF, TEAM_COLUMN, reference_bid
 from .protocol import NO_ROBOT
 
 N_FEATURES = 25
@@ -183,7 +183,7 @@ def phi(ids, positions, tasks, d_robot, d_task, y, z, bundle, path, length, roun
     last = np.where(length > 0, bids_last, K_REF) if bids_last is not None else np.full(R, K_REF)
     last = np.clip(last, -10.0, 10.0)
     out[..., 17] = last[:, None]
-    ref = K_REF - delta / S
+    ref = reference_bid(delta / S)
     for col_win, col_best, value in ((18, 19, ref), (21, 20, np.minimum(ref, last[:, None]))):
         win = (value > y) & ~inb
         cost = np.where(win, delta, np.inf)

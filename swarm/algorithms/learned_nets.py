@@ -218,6 +218,19 @@ RESIDUAL_SCALE = 0.5
 LEGACY_ANNEAL = 10
 #: the reference bid scale: the reference bids K_REF - Delta D / S (features 17-21 use it too)
 K_REF = 3.0
+#: where the reference bid leaves its linear form K_REF - Delta D / S: beyond, it decays as
+#: exp(-(Delta D / S - REF_KNEE)), so it stays positive and keeps ranking robots by cost.
+#: Why: S is the task spread, so tasks lying close together far from the robots make
+#: Delta D / S exceed K_REF, and a bid that went negative was never placed: such a world
+#: was never allocated. On the thesis' worlds Delta D / S stays below 2 (at most 1.87 on
+#: every training and validation set), where nothing changes.
+REF_KNEE = K_REF - 1.0
+
+
+def reference_bid(d, ops=NP):
+    """The reference bid for Delta D / S = ``d``: K_REF - d up to REF_KNEE, then the
+    positive, decreasing tail (continuous at the knee, where both are 1)."""
+    return ops.where(d <= REF_KNEE, K_REF - d, ops.exp(-ops.relu(d - REF_KNEE)))
 
 
 def is_late(x, anneal: int):
@@ -230,7 +243,7 @@ def is_late(x, anneal: int):
 def reference(x, ops=NP, anneal: int = LEGACY_ANNEAL):
     """``swarm.algorithms.learned_features.reference_bids`` in shared math (no gradient flows through it)."""
     late = is_late(x, anneal)
-    ref = K_REF - x[..., 1]                       # bid K_REF - Delta D / S
+    ref = reference_bid(x[..., 1], ops)
     capped = ops.minimum(ref, x[..., 17])
     return ops.where(late, ops.where(x[..., 20] > 0, capped, ref * 0.0 - 1.0),
                      ops.where(x[..., 19] > 0, ref, ref * 0.0 - 1.0))
@@ -286,7 +299,7 @@ def bids_for_choice(x, chosen, anneal: int, ops=NP):
     ``anneal`` the reference bid K_REF - Delta D / S on it and -1 elsewhere (so one task joins
     the bundle per iteration, as with the reference); from ``anneal`` on the reference's
     DMG-capped bid."""
-    early = ops.where(chosen, K_REF - x[..., 1], x[..., 1] * 0.0 - 1.0)
+    early = ops.where(chosen, reference_bid(x[..., 1], ops), x[..., 1] * 0.0 - 1.0)
     return ops.where(is_late(x, anneal), reference(x, ops, anneal), early)
 
 
