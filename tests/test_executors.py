@@ -99,7 +99,8 @@ def _cache(path: Path) -> dict:
 
 
 @pytest.mark.slow
-def test_sweep_and_evaluate_on_ray_equal_the_local_pool(ray_cluster, tmp_path, capsys):
+def test_sweep_and_evaluate_on_ray_equal_the_local_pool_then_run_beside_the_dead_cluster(
+        ray_cluster, tmp_path, capsys):
     address = ray_cluster.address
     local, on_ray = tmp_path / "local", tmp_path / "ray"
     common = [str(MT_QUICK), "--worlds", "4", "-q"]
@@ -126,18 +127,15 @@ def test_sweep_and_evaluate_on_ray_equal_the_local_pool(ray_cluster, tmp_path, c
     ea, eb = _table(tmp_path / "e_local" / "results.csv"), _table(tmp_path / "e_ray" / "results.csv")
     assert len(ea) == 6 and ea == eb
 
-
-@pytest.mark.slow
-def test_without_an_address_a_private_instance_runs_even_beside_a_dead_cluster(ray_cluster, tmp_path):
-    """Ray's own default joins the last ``ray start`` of the machine and waits minutes when
-    that cluster is gone; without --address (and RAY_ADDRESS) the run starts its own."""
-    ray_cluster.stop()                      # the machine's last cluster is now a dead one
+    # Ray's own default joins the last `ray start` of the machine and waits minutes when that
+    # cluster is gone; without --address (and RAY_ADDRESS) the run starts its own instance
+    ray_cluster.stop()
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
     p = subprocess.run([sys.executable, "-m", "swarm", "sweep", str(MT_QUICK), "--worlds", "2", "-q",
-                        "-o", str(tmp_path / "out"), "--executor", "ray"],
+                        "-o", str(tmp_path / "private"), "--executor", "ray"],
                        capture_output=True, text=True, timeout=120, cwd=ROOT, env=env)
     assert p.returncode == 0, p.stderr[-2000:]
-    assert len(_table(tmp_path / "out" / "results.csv")) == 6
+    assert len(_table(tmp_path / "private" / "results.csv")) == 6
 
 
 def _swarm(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
