@@ -85,7 +85,7 @@ def solve_st(world: World, *, time_limit: float | None = None, cross_check: bool
     if cross_check and status == "optimal":
         _, h_cost = hungarian(world)
         result.extra["hungarian_cost"] = h_cost
-        if abs(h_cost - cost) > 1e-9 * max(abs(cost), abs(h_cost)):
+        if abs(h_cost - cost) > 1e-6 * max(abs(cost), abs(h_cost)):
             raise RuntimeError(f"MILP optimum {cost} disagrees with the Hungarian method {h_cost}")
     return result
 

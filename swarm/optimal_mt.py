@@ -671,7 +671,9 @@ def solve_mt(world: World, **kwargs) -> OptimalResult:
     unit = solver_unit(world.robot_task_cost)
     if unit == 1.0:
         return _solve_mt(world, **kwargs)
-    res = _solve_mt(replace(world, robots=world.robots / unit, tasks=world.tasks / unit), **kwargs)
+    origin = np.minimum(world.robots.min(axis=0), world.tasks.min(axis=0))    # costs are distances
+    res = _solve_mt(replace(world, robots=(world.robots - origin) / unit, tasks=(world.tasks - origin) / unit),
+                    **kwargs)
     if math.isfinite(res.cost):
         res.cost = world.team_cost(res.paths)
     res.objective *= unit

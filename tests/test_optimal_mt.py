@@ -318,3 +318,13 @@ def test_the_optimum_does_not_depend_on_the_unit_of_length(scale):
             assert small.extra["lower_bound"] == pytest.approx(ref.extra["lower_bound"] * scale, rel=1e-6)
         else:
             assert small.extra["hungarian_cost"] == pytest.approx(small.cost, rel=1e-12)
+
+
+def test_a_small_world_far_from_the_origin_is_solved_where_it_lies():
+    """Solved in units of its longest cost, from its own corner: its coordinates in those
+    units stay inside the bounds a world may have."""
+    g = np.random.default_rng(5)
+    w = World(robots=9e8 + g.random((3, 2)) * 1e-3, tasks=9e8 + g.random((6, 2)) * 1e-3, variant="mt", max_tasks=3)
+    res = optimal(w)
+    assert res.status == "optimal"
+    assert res.cost == pytest.approx(brute_force_mt(w)[1], rel=1e-9)
