@@ -33,8 +33,8 @@ Path_ = tuple[int, ...]
 
 #: the largest coordinate (in absolute value) and the speed range a world may use: within
 #: them every distance and travel time stays far below 2**53, where the reward constant
-#: K = floor(longest) + 1 would no longer exceed the longest cost (and costs overflow
-#: long before float64 does)
+#: K = floor(longest) + 1 would no longer exceed the longest cost (and far below where
+#: distances overflow float64)
 MAX_COORDINATE = 1e9
 SPEED_RANGE = (1e-6, 1e6)
 
