@@ -7,9 +7,12 @@ publisher holding robot 0's credential and ``--subscribers`` robot sessions on
 ``robot/*/bids`` (each declaring robot 0's key, as robots do), each its own process.
 Robot 0 puts ``--frames`` 2 KB frames as fast as the router takes them; the router's
 CPU time (its process's, from ``/proc``) is divided by the copies delivered. Modes,
-interleaved: the run's policy (``acl``), access control off with authentication on
-(``no-acl``). Why: at 120 robots on a complete graph a run forwards about a million
-copies, so a microsecond per copy in the router is a second on the run's critical path.
+interleaved: access control off with authentication on (``no-acl``); the run's policy
+with subscribers on ``robot/*/bids`` only (``acl``: the router checks each copy against
+the policy); the policy with each subscriber also holding an exact subscription to robot
+0's key, as robots on a secured run do (``acl, exact``: the router's cached decision).
+Why: at 120 robots on a complete graph a run forwards about a million copies, so a
+microsecond per copy in the router is a second on the run's critical path.
 """
 
 from __future__ import annotations
@@ -35,13 +38,15 @@ def _cpu_s(pid: int) -> float:
     return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def subscriber(conf_file: str) -> None:
+def subscriber(conf_file: str, exact: bool) -> None:
     import zenoh
     from robot_agent.net import Keys, make_config
     keys, got = Keys(RUN), [0]
     with zenoh.open(make_config("client", (), (), conf_file)) as s:
-        s.declare_keyexpr(keys.bids(0))
+        ke = s.declare_keyexpr(keys.bids(0))
         s.declare_subscriber(keys.bids("*"), lambda _: got.__setitem__(0, got[0] + 1))
+        if exact:       # as robots on a secured run do (robot_agent.transport.declare_robot)
+            s.declare_subscriber(ke, zenoh.handlers.RingChannel(1))
         print("ready", flush=True)
         sys.stdin.readline()
         print(got[0], flush=True)
@@ -75,7 +80,8 @@ def one(mode: str, subscribers: int, frames: int) -> float:
         try:
             sec.write_clients(router.robot_endpoints)
             me = [sys.executable, __file__]
-            subs = [subprocess.Popen(me + ["--role", "sub", "--conf", str(sec.robot_config(i))],
+            exact = ["--exact"] if mode == "acl, exact" else []
+            subs = [subprocess.Popen(me + ["--role", "sub", "--conf", str(sec.robot_config(i)), *exact],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
                     for i in range(1, n)]
             for p in subs:
@@ -102,22 +108,23 @@ def main(argv=None) -> int:
     ap.add_argument("--tries", type=int, default=2)
     ap.add_argument("--role", choices=("sub", "pub"), default=None, help=argparse.SUPPRESS)
     ap.add_argument("--conf", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--exact", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.role == "sub":
-        subscriber(a.conf)
+        subscriber(a.conf, a.exact)
         return 0
     if a.role == "pub":
         publisher(a.conf, a.frames)
         return 0
-    got: dict[str, list[float]] = {"no-acl": [], "acl": []}
+    got: dict[str, list[float]] = {"no-acl": [], "acl": [], "acl, exact": []}
     for t in range(a.tries):
         for mode in got:
             got[mode].append(one(mode, a.subscribers, a.frames))
-            print(f"  try {t + 1} {mode:7s} {got[mode][-1]:.2f} us of router CPU per delivered copy", flush=True)
+            print(f"  try {t + 1} {mode:10s} {got[mode][-1]:.2f} us of router CPU per delivered copy", flush=True)
     base = statistics.median(got["no-acl"])
     for mode, us in got.items():
         m = statistics.median(us)
-        print(f"{mode:7s} median {m:.2f} us per copy ({100 * (m / base - 1):+.0f} %)")
+        print(f"{mode:10s} median {m:.2f} us per copy ({100 * (m / base - 1):+.0f} %)")
     return 0
 
 

@@ -68,9 +68,9 @@ def bench_overhead(scenario: str, robots: int, tries: int, record: bool = True) 
     got: dict[str, list[dict]] = {m: [] for m in modes}
     with tempfile.TemporaryDirectory() as d:
         for t in range(tries):
-            for m, extra in modes.items():
+            for i, (m, extra) in enumerate(modes.items()):
                 res = _run(scenario, robots, extra() + ([] if record else ["--no-record"]),
-                           Path(d) / f"{t}-{len(got[m])}-{m[:8].strip()}")
+                           Path(d) / f"try{t}-mode{i}")
                 got[m].append(res)
                 print(f"  try {t + 1} {m:24s} ready {res['ready_s']:.2f} s, converge {res['converge_s']:.3f} s, "
                       f"{res['iterations']} iterations, command {res['command_s']:.1f} s", flush=True)

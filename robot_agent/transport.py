@@ -157,7 +157,8 @@ class Transport:
         except Exception:       # the subscriber was undeclared: the session is closing
             return
 
-    def declare_robot(self, neighbours, n_robots: int, lossless: bool = True) -> None:
+    def declare_robot(self, neighbours, n_robots: int, lossless: bool = True,
+                      router_checks_access: bool = False) -> None:
         """Subscriptions to the neighbours' bids, publishers, liveliness (module doc).
         A robot that hears every other robot subscribes once to ``robot/*/bids`` and
         drains it from a thread (``_pump``); otherwise one callback per neighbour.
@@ -168,7 +169,13 @@ class Transport:
         would, instead of waiting for it while every other robot's traffic queues behind
         (asynchronous robots rebroadcast every period: a lost copy only delays), and
         the pump's channel is a ring that drops the oldest copies of a robot that falls
-        behind, not a FIFO that stalls its Zenoh thread."""
+        behind, not a FIFO that stalls its Zenoh thread.
+
+        ``router_checks_access``: the router applies an access-control policy. It caches
+        its decision per key a client subscribed to exactly; a copy that reaches this
+        robot only through ``robot/*/bids`` is checked against the whole policy, about a
+        microsecond of the router's CPU each (``bench/router_acl.py``), so the robot also
+        subscribes to each neighbour's key exactly (a one-sample ring, never read)."""
         s, keys = self.session, self.keys
         subscriptions = keys.bid_subscriptions(self.robot, neighbours, n_robots)
         # Each heard key declared: the router sends its numeric id and this session
@@ -184,6 +191,8 @@ class Transport:
                        else zenoh.handlers.RingChannel(RING_ROUNDS * max(1, len(self._heard))))
             sub = s.declare_subscriber(subscriptions[0], handler)
             self._keep.append(sub)
+            if router_checks_access:        # the cached access decision for every copy
+                self._keep += [s.declare_subscriber(ke, zenoh.handlers.RingChannel(1)) for ke in self._keyexprs]
             threading.Thread(target=self._pump, args=(sub.handler,), name="bids", daemon=True).start()
         else:
             for k, key in zip(neighbours, subscriptions):
