@@ -71,13 +71,21 @@ def bench_overhead(scenario: str, robots: int, tries: int, record: bool = True) 
             for i, (m, extra) in enumerate(modes.items()):
                 res = _run(scenario, robots, extra() + ([] if record else ["--no-record"]),
                            Path(d) / f"try{t}-mode{i}")
+                cpu = res.get("cpu_s", {})
+                res["cpu_total_s"] = sum(cpu.get(k, 0.0) for k in ("robots_user", "robots_system",
+                                                                   "orchestrator_user", "orchestrator_system"))
                 got[m].append(res)
                 print(f"  try {t + 1} {m:24s} ready {res['ready_s']:.2f} s, converge {res['converge_s']:.3f} s, "
-                      f"{res['iterations']} iterations, command {res['command_s']:.1f} s", flush=True)
+                      f"{res['iterations']} iterations, command {res['command_s']:.1f} s, "
+                      f"CPU {res['cpu_total_s']:.1f} s", flush=True)
     table = {}
     for m, runs in got.items():
         table[m] = {k: statistics.median(r[k] for r in runs)
-                    for k in ("ready_s", "converge_s", "wall_per_iteration_s", "command_s")}
+                    for k in ("ready_s", "converge_s", "wall_per_iteration_s", "command_s", "cpu_total_s")}
+        # this machine's speed drifts between tries: each try's ratio to the insecure run
+        # beside it is steadier than a ratio of medians
+        table[m]["command_ratio"] = statistics.median(
+            r["command_s"] / b["command_s"] for r, b in zip(runs, got["insecure"]))
     return table
 
 
@@ -140,12 +148,15 @@ def main(argv=None) -> int:
               f"recording {'off' if a.no_record else 'on'}")
         t = bench_overhead(a.scenario, a.robots, a.tries, record=not a.no_record)
         base = t["insecure"]
-        print(f"  {'mode':24s} {'ready s':>8s} {'converge s':>11s} {'s/iter':>8s} {'command s':>10s}  overhead (converge, command)")
+        print(f"  {'mode':24s} {'ready s':>8s} {'converge s':>11s} {'s/iter':>8s} {'command s':>10s} {'CPU s':>7s}"
+              f"  overhead (converge, command, CPU; median of per-try command ratios)")
         for m, row in t.items():
             over = (f"{100 * (row['converge_s'] / base['converge_s'] - 1):+.1f} %, "
-                    f"{100 * (row['command_s'] / base['command_s'] - 1):+.1f} %") if m != "insecure" else ""
+                    f"{100 * (row['command_s'] / base['command_s'] - 1):+.1f} %, "
+                    f"{100 * (row['cpu_total_s'] / base['cpu_total_s'] - 1):+.1f} %; "
+                    f"{100 * (row['command_ratio'] - 1):+.1f} %") if m != "insecure" else ""
             print(f"  {m:24s} {row['ready_s']:8.2f} {row['converge_s']:11.3f} "
-                  f"{row['wall_per_iteration_s']:8.4f} {row['command_s']:10.2f}  {over}")
+                  f"{row['wall_per_iteration_s']:8.4f} {row['command_s']:10.2f} {row['cpu_total_s']:7.1f}  {over}")
     if a.only in (None, "flood"):
         f = bench_flood(a.frames)
         for name, row in f.items():

@@ -3,6 +3,8 @@
     git worktree add /tmp/base ee6c5ba
     .venv/bin/python bench/side_by_side.py --tree base=/tmp/base --tree main=. --tries 3 \\
         scenarios/st_120.toml
+    .venv/bin/python bench/side_by_side.py --tree insecure=.,--insecure --tree secured=. \\
+        scenarios/st_120.toml           # the same tree, its own arguments after commas
 
 Why: this machine is shared and noisy, so a figure "x times less CPU" only means
 something when both sides ran on it at the same time, interleaved. Each try runs
@@ -51,22 +53,24 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("scenario", help="scenario file, relative to each tree (e.g. scenarios/st_120.toml)")
     ap.add_argument("args", nargs=argparse.REMAINDER, help="more `swarm run` arguments, after --")
-    ap.add_argument("--tree", action="append", required=True, metavar="NAME=PATH",
-                    help="a checkout to run (repeat; the first is the reference for ratios)")
+    ap.add_argument("--tree", action="append", required=True, metavar="NAME=PATH[,ARG...]",
+                    help="a checkout to run, with `swarm run` arguments of its own after commas "
+                         "(e.g. insecure=.,--insecure); repeat; the first is the reference for ratios")
     ap.add_argument("--tries", type=int, default=3)
     a = ap.parse_args(argv)
     trees = []
     for spec in a.tree:
-        name, _, path = spec.partition("=")
-        if not path or not (Path(path) / "swarm").is_dir():
-            ap.error(f"--tree {spec}: expected NAME=PATH to a checkout")
-        trees.append((name, Path(path).resolve()))
+        name, _, rest = spec.partition("=")
+        path, *own = rest.split(",")
+        if not name or not path or not (Path(path) / "swarm").is_dir():
+            ap.error(f"--tree {spec}: expected NAME=PATH[,ARG...] with PATH a checkout")
+        trees.append((name, Path(path).resolve(), own))
     extra = [x for x in a.args if x != "--"]
-    got: dict[str, list[dict]] = {name: [] for name, _ in trees}
+    got: dict[str, list[dict]] = {name: [] for name, _, _ in trees}
     with tempfile.TemporaryDirectory() as d:
         for t in range(a.tries):
-            for name, tree in trees:
-                row = run_once(tree, a.scenario, extra, Path(d) / f"{name}-{t}")
+            for i, (name, tree, own) in enumerate(trees):
+                row = run_once(tree, a.scenario, extra + own, Path(d) / f"tree{i}-{t}")
                 got[name].append(row)
                 print(f"try {t + 1} {name:>10s}: {row['status']}, {row['iterations']} iterations, "
                       + ", ".join(f"{k} {row[k]:.2f}" for k in MEASURES if row[k] is not None), flush=True)
