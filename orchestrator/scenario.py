@@ -32,6 +32,7 @@ from swarm import config
 from swarm.config import (AlgorithmSpec, Checker, ConfigError, FaultSpec, LinksConfig, NetworkSpec,
                           WorldSpec)
 from swarm.engine import DEFAULT_MAX_ITERATIONS
+from swarm.links import parse_link_key
 from swarm.options import SEED_MAX
 from swarm.world import World
 
@@ -244,17 +245,19 @@ def build_world(sc: Scenario, world_file: str | Path | None = None) -> World:
     return dataclasses.replace(world, meta={**world.meta, "scenario": sc.run.name})
 
 
-def _robot_ids(fault: FaultSpec) -> list[int]:
+def _link_ids(keys) -> list[int]:
+    """The robot ids link keys ("3->5", "*->7") name."""
+    return [i for key in keys for i in parse_link_key(key) if i is not None]
+
+
+def _robot_ids(fault: FaultSpec, n_robots: int) -> list[int]:
     """The robot ids a parsed fault names."""
-    t = fault.targets
     if fault.what in ("crash", "pause", "restart"):
-        return list(t)
+        return list(fault.targets)
     if fault.what == "partition":
-        if isinstance(t, str):
-            return [int(t.split(":", 1)[1])] if t.startswith("isolate:") else []
-        return [i for group in t for i in group]
+        return [i for group in fault.groups(n_robots) for i in group]
     if fault.what == "link":
-        return [int(p) for key in t for p in key.split("->") if p.strip() != "*"]
+        return _link_ids(fault.targets)
     return []
 
 
@@ -265,13 +268,13 @@ def _check_robot_ids(sc: Scenario, n_robots: int, source: str, where: str) -> No
         raise ScenarioError(f"{source}: {key}: robot {i} is not in the world of {where} "
                             f"(robots 0..{n_robots - 1})")
     for f in sc.faults:
-        for i in _robot_ids(f):
+        for i in _robot_ids(f, n_robots):
             if i >= n_robots:
                 refuse(f"[[faults]] {f.what} at {f.at:g} s", i)
     for key in sc.links.overrides:
-        for part in key.split("->"):
-            if part.strip() != "*" and int(part) >= n_robots:
-                refuse(f"[links.overrides] {key!r}", int(part))
+        for i in _link_ids([key]):
+            if i >= n_robots:
+                refuse(f"[links.overrides] {key!r}", i)
 
 
 def _check_counts(source: str, ws: WorldSpec, world: World) -> None:
