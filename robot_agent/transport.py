@@ -32,11 +32,6 @@ from swarm import wire
 
 from .net import Keys, priority, undeclare_all
 
-#: the bid pump naps PUMP_GATHER_S after a batch of fewer than PUMP_BATCH copies, so
-#: that the copies of one round are taken in a few batches, not one wake-up each
-PUMP_BATCH = 32
-PUMP_GATHER_S = 0.001
-
 #: copies a synchronous robot's channel holds (every copy counts: it blocks beyond), and
 #: the rounds of copies per neighbour an asynchronous robot's ring keeps (older ones go)
 FIFO_COPIES = 1 << 16
@@ -132,7 +127,9 @@ class Transport:
 
         A Python callback per sample costs ~25 us of CPU on Zenoh's thread (it takes the
         GIL from a thread Python does not know); draining a channel from a Python thread
-        costs a few, and a batch takes the GIL once."""
+        costs a few, and a batch takes the GIL once. It takes what has arrived as soon
+        as it arrives: a nap to let copies gather costs a sleep per batch and delays the
+        round, while the copies still come in about as many batches (the router's)."""
         pending, wake, mono = self.pending, self.wake, time.monotonic
         sender_of = {self.keys.bids(k): k for k in self._heard}
         sender_of[self.keys.bids(self.robot)] = None        # its own bids, looped back
@@ -152,8 +149,6 @@ class Transport:
                     pending.append((BIDS, senders, (frames, t)))
                 if self.pumped - self.taken >= self.wake_at:
                     wake.set()
-                if len(senders) < PUMP_BATCH:     # let copies gather: one wake-up for many
-                    time.sleep(PUMP_GATHER_S)
         except Exception:       # the subscriber was undeclared: the session is closing
             return
 
