@@ -62,6 +62,7 @@ def _run(scenario: str, robots: int, extra: list[str], folder: Path) -> dict:
 
 
 def bench_overhead(scenario: str, robots: int, tries: int, record: bool = True) -> dict:
+    from orchestrator.results import cpu_seconds
     from orchestrator.router import free_tcp_port
     modes = {"insecure": lambda: ["--insecure"], "secured (tcp loopback)": lambda: [],
              "secured (tls loopback)": lambda: ["--listen", f"tls/127.0.0.1:{free_tcp_port()}"]}
@@ -71,9 +72,7 @@ def bench_overhead(scenario: str, robots: int, tries: int, record: bool = True) 
             for i, (m, extra) in enumerate(modes.items()):
                 res = _run(scenario, robots, extra() + ([] if record else ["--no-record"]),
                            Path(d) / f"try{t}-mode{i}")
-                cpu = res.get("cpu_s", {})
-                res["cpu_total_s"] = sum(cpu.get(k, 0.0) for k in ("robots_user", "robots_system",
-                                                                   "orchestrator_user", "orchestrator_system"))
+                res["cpu_total_s"] = sum(cpu_seconds(res).values())
                 got[m].append(res)
                 print(f"  try {t + 1} {m:24s} ready {res['ready_s']:.2f} s, converge {res['converge_s']:.3f} s, "
                       f"{res['iterations']} iterations, command {res['command_s']:.1f} s, "

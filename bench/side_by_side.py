@@ -28,6 +28,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from orchestrator.results import cpu_seconds  # noqa: E402
+
 MEASURES = ("command_s", "ready_s", "converge_s", "robot_cpu_s", "orchestrator_cpu_s")
 
 
@@ -41,11 +45,10 @@ def run_once(tree: Path, scenario: str, extra: list[str], out: Path) -> dict:
         res = json.loads((out / "results.json").read_text())
     except (OSError, ValueError):
         raise SystemExit(f"{tree}: no results ({proc.returncode}): {proc.stderr[-2000:]}")
-    cpu = res.get("cpu_s", {})
+    cpu = cpu_seconds(res)
     return {"status": res["status"], "iterations": res.get("iterations"), "command_s": command_s,
             "ready_s": res.get("ready_s"), "converge_s": res.get("converge_s"),
-            "robot_cpu_s": cpu.get("robots_user", 0) + cpu.get("robots_system", 0),
-            "orchestrator_cpu_s": cpu.get("orchestrator_user", 0) + cpu.get("orchestrator_system", 0)}
+            "robot_cpu_s": cpu["robots"], "orchestrator_cpu_s": cpu["orchestrator"]}
 
 
 def main(argv=None) -> int:

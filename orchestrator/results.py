@@ -128,6 +128,13 @@ def resources(robots: list[dict]) -> dict:
     }
 
 
+def cpu_seconds(res: dict) -> dict[str, float]:
+    """The robots' and the orchestrator's CPU seconds (user + system) of a results.json."""
+    cpu = res.get("cpu_s") or {}
+    return {who: cpu.get(f"{who}_user", 0.0) + cpu.get(f"{who}_system", 0.0)
+            for who in ("robots", "orchestrator")}
+
+
 def optimum(world: World, res: dict, time_limit_s: float | None) -> dict:
     """The MILP optimum and percent optimality of ``res`` (which has the assignment and
     liveness fields). Percent optimality only against a proven optimum; otherwise

@@ -66,8 +66,7 @@ def run_sync(world: World, algorithm: str = "acalm", *, max_iterations: int | No
              params: dict | None = None, record_history: bool = False, arrivals=None) -> Result:
     """Run one algorithm on one world with ideal, synchronous links; ``arrivals``: tasks
     that arrive at given iterations (``swarm.arrivals``), the result over the final set."""
-    if not isinstance(world, World):
-        raise TypeError(f"world: expected a swarm.World, got {type(world).__name__}")
+    World.expect(world)
     if max_iterations is not None and (isinstance(max_iterations, bool) or
                                        not isinstance(max_iterations, (int, np.integer))):
         raise ValueError(f"max_iterations: expected an integer, got {max_iterations!r}")

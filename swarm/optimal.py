@@ -92,8 +92,7 @@ def solve_st(world: World, *, time_limit: float | None = None, cross_check: bool
 
 def optimal(world: World, **kwargs) -> OptimalResult:
     """The exact optimum of a world (ST or MT), with ``.paths`` and ``.cost``."""
-    if not isinstance(world, World):
-        raise TypeError(f"world: expected a swarm.World, got {type(world).__name__}")
+    World.expect(world)
     if world.variant == "st":
         return solve_st(world, **kwargs)
     return solve_mt(world, **kwargs)

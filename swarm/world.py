@@ -346,6 +346,14 @@ class World:
         return out
 
     @classmethod
+    def expect(cls, value, what: str = "world") -> "World":
+        """``value`` when it is a World, else a TypeError naming ``what``: the public entry
+        points (``run_sync``, ``optimal``) take worlds from users' code."""
+        if not isinstance(value, cls):
+            raise TypeError(f"{what}: expected a swarm.World, got {type(value).__name__}")
+        return value
+
+    @classmethod
     def from_dict(cls, data: dict, *, source: str = "world") -> "World":
         if not isinstance(data, dict):
             raise ValueError(f"{source}: expected a JSON object, got {type(data).__name__}")
