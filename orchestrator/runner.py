@@ -55,9 +55,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
-from zenoh.handlers import Callback
 
-from robot_agent.net import Keys, priority, undeclare_all
+from robot_agent.net import Keys, priority, undeclare_all, zenoh_callback
 from swarm import arrivals as arrivals_
 from swarm import wire
 from swarm.engine import DEFAULT_MAX_ITERATIONS
@@ -332,11 +331,11 @@ class Emulation:
         s = self.router.session
         k = self.keys
         self._keep.append(s.declare_subscriber(f"{k.prefix}/robot/*/state",
-                                               Callback(self._on_state, indirect=False)))
+                                               zenoh_callback(self._on_state)))
         self._keep.append(s.liveliness().declare_subscriber(
-            f"{k.prefix}/alive/*", Callback(self._on_alive, indirect=False), history=True))
+            f"{k.prefix}/alive/*", zenoh_callback(self._on_alive), history=True))
         self._keep.append(s.declare_queryable(f"{k.prefix}/ctl/view/*",
-                                              Callback(self._on_view, indirect=False)))
+                                              zenoh_callback(self._on_view)))
         self.ctl = {w: s.declare_publisher(k.ctl(w), congestion_control=zenoh.CongestionControl.BLOCK,
                                            priority=priority("control"))
                     for w in ("start", "horizon", "stop", "links", "final", "arrivals")}

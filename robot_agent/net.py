@@ -81,6 +81,34 @@ def priority(kind: str):
     return getattr(zenoh.Priority, PRIORITY[kind])
 
 
+#: Zenoh threads whose Python thread state is kept (``zenoh_callback``)
+_ADOPTED_THREADS: set[int] = set()
+
+
+def zenoh_callback(fn):
+    """``fn(sample)`` as a callback that runs on Zenoh's own threads (``indirect=False``).
+
+    Why: zenoh-python takes the GIL for each call with ``PyGILState_Ensure``. On a thread
+    Python did not start, that makes a new Python thread state and the release at the end
+    of the call destroys it again: about 15 us of CPU per sample. So the first call on each
+    Zenoh thread takes one more hold of its thread state and never releases it; the state
+    is kept, and later calls only take the GIL (a 2 KB sample: 7.5 instead of 19 to 23 us
+    of CPU). The states live as long as their threads do."""
+    import ctypes
+    import threading
+
+    from zenoh.handlers import Callback
+
+    adopted, get_ident, ensure = _ADOPTED_THREADS, threading.get_ident, ctypes.pythonapi.PyGILState_Ensure
+
+    def call(sample):
+        if get_ident() not in adopted:
+            adopted.add(get_ident())
+            ensure()
+        fn(sample)
+    return Callback(call, indirect=False)
+
+
 #: How long a link may stay silent before the other end drops it (Zenoh's lease; its
 #: default is 10 s). A process that is starved of CPU, or whose router is, stays connected
 #: this long; a crashed one is seen at once all the same, because the kernel closes its

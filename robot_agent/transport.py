@@ -3,12 +3,12 @@
 Received samples only get enqueued on ``pending`` (raw bytes; a synchronous bid copy of an
 iteration past ``ceiling`` is counted and dropped instead); decoding, validation and
 the algorithm run on the robot's main thread (``robot_agent.agent``), which sleeps on
-``wake``. A robot that hears every other robot drains one subscriber on
-``robot/*/bids`` (a FIFO in synchronous runs, a ring in asynchronous ones) from a
-thread, in batches (``_pump``); otherwise callbacks run on
-Zenoh's own threads (``indirect=False``: no Python thread per subscriber). Bid copies
-wake the main thread only once ``wake_at`` items are queued (the bids it still misses);
-control events always wake it.
+``wake``. Callbacks run on Zenoh's own threads (``net.zenoh_callback``: no Python thread
+per subscriber): one per neighbour, or, for a robot that hears every other robot, one on
+``robot/*/bids``. An asynchronous robot that hears everyone instead drains a ring on
+``robot/*/bids`` from a thread, in batches (``_pump``). Bid copies wake the main thread
+only once ``wake_at`` items are queued (the bids it still misses); control events always
+wake it.
 
 Order of declaration (``listen_control``, then ``declare_robot``): ``ctl/**`` and the
 orchestrator's token first, so a stop during start-up is seen; then the bid
@@ -26,15 +26,12 @@ import threading
 import time
 
 import zenoh
-from zenoh.handlers import Callback
 
 from swarm import wire
 
-from .net import Keys, priority, undeclare_all
+from .net import Keys, priority, undeclare_all, zenoh_callback
 
-#: copies a synchronous robot's channel holds (every copy counts: it blocks beyond), and
 #: the rounds of copies per neighbour an asynchronous robot's ring keeps (older ones go)
-FIFO_COPIES = 1 << 16
 RING_ROUNDS = 4
 
 #: a ceiling no iteration field reaches (u32): nothing is dropped on arrival
@@ -79,11 +76,18 @@ class Transport:
         if tail.isdigit():
             self.notify((LIVE, int(tail), sample.kind == zenoh.SampleKind.PUT))
 
-    def _bid_callback(self, k: int):
+    def _bid_callback(self, k: int | None):
+        """Queue bid copies from neighbour ``k``; with ``k`` None (one subscription on
+        ``robot/*/bids``) from the neighbour whose key a copy came on."""
         pending, wake = self.pending, self.wake
         mono = time.monotonic
+        sender_of = {self.keys.bids(j): j for j in self._heard} if k is None else {}   # not its own
 
         def cb(sample, _k=k, _append=pending.append, _iteration=wire.ITERATION_BYTES, _int=int.from_bytes):
+            if _k is None:
+                _k = sender_of.get(str(sample.key_expr))
+                if _k is None:
+                    return
             frame = sample.payload.to_bytes()
             if _int(frame[_iteration], "little") > self.ceiling:
                 self.dropped_ahead += 1
@@ -96,9 +100,9 @@ class Transport:
     # -- declarations -----------------------------------------------------------------
     def listen_control(self) -> None:
         s = self.session
-        self._keep.append(s.declare_subscriber(self.keys.ctl("**"), Callback(self._on_ctl, indirect=False)))
+        self._keep.append(s.declare_subscriber(self.keys.ctl("**"), zenoh_callback(self._on_ctl)))
         self._keep.append(s.liveliness().declare_subscriber(
-            self.keys.orchestrator_alive, Callback(self._on_orchestrator, indirect=False), history=True))
+            self.keys.orchestrator_alive, zenoh_callback(self._on_orchestrator), history=True))
 
     def fetch_view(self, timeout_s: float, poll) -> dict:
         """Query ``ctl/view/<robot>`` until the orchestrator answers (``poll()`` between
@@ -123,13 +127,13 @@ class Transport:
             time.sleep(0.2)
 
     def _pump(self, handler) -> None:
-        """Move bid copies from a Zenoh FIFO channel to ``pending`` in batches (a thread).
+        """Move bid copies from a Zenoh ring channel to ``pending`` in batches (a thread).
 
-        A Python callback per sample costs ~25 us of CPU on Zenoh's thread (it takes the
-        GIL from a thread Python does not know); draining a channel from a Python thread
-        costs a few, and a batch takes the GIL once. It takes what has arrived as soon
-        as it arrives: a nap to let copies gather costs a sleep per batch and delays the
-        round, while the copies still come in about as many batches (the router's)."""
+        An asynchronous robot that falls behind should lose its oldest copies, as over a
+        lossy link, so its copies wait in a ring, not in ``pending``. The pump takes what
+        has arrived as soon as it arrives: a nap to let copies gather costs a sleep per
+        batch and delays the round, while the copies still come in about as many batches
+        (the router's)."""
         pending, wake, mono = self.pending, self.wake, time.monotonic
         sender_of = {self.keys.bids(k): k for k in self._heard}
         sender_of[self.keys.bids(self.robot)] = None        # its own bids, looped back
@@ -155,16 +159,16 @@ class Transport:
     def declare_robot(self, neighbours, n_robots: int, lossless: bool = True,
                       router_checks_access: bool = False) -> None:
         """Subscriptions to the neighbours' bids, publishers, liveliness (module doc).
-        A robot that hears every other robot subscribes once to ``robot/*/bids`` and
-        drains it from a thread (``_pump``); otherwise one callback per neighbour.
+        A robot that hears every other robot subscribes once to ``robot/*/bids``;
+        otherwise once per neighbour.
 
         ``lossless``: bids are published with ``CongestionControl.BLOCK`` (synchronous
         runs wait for every frame); otherwise with ``DROP``, so that on an overloaded
         host the router drops copies to a robot that cannot keep up, as a lossy link
         would, instead of waiting for it while every other robot's traffic queues behind
-        (asynchronous robots rebroadcast every period: a lost copy only delays), and
-        the pump's channel is a ring that drops the oldest copies of a robot that falls
-        behind, not a FIFO that stalls its Zenoh thread.
+        (asynchronous robots rebroadcast every period: a lost copy only delays), and a
+        robot that hears everyone keeps its copies in a ring that drops the oldest when it
+        falls behind (``_pump``).
 
         ``router_checks_access``: the router applies an access-control policy. It caches
         its decision per key a client subscribed to exactly; a copy that reaches this
@@ -179,19 +183,18 @@ class Transport:
         self._heard = [k for k in neighbours if k != self.robot]
         self._keyexprs = [s.declare_keyexpr(keys.bids(k)) for k in self._heard]
         if subscriptions == [keys.bids("*")]:
-            # A full FIFO channel blocks Zenoh's receiving thread (keep-alives and all) until
-            # the pump drains it; a ring drops its oldest copy instead, which a robot that
-            # rebroadcasts every period repeats, as a lossy link would lose it.
-            handler = (zenoh.handlers.FifoChannel(FIFO_COPIES) if lossless
-                       else zenoh.handlers.RingChannel(RING_ROUNDS * max(1, len(self._heard))))
-            sub = s.declare_subscriber(subscriptions[0], handler)
-            self._keep.append(sub)
+            if lossless:
+                self._keep.append(s.declare_subscriber(subscriptions[0], zenoh_callback(self._bid_callback(None))))
+            else:
+                sub = s.declare_subscriber(subscriptions[0],
+                                           zenoh.handlers.RingChannel(RING_ROUNDS * max(1, len(self._heard))))
+                self._keep.append(sub)
+                threading.Thread(target=self._pump, args=(sub.handler,), name="bids", daemon=True).start()
             if router_checks_access:        # the cached access decision for every copy
                 self._keep += [s.declare_subscriber(ke, zenoh.handlers.RingChannel(1)) for ke in self._keyexprs]
-            threading.Thread(target=self._pump, args=(sub.handler,), name="bids", daemon=True).start()
         else:
             for k, key in zip(neighbours, subscriptions):
-                self._keep.append(s.declare_subscriber(key, Callback(self._bid_callback(k), indirect=False)))
+                self._keep.append(s.declare_subscriber(key, zenoh_callback(self._bid_callback(k))))
         congestion = zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP
         # Declared key expressions travel as small numeric ids, and the router caches each
         # one's routes and access decisions instead of parsing and matching every sample.
@@ -202,7 +205,7 @@ class Transport:
         self._keep += [self.bid_pub, self.state_pub]
         # Every robot's token, not only the neighbours': a crash anywhere frees tasks.
         self._keep.append(s.liveliness().declare_subscriber(
-            f"{keys.prefix}/alive/*", Callback(self._on_alive, indirect=False), history=True))
+            f"{keys.prefix}/alive/*", zenoh_callback(self._on_alive), history=True))
         # Last: the token says "all my subscriptions are in place".
         self.token = s.liveliness().declare_token(keys.alive(self.robot))
 

@@ -479,3 +479,37 @@ def test_an_unproven_optimum_gives_no_percent_optimality(tmp_path):
     assert res["optimal_status"] == "optimal"
     assert res["percent_of_bound"] == pytest.approx(res["percent_optimality"])
     assert res["optimal_lower_bound"] == pytest.approx(res["optimal_cost"])
+
+
+def test_a_zenoh_callback_keeps_the_python_thread_state_of_zenohs_thread():
+    """``zenoh_callback``: samples from another session arrive on a thread Python did not
+    start; its thread state (here: a ``threading.local`` value) lasts from one call to the
+    next, instead of being made and destroyed for each sample."""
+    import threading
+
+    from orchestrator.router import free_tcp_port
+    from robot_agent.net import zenoh_callback
+    local, seen = threading.local(), []
+
+    def on_sample(sample):
+        seen.append((threading.get_ident(), getattr(local, "calls", 0)))
+        local.calls = getattr(local, "calls", 0) + 1
+
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    with zenoh.open(make_config("peer", listen=[endpoint], no_multicast_scouting=True)) as a, \
+            zenoh.open(make_config("peer", connect=[endpoint], no_multicast_scouting=True)) as b:
+        sub = b.declare_subscriber("zc/test", zenoh_callback(on_sample))
+        time.sleep(0.5)
+        for _ in range(20):
+            a.put("zc/test", b"x")
+            time.sleep(0.01)
+        deadline = time.monotonic() + 5
+        while len(seen) < 20 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        sub.undeclare()
+    assert len(seen) == 20
+    assert all(ident != threading.get_ident() for ident, _ in seen)      # Zenoh's threads
+    per_thread = {}
+    for ident, calls in seen:
+        assert calls == per_thread.get(ident, 0), "the thread state was made anew"
+        per_thread[ident] = calls + 1

@@ -605,7 +605,7 @@ def test_a_robot_hearing_everyone_subscribes_exactly_when_the_router_checks_acce
     router's cached access decision for every copy), and still takes each copy once."""
     from orchestrator import security
     from orchestrator.router import open_router
-    from robot_agent.transport import BIDS, Transport
+    from robot_agent.transport import BID, Transport
     keys = Keys("acl-exact")
     sec = security.prepare(keys, [[1, 2], [0, 2], [0, 1]], tmp_path / "credentials", listen=[], connect=[])
     router = open_router((), [], security=sec)
@@ -623,10 +623,10 @@ def test_a_robot_hearing_everyone_subscribes_exactly_when_the_router_checks_acce
             time.sleep(0.5)
             pub.put(b"frame")
             deadline = time.monotonic() + 5
-            while net.pumped == 0 and time.monotonic() < deadline:
+            while not any(ev[0] == BID for ev in net.pending) and time.monotonic() < deadline:
                 time.sleep(0.05)
             time.sleep(0.3)
-            assert [senders for kind, senders, _ in net.pending if kind == BIDS] == [[1]]
+            assert [sender for kind, sender, _ in net.pending if kind == BID] == [1]
             net.close()
     finally:
         router.close()
