@@ -522,8 +522,8 @@ class RobotAgent:
 
     def track_ceiling(self) -> None:
         """Sync frames past max(iteration, horizon) + MAX_AHEAD are dropped (no honest
-        neighbour can be there): the transport drops them on arrival, ``SyncRun.keep``
-        the ones that came through its pump. Called whenever either bound moves."""
+        neighbour can be there): the transport drops them on arrival, counted as invalid
+        (``publish_state``). Called whenever either bound moves."""
         if isinstance(self.logic, SyncRun):
             self.net.ceiling = max(self.iteration, self.horizon) + MAX_AHEAD
 
@@ -616,8 +616,6 @@ class SyncRun:
         """Buffer a checked frame; the counter it is dropped under, or None when kept."""
         a = self.agent
         now = a.iteration
-        if it > a.net.ceiling:
-            return "messages_invalid"
         seen = self.seen_iter
         if it > seen.get(k, -1):
             seen[k] = it
