@@ -76,16 +76,24 @@ class Transport:
         if tail.isdigit():
             self.notify((LIVE, int(tail), sample.kind == zenoh.SampleKind.PUT))
 
+    def _sender_of(self) -> dict:
+        """Key -> neighbour id, for copies on ``robot/*/bids``: its own key (its bids, looped
+        back) maps to None, to be skipped; a key absent here is not a robot's (callers queue
+        it as sender -1, which the agent counts as invalid)."""
+        sender_of = {self.keys.bids(k): k for k in self._heard}
+        sender_of[self.keys.bids(self.robot)] = None
+        return sender_of
+
     def _bid_callback(self, k: int | None):
         """Queue bid copies from neighbour ``k``; with ``k`` None (one subscription on
         ``robot/*/bids``) from the neighbour whose key a copy came on."""
         pending, wake = self.pending, self.wake
         mono = time.monotonic
-        sender_of = {self.keys.bids(j): j for j in self._heard} if k is None else {}   # not its own
+        sender_of = self._sender_of() if k is None else {}
 
         def cb(sample, _k=k, _append=pending.append, _iteration=wire.ITERATION_BYTES, _int=int.from_bytes):
             if _k is None:
-                _k = sender_of.get(str(sample.key_expr))
+                _k = sender_of.get(str(sample.key_expr), -1)
                 if _k is None:
                     return
             frame = sample.payload.to_bytes()
@@ -135,15 +143,14 @@ class Transport:
         batch and delays the round, while the copies still come in about as many batches
         (the router's)."""
         pending, wake, mono = self.pending, self.wake, time.monotonic
-        sender_of = {self.keys.bids(k): k for k in self._heard}
-        sender_of[self.keys.bids(self.robot)] = None        # its own bids, looped back
+        sender_of = self._sender_of()
         try:
             while True:
                 sample = handler.recv()
                 t = mono()      # a batch is drained within microseconds: one arrival time
                 senders, frames = [], []
                 while sample is not None:
-                    k = sender_of.get(str(sample.key_expr), -1)     # -1: not a robot's key
+                    k = sender_of.get(str(sample.key_expr), -1)
                     if k is not None:
                         senders.append(k)
                         frames.append(sample.payload.to_bytes())

@@ -513,3 +513,37 @@ def test_a_zenoh_callback_keeps_the_python_thread_state_of_zenohs_thread():
     for ident, calls in seen:
         assert calls == per_thread.get(ident, 0), "the thread state was made anew"
         per_thread[ident] = calls + 1
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_a_copy_on_a_key_that_is_no_robots_is_queued_as_an_invalid_sender(mode):
+    """A robot that hears everyone listens on ``robot/*/bids``: a copy on ``robot/x/bids``
+    (no robot's key; reachable where the router enforces no policy) is queued as sender -1,
+    which the agent counts as invalid, and its own looped-back bids are skipped, whether a
+    callback (sync) or the pump (async) takes it."""
+    from orchestrator.router import open_router
+    from robot_agent.net import Keys
+    from robot_agent.transport import BID, BIDS, Transport
+    keys = Keys("foreign-key")
+    router = open_router()
+    try:
+        conf = make_config("client", connect=router.robot_endpoints, no_multicast_scouting=True)
+        with zenoh.open(conf) as s0, zenoh.open(conf) as s1:
+            net = Transport(s0, keys.run, 0)
+            net.declare_robot([0, 1, 2], 3, lossless=mode == "sync")
+            time.sleep(0.5)
+            s1.put(keys.bids("x"), b"forged")
+            net.bid_pub.put(b"own")
+            s1.put(keys.bids(1), b"frame")
+
+            def senders():
+                return [k for ev in list(net.pending) if ev[0] in (BID, BIDS)
+                        for k in (ev[1] if ev[0] == BIDS else [ev[1]])]
+            deadline = time.monotonic() + 5
+            while len(senders()) < 2 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(0.3)
+            assert senders() == [-1, 1]
+            net.close()
+    finally:
+        router.close()
