@@ -9,7 +9,8 @@
 * overhead: ``swarm run scenarios/st_120.toml`` (robot and task counts set by
   ``--robots``) as a subprocess, secured the default way (loopback TCP, user-password
   authentication, access control), secured over TLS on loopback (mutual TLS too), and
-  ``--insecure``, interleaved ``--tries`` times, with the recording on as users run it
+  ``--insecure``, interleaved ``--tries`` times (each try starting with the next mode),
+  with the recording on as users run it
   (``--no-record`` leaves it out); medians of time to ready, time to converge, wall per
   iteration and command to summary, and the secured runs' overhead on them;
 * flood: a run in which a session holding robot 3's credential puts 100 000 well-formed
@@ -68,8 +69,12 @@ def bench_overhead(scenario: str, robots: int, tries: int, record: bool = True) 
              "secured (tls loopback)": lambda: ["--listen", f"tls/127.0.0.1:{free_tcp_port()}"]}
     got: dict[str, list[dict]] = {m: [] for m in modes}
     with tempfile.TemporaryDirectory() as d:
+        order = list(modes.items())
         for t in range(tries):
-            for i, (m, extra) in enumerate(modes.items()):
+            # each try starts with another mode, so that no mode always runs first or
+            # right after the same other one (the host warms, caches fill)
+            for m, extra in order[t % len(order):] + order[:t % len(order)]:
+                i = list(modes).index(m)
                 res = _run(scenario, robots, extra() + ([] if record else ["--no-record"]),
                            Path(d) / f"try{t}-mode{i}")
                 res["cpu_total_s"] = sum(cpu_seconds(res).values())

@@ -9,10 +9,11 @@
 Why: this machine is shared and noisy, so a figure "x times less CPU" only means
 something when both sides ran on it at the same time, interleaved. Each try runs
 ``swarm run SCENARIO --quiet [ARGS...]`` once per tree (the tree's own code on
-``PYTHONPATH``, this checkout's virtual environment) and reads its results.json; it
+``PYTHONPATH``, this checkout's virtual environment; each try starts with the next
+tree) and reads its results.json; it
 prints every run, then the medians of command-to-summary time, time to ready, time to
 converge, the robots' CPU (every robot process and the launcher, from the kernel) and
-the orchestrator's, and each tree's ratio to the first tree.
+the orchestrator's, and each tree's ratio to the first tree, of the medians and try by try.
 """
 
 from __future__ import annotations
@@ -72,7 +73,9 @@ def main(argv=None) -> int:
     got: dict[str, list[dict]] = {name: [] for name, _, _ in trees}
     with tempfile.TemporaryDirectory() as d:
         for t in range(a.tries):
-            for i, (name, tree, own) in enumerate(trees):
+            # each try starts with the next tree: no tree always runs first (host warm-up)
+            for i in [(t + j) % len(trees) for j in range(len(trees))]:
+                name, tree, own = trees[i]
                 row = run_once(tree, a.scenario, extra + own, Path(d) / f"tree{i}-{t}")
                 got[name].append(row)
                 print(f"try {t + 1} {name:>10s}: {row['status']}, {row['iterations']} iterations, "
@@ -83,6 +86,14 @@ def main(argv=None) -> int:
     print(f"medians of {a.tries} tries ({'; '.join(MEASURES)}), ratio = {ref} / tree:")
     for name, m in med.items():
         print(f"  {name:>10s}: " + ", ".join(f"{k} {m[k]:.2f} ({med[ref][k] / m[k]:.2f}x)" for k in MEASURES))
+    print(f"per-try ratios {ref} / tree (the host's speed drifts between tries; these pair runs "
+          f"taken one after the other):")
+    for name, rows in got.items():
+        print(f"  {name:>10s}: " + "; ".join(
+            f"{k} " + "/".join(f"{r0[k] / r[k]:.2f}" for r0, r in zip(got[ref], rows)
+                               if r[k] is not None and r0[k] is not None)
+            + f" (median {statistics.median(r0[k] / r[k] for r0, r in zip(got[ref], rows) if r[k] and r0[k]):.2f}x)"
+            for k in MEASURES))
     return 0
 
 
