@@ -48,6 +48,8 @@ if TYPE_CHECKING:
     from swarm.world import World
 
 APPLICATION_ID = "swarm-emulator"
+#: how often a recording that only goes to a file is flushed (Rerun's default: 0.2 s)
+FILE_FLUSH_TICK_S = 1.0
 LEVELS = {"TRACE": "TRACE", "DEBUG": "DEBUG", "INFO": "INFO", "WARN": "WARN", "WARNING": "WARN",
           "ERROR": "ERROR", "CRITICAL": "CRITICAL"}
 
@@ -172,7 +174,17 @@ class Recorder:
         self._wall: float | None = None
         self._lock = threading.RLock()
 
-        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=str(uuid.uuid4()))
+        # Rerun's batcher flushes every 200 ms by default: at 120 robots, with an iteration
+        # every ~0.3 s, that is one chunk per counter series per iteration (about 40 000
+        # chunks, 54 MB and the writer's CPU for a 25 s run). A file alone is written in
+        # chunks of FILE_FLUSH_TICK_S (a third of the size), read back up to the last of them
+        # after a kill; a viewer watching live keeps the default latency.
+        batcher = None
+        if not (serve or spawn_viewer):
+            batcher = rr.ChunkBatcherConfig.DEFAULT()
+            batcher.flush_tick = FILE_FLUSH_TICK_S
+        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=str(uuid.uuid4()),
+                                      batcher_config=batcher)
         sinks: list[Any] = [rr.FileSink(str(self.path))]
         grpc_sink = None
         if serve:
