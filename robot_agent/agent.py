@@ -294,7 +294,10 @@ class RobotAgent:
                 + (" (its process, our parent, still runs)" if self.parent_pid is not None else ""))
 
     def _on_liveliness(self, k: int, up: bool) -> None:
-        if k == self.robot or not 0 <= k < self.view.n_robots:
+        """A robot's token came or went: forget or revive it. Not once this robot has
+        stopped: its allocation is final, and at the end of a run every neighbour's token
+        goes as it exits."""
+        if k == self.robot or not 0 <= k < self.view.n_robots or self.stop_reason:
             return
         if not up and k not in self.dead:
             self.dead.add(k)

@@ -499,15 +499,19 @@ def test_a_zenoh_callback_keeps_the_python_thread_state_of_zenohs_thread():
     with zenoh.open(make_config("peer", listen=[endpoint], no_multicast_scouting=True)) as a, \
             zenoh.open(make_config("peer", connect=[endpoint], no_multicast_scouting=True)) as b:
         sub = b.declare_subscriber("zc/test", zenoh_callback(on_sample))
-        time.sleep(0.5)
+        deadline = time.monotonic() + 10        # until the subscription reaches a (busy host)
+        while not seen and time.monotonic() < deadline:
+            a.put("zc/test", b"x")
+            time.sleep(0.05)
+        first = len(seen)
         for _ in range(20):
             a.put("zc/test", b"x")
             time.sleep(0.01)
         deadline = time.monotonic() + 5
-        while len(seen) < 20 and time.monotonic() < deadline:
+        while len(seen) < first + 20 and time.monotonic() < deadline:
             time.sleep(0.05)
         sub.undeclare()
-    assert len(seen) == 20
+    assert first >= 1 and len(seen) >= first + 20
     assert all(ident != threading.get_ident() for ident, _ in seen)      # Zenoh's threads
     per_thread = {}
     for ident, calls in seen:
