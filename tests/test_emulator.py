@@ -451,7 +451,8 @@ def test_a_robot_started_by_hand_leaves_when_its_orchestrator_is_gone_for_good(t
 def test_robots_resend_their_final_state_until_confirmed(tmp_path):
     """A robot closes its session only once ctl/final lists it (a put still queued when a
     session closes can be lost on a loaded host); without that confirmation it re-publishes
-    its final state and gives up after FINAL_ACK_S instead of hanging."""
+    its final state and gives up after FINAL_ACK_S instead of hanging. Meanwhile it
+    forgets no neighbour that exits: once stopped, its allocation is final."""
     class NoConfirmation(Emulation):
         def _publish(self, what, body):
             if what != "final":
@@ -465,6 +466,7 @@ def test_robots_resend_their_final_state_until_confirmed(tmp_path):
                 for i in range(5)]
         unconfirmed = ["final state not confirmed" in text for text in logs]
         assert unconfirmed == [not confirmed] * 5
+        assert not any("lost (liveliness)" in text for text in logs)
 
 
 def test_an_unproven_optimum_gives_no_percent_optimality(tmp_path):
