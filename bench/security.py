@@ -69,12 +69,11 @@ def bench_overhead(scenario: str, robots: int, tries: int, record: bool = True) 
              "secured (tls loopback)": lambda: ["--listen", f"tls/127.0.0.1:{free_tcp_port()}"]}
     got: dict[str, list[dict]] = {m: [] for m in modes}
     with tempfile.TemporaryDirectory() as d:
-        order = list(modes.items())
+        order = list(enumerate(modes.items()))
         for t in range(tries):
             # each try starts with another mode, so that no mode always runs first or
             # right after the same other one (the host warms, caches fill)
-            for m, extra in order[t % len(order):] + order[:t % len(order)]:
-                i = list(modes).index(m)
+            for i, (m, extra) in order[t % len(order):] + order[:t % len(order)]:
                 res = _run(scenario, robots, extra() + ([] if record else ["--no-record"]),
                            Path(d) / f"try{t}-mode{i}")
                 res["cpu_total_s"] = sum(cpu_seconds(res).values())

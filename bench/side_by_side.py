@@ -89,11 +89,13 @@ def main(argv=None) -> int:
     print(f"per-try ratios {ref} / tree (the host's speed drifts between tries; these pair runs "
           f"taken one after the other):")
     for name, rows in got.items():
-        print(f"  {name:>10s}: " + "; ".join(
-            f"{k} " + "/".join(f"{r0[k] / r[k]:.2f}" for r0, r in zip(got[ref], rows)
-                               if r[k] is not None and r0[k] is not None)
-            + f" (median {statistics.median(r0[k] / r[k] for r0, r in zip(got[ref], rows) if r[k] and r0[k]):.2f}x)"
-            for k in MEASURES))
+        parts = []
+        for k in MEASURES:
+            ratios = [r0[k] / r[k] for r0, r in zip(got[ref], rows) if r[k] and r0[k] is not None]
+            if ratios:
+                parts.append(f"{k} " + "/".join(f"{x:.2f}" for x in ratios)
+                             + f" (median {statistics.median(ratios):.2f}x)")
+        print(f"  {name:>10s}: " + "; ".join(parts))
     return 0
 
 
