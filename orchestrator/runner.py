@@ -264,12 +264,10 @@ class Emulation:
         except (ValueError, IndexError):
             query.reply_err(b"no such robot")
             return
-        # What changes during a run (a restarted robot needs it): link state, dead robots;
-        # and whether the router checks every copy against a policy (known once it is open).
+        # What changes during a run (a restarted robot needs it): link state, dead robots.
         dyn = {"started": self.t_start is not None, "horizon": self.monitor.horizon,
                "dead": self.monitor.dead(), "link_state": self.nemesis.state,
-               "stage": self.announced,
-               "access_control": self.security is not None and bool(self.security.policy.get("enabled"))}
+               "stage": self.announced}
         query.reply(query.key_expr, (static[:-1] + ", " + json.dumps(dyn)[1:]).encode())
 
     # -- set-up -----------------------------------------------------------------------

@@ -217,8 +217,7 @@ class RobotAgent:
         self.due_stage = min(int(info.get("stage", 0)), len(self.stages))   # async: announced
         self.base_layout = self.layout
         self._senders = frozenset(self.neighbours) - {self.robot}
-        self.net.declare_robot(self.neighbours, self.view.n_robots, lossless=self.mode == "sync",
-                               router_checks_access=bool(info.get("access_control")))
+        self.net.declare_robot(self.neighbours, self.view.n_robots, lossless=self.mode == "sync")
         self.counters["cpu_ready_ms"] = int(_cpu_ms())
         self.t_origin = time.monotonic()
 

@@ -163,8 +163,7 @@ class Transport:
         except Exception:       # the subscriber was undeclared: the session is closing
             return
 
-    def declare_robot(self, neighbours, n_robots: int, lossless: bool = True,
-                      router_checks_access: bool = False) -> None:
+    def declare_robot(self, neighbours, n_robots: int, lossless: bool = True) -> None:
         """Subscriptions to the neighbours' bids, publishers, liveliness (module doc).
         A robot that hears every other robot subscribes once to ``robot/*/bids``;
         otherwise once per neighbour.
@@ -177,11 +176,13 @@ class Transport:
         robot that hears everyone keeps its copies in a ring that drops the oldest when it
         falls behind (``_pump``).
 
-        ``router_checks_access``: the router applies an access-control policy. It caches
-        its decision per key a client subscribed to exactly; a copy that reaches this
-        robot only through ``robot/*/bids`` is checked against the whole policy, about a
-        microsecond of the router's CPU each (``bench/router_acl.py``), so the robot also
-        subscribes to each neighbour's key exactly (a one-sample ring, never read)."""
+        On a secured run the router caches its access decision only for keys a client
+        subscribed to exactly, so a copy through ``robot/*/bids`` costs it about a
+        microsecond more (``bench/router_acl.py``). Exact subscriptions held beside the
+        wildcard only for that cache cost the robot more: each copy also went into a
+        ring, and the one sample each ring kept held on to a received batch, so the
+        session allocated and zeroed fresh ones (measured, docs/architecture.md).
+        """
         s, keys = self.session, self.keys
         subscriptions = keys.bid_subscriptions(self.robot, neighbours, n_robots)
         # Each heard key declared: the router sends its numeric id and this session
@@ -197,8 +198,6 @@ class Transport:
                                            zenoh.handlers.RingChannel(RING_ROUNDS * max(1, len(self._heard))))
                 self._keep.append(sub)
                 threading.Thread(target=self._pump, args=(sub.handler,), name="bids", daemon=True).start()
-            if router_checks_access:        # the cached access decision for every copy
-                self._keep += [s.declare_subscriber(ke, zenoh.handlers.RingChannel(1)) for ke in self._keyexprs]
         else:
             for k, key in zip(neighbours, subscriptions):
                 self._keep.append(s.declare_subscriber(key, zenoh_callback(self._bid_callback(k))))

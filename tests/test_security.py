@@ -599,14 +599,14 @@ def test_the_orchestrator_keeps_only_states_of_the_robot_the_key_names_within_th
     assert not plausible_state(far, "sync", horizon=10**6)
 
 
-@pytest.mark.parametrize("checks", [True, False])
-def test_a_robot_hearing_everyone_subscribes_exactly_when_the_router_checks_access(tmp_path, checks):
-    """On a secured router the robot also subscribes to each neighbour's key exactly (the
-    router's cached access decision for every copy), and still takes each copy once."""
+def test_a_robot_hearing_everyone_takes_each_copy_once_through_a_secured_router(tmp_path):
+    """On a secured router a robot that hears everyone holds one bid subscription, the
+    wildcard, and no exact ones (their rings held on to received batches); the policy
+    lets a neighbour's copy through to it once."""
     from orchestrator import security
     from orchestrator.router import open_router
     from robot_agent.transport import BID, Transport
-    keys = Keys("acl-exact")
+    keys = Keys("acl-wildcard")
     sec = security.prepare(keys, [[1, 2], [0, 2], [0, 1]], tmp_path / "credentials", listen=[], connect=[])
     router = open_router((), [], security=sec)
     sec.write_clients(router.robot_endpoints)
@@ -614,11 +614,10 @@ def test_a_robot_hearing_everyone_subscribes_exactly_when_the_router_checks_acce
         with zenoh.open(zenoh.Config.from_file(str(sec.client_config("robot-0")))) as s0, \
                 zenoh.open(zenoh.Config.from_file(str(sec.client_config("robot-1")))) as s1:
             net = Transport(s0, keys.run, 0)
-            net.declare_robot([0, 1, 2], 3, router_checks_access=checks)
-            subscribed = {str(x.key_expr) for x in net._keep if isinstance(x, zenoh.Subscriber)}
-            exact = {keys.bids(1), keys.bids(2)}
-            assert keys.bids("*") in subscribed
-            assert (exact <= subscribed) == checks
+            net.declare_robot([0, 1, 2], 3)
+            bid_subscriptions = {str(x.key_expr) for x in net._keep
+                                 if isinstance(x, zenoh.Subscriber) and str(x.key_expr).endswith("/bids")}
+            assert bid_subscriptions == {keys.bids("*")}
             pub = s1.declare_publisher(keys.bids(1))
             time.sleep(0.5)
             pub.put(b"frame")
