@@ -9,8 +9,9 @@ Robot 0 puts ``--frames`` 2 KB frames as fast as the router takes them; the rout
 CPU time (its process's, from ``/proc``) is divided by the copies delivered. Modes,
 interleaved: access control off with authentication on (``no-acl``); the run's policy
 with subscribers on ``robot/*/bids`` only (``acl``: the router checks each copy against
-the policy); the policy with each subscriber also holding an exact subscription to robot
-0's key, as robots on a secured run do (``acl, exact``: the router's cached decision).
+the policy, as on a secured run); the policy with each subscriber also holding an exact
+subscription to robot 0's key (``acl, exact``: the router's cached decision; robots hold
+none, they cost the robots more than they save the router, docs/architecture.md).
 Why: at 120 robots on a complete graph a run forwards about a million copies, so a
 microsecond per copy in the router is a second on the run's critical path.
 """
@@ -45,7 +46,7 @@ def subscriber(conf_file: str, exact: bool) -> None:
     with zenoh.open(make_config("client", (), (), conf_file)) as s:
         ke = s.declare_keyexpr(keys.bids(0))
         s.declare_subscriber(keys.bids("*"), lambda _: got.__setitem__(0, got[0] + 1))
-        if exact:       # as robots on a secured run do (robot_agent.transport.declare_robot)
+        if exact:       # the router's cached decision (robots hold none: see the module doc)
             s.declare_subscriber(ke, zenoh.handlers.RingChannel(1))
         print("ready", flush=True)
         sys.stdin.readline()
