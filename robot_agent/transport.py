@@ -178,11 +178,11 @@ class Transport:
 
         On a secured run the router caches its access decision only for keys a client
         subscribed to exactly, so a copy through ``robot/*/bids`` costs it about a
-        microsecond more (``bench/router_acl.py``). Exact subscriptions held beside the
-        wildcard only for that cache cost the robot more: each copy also went into a
-        ring, and the one sample each ring kept held on to a received batch, so the
-        session allocated and zeroed fresh ones (measured, docs/architecture.md).
-        """
+        microsecond more (``bench/router_acl.py``). The robot holds no exact
+        subscriptions beside the wildcard for that cache: each copy would also go into a
+        ring, and the sample each ring keeps holds on to a received batch, so the session
+        would allocate and zero fresh ones, which costs the robot more than the router
+        saves (docs/architecture.md)."""
         s, keys = self.session, self.keys
         subscriptions = keys.bid_subscriptions(self.robot, neighbours, n_robots)
         # Each heard key declared: the router sends its numeric id and this session

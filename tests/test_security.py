@@ -601,8 +601,8 @@ def test_the_orchestrator_keeps_only_states_of_the_robot_the_key_names_within_th
 
 def test_a_robot_hearing_everyone_takes_each_copy_once_through_a_secured_router(tmp_path):
     """On a secured router a robot that hears everyone holds one bid subscription, the
-    wildcard, and no exact ones (their rings held on to received batches); the policy
-    lets a neighbour's copy through to it once."""
+    wildcard, and no exact ones (a ring per key would hold on to received batches); the
+    policy lets a neighbour's copy through to it once."""
     from orchestrator import security
     from orchestrator.router import open_router
     from robot_agent.transport import BID, Transport
