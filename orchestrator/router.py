@@ -13,6 +13,7 @@ and access control to the embedded router, or this session's own credential as a
 from __future__ import annotations
 
 import json
+import os
 import socket
 import time
 from dataclasses import dataclass, field
@@ -55,6 +56,38 @@ class Router:
     #: What `swarm run` prints for robots started by hand.
     listen: list[str] = field(default_factory=list)
     embedded: bool = True
+
+    def yield_transmit(self, nice: int) -> list[str]:
+        """Run the embedded router's transmit threads ``nice`` steps nicer than this
+        process; returns the names of the threads changed (none for a client of a user's
+        router, or where threads have no niceness of their own, off Linux).
+
+        Why: the router writes a link's queue whenever its transmit thread runs. At the
+        orchestrator's priority that thread preempts the robots as soon as a copy is queued,
+        so each write carries one or a few copies, and every write wakes a robot's Zenoh
+        thread: at 120 robots a wake-up costs the robot more CPU than the copies it brings.
+        Nicer than the robots, the thread runs after them, the queues fill meanwhile and
+        each write carries more copies (``bench/side_by_side.py``, docs/architecture.md).
+        Zenoh starts these threads (``tx-0``, ...) with the first link, so this is called
+        once the robots are connected."""
+        if not self.embedded:
+            return []
+        try:
+            tids = os.listdir("/proc/self/task")
+        except OSError:
+            return []
+        target = min(19, os.getpriority(os.PRIO_PROCESS, 0) + nice)
+        changed = []
+        for tid in tids:
+            try:
+                with open(f"/proc/self/task/{tid}/comm") as fh:
+                    name = fh.read().strip()
+                if name.startswith("tx-"):
+                    os.setpriority(os.PRIO_PROCESS, int(tid), target)
+                    changed.append(name)
+            except (OSError, ValueError):       # the thread ended meanwhile
+                continue
+        return sorted(changed)
 
     def close(self) -> None:
         try:

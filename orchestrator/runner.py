@@ -108,6 +108,10 @@ class Interrupted(Exception):
 #: stops forwarding, robots stop hearing each other, and links it cannot write to are
 #: closed as dead). Nicer robots still get most of a busy machine.
 ROBOT_NICE = 5
+#: ... and the embedded router's transmit threads this much nicer still, once the robots
+#: are connected: they then write fuller batches, which wake the robots less often
+#: (``Router.yield_transmit``).
+TRANSMIT_NICE = ROBOT_NICE + 5
 
 
 @dataclass
@@ -477,6 +481,9 @@ class Emulation:
         self.t_ready = time.monotonic()
         self.monitor.ready = True
         self.event(f"all {self.n} robots ready in {self.t_ready - self.t0:.2f} s")
+        threads = self.router.yield_transmit(TRANSMIT_NICE)
+        if threads:
+            self.event(f"router transmit threads ({', '.join(threads)}) at niceness +{TRANSMIT_NICE}")
 
     def _conclude(self, verdict: Verdict, now: float) -> None:
         self.status = verdict.status

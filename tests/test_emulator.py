@@ -521,6 +521,44 @@ def test_a_zenoh_callback_keeps_the_python_thread_state_of_zenohs_thread():
         per_thread[ident] = calls + 1
 
 
+def _thread_nice() -> dict[str, int]:
+    out = {}
+    for tid in os.listdir("/proc/self/task"):
+        with open(f"/proc/self/task/{tid}/comm") as fh:
+            name = fh.read().strip()
+        out[f"{name}/{tid}"] = os.getpriority(os.PRIO_PROCESS, int(tid))
+    return out
+
+
+def test_the_embedded_routers_transmit_threads_run_nicer_once_a_link_is_up():
+    """Zenoh names its transmit threads ``tx-N`` and starts them with the first link:
+    ``yield_transmit`` finds them by that name (if Zenoh renamed them, this fails rather
+    than the runs silently going back to waking every robot for a copy or two)."""
+    from orchestrator.router import open_router
+    router = open_router()
+    before = _thread_nice()
+    try:
+        conf = make_config("client", connect=router.robot_endpoints, no_multicast_scouting=True)
+        with zenoh.open(conf) as client:
+            client.put("swarm/nice-test/x", b"up")
+            changed = router.yield_transmit(10)
+            assert changed and all(name.startswith("tx-") for name in changed)
+            after = _thread_nice()
+            own = os.getpriority(os.PRIO_PROCESS, 0)
+            for thread, nice in after.items():
+                if thread.split("/")[0].startswith("tx-"):
+                    assert nice == min(19, own + 10), thread
+                elif thread in before:
+                    assert nice == before[thread], thread
+    finally:
+        for thread, nice in before.items():
+            try:
+                os.setpriority(os.PRIO_PROCESS, int(thread.rsplit("/", 1)[1]), nice)
+            except OSError:
+                pass
+        router.close()
+
+
 @pytest.mark.parametrize("mode", ["sync", "async"])
 def test_a_copy_on_a_key_that_is_no_robots_is_queued_as_an_invalid_sender(mode):
     """A robot that hears everyone listens on ``robot/*/bids``: a copy on ``robot/x/bids``
