@@ -522,11 +522,15 @@ def test_a_zenoh_callback_keeps_the_python_thread_state_of_zenohs_thread():
 
 
 def _thread_nice() -> dict[str, int]:
+    """``name/tid`` -> niceness of this process's threads (one that ends meanwhile is left out)."""
     out = {}
     for tid in os.listdir("/proc/self/task"):
-        with open(f"/proc/self/task/{tid}/comm") as fh:
-            name = fh.read().strip()
-        out[f"{name}/{tid}"] = os.getpriority(os.PRIO_PROCESS, int(tid))
+        try:
+            with open(f"/proc/self/task/{tid}/comm") as fh:
+                name = fh.read().strip()
+            out[f"{name}/{tid}"] = os.getpriority(os.PRIO_PROCESS, int(tid))
+        except OSError:
+            continue
     return out
 
 
