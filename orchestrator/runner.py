@@ -108,9 +108,9 @@ class Interrupted(Exception):
 #: stops forwarding, robots stop hearing each other, and links it cannot write to are
 #: closed as dead). Nicer robots still get most of a busy machine.
 ROBOT_NICE = 5
-#: ... and the embedded router's transmit threads this much nicer still, once the robots
-#: are connected: they then write fuller batches, which wake the robots less often
-#: (``Router.yield_transmit``).
+#: The embedded router's transmit threads run this much nicer than the orchestrator (so
+#: nicer than the robots) once the robots are connected: they then write fuller batches,
+#: which wake the robots less often (``Router.yield_transmit``).
 TRANSMIT_NICE = ROBOT_NICE + 5
 
 
