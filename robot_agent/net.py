@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import threading
 
 _RUN_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
 
@@ -81,8 +82,8 @@ def priority(kind: str):
     return getattr(zenoh.Priority, PRIORITY[kind])
 
 
-#: Zenoh threads whose Python thread state is kept (``zenoh_callback``)
-_ADOPTED_THREADS: set[int] = set()
+#: per thread: set once the thread's Python state is kept (``zenoh_callback``)
+_KEPT = threading.local()
 
 
 def zenoh_callback(fn):
@@ -93,18 +94,18 @@ def zenoh_callback(fn):
     of the call destroys it again: about 15 us of CPU per sample. So the first call on each
     Zenoh thread takes one more hold of its thread state and never releases it; the state
     is kept, and later calls only take the GIL (a 2 KB sample: 7.5 instead of 19 to 23 us
-    of CPU). The states live as long as their threads do."""
+    of CPU). The states live as long as their threads do. The mark "kept" lives in the
+    thread state itself (a ``threading.local``), so a new thread that reuses an ended
+    one's thread id is not taken for it."""
     import ctypes
-    import threading
 
     from zenoh.handlers import Callback
 
-    adopted, get_ident, ensure = _ADOPTED_THREADS, threading.get_ident, ctypes.pythonapi.PyGILState_Ensure
+    ensure = ctypes.pythonapi.PyGILState_Ensure
 
     def call(sample):
-        if get_ident() not in adopted:
-            adopted.add(get_ident())
-            ensure()
+        if not hasattr(_KEPT, "state"):
+            _KEPT.state = ensure()
         fn(sample)
     return Callback(call, indirect=False)
 

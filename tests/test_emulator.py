@@ -494,7 +494,9 @@ def test_a_zenoh_callback_keeps_the_python_thread_state_of_zenohs_thread():
     local, seen = threading.local(), []
 
     def on_sample(sample):
-        seen.append((threading.get_ident(), getattr(local, "calls", 0)))
+        # the kernel's thread id too: Zenoh ends and starts threads, and a new thread
+        # may reuse an ended one's pthread id (with a thread state of its own, rightly)
+        seen.append(((threading.get_ident(), threading.get_native_id()), getattr(local, "calls", 0)))
         local.calls = getattr(local, "calls", 0) + 1
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -514,7 +516,7 @@ def test_a_zenoh_callback_keeps_the_python_thread_state_of_zenohs_thread():
             time.sleep(0.05)
         sub.undeclare()
     assert first >= 1 and len(seen) >= first + 20
-    assert all(ident != threading.get_ident() for ident, _ in seen)      # Zenoh's threads
+    assert all(ident != threading.get_ident() for (ident, _), _ in seen)      # Zenoh's threads
     per_thread = {}
     for ident, calls in seen:
         assert calls == per_thread.get(ident, 0), "the thread state was made anew"
