@@ -2,10 +2,10 @@
 
 Every Zenoh payload on ``swarm/<run>/robot/<i>/bids`` and ``.../state`` is a *frame*:
 a fixed little-endian header, two short strings, then named raw arrays. It is compact
-(a 120-task bid message is ~2 KB, no text), exact (float64 and int64 travel as their
-bytes, so ``inf``, ``-inf``, ``nan`` payloads and ``NO_ROBOT`` survive bit for bit) and
-cheap to parse (``numpy.frombuffer``), which matters at 120 robots x 120 tasks where a
-round moves ~14 000 messages through one router.
+(a 120-task bid message is ~2 KB, no text), exact (float64 travels as its bytes, so
+``inf``, ``-inf`` and ``nan`` survive bit for bit; an int64 array whose values fit in 32
+bits travels as int32, see below) and cheap to parse (``numpy.frombuffer``), which matters
+at 120 robots x 120 tasks where a round moves ~14 000 messages through one router.
 
 Layout (all integers little-endian)::
 
@@ -24,9 +24,15 @@ Layout (all integers little-endian)::
      26     1  n_arrays         u8
      27     1  reserved         0
      28        run (ASCII), alg (ASCII)
-               n_arrays x { u8 len(name), name, u8 dtype ('d' float64 | 'q' int64),
-                            u8 ndim, ndim x u32 dims, raw data }
+               n_arrays x { u8 len(name), name, u8 dtype ('d' float64 | 'q' int64 |
+                            'l' int64 sent as int32), u8 ndim, ndim x u32 dims, raw data }
     the frame must end exactly after the last array.
+
+Why 'l': a bid copy's integers (winners, epochs) are small, and every byte of a copy is
+moved about a million times per st_120 run (encrypted and decrypted on TLS links), so
+they travel in half the space: int32, with the int64 maximum (``NO_ROBOT``, "nobody")
+sent as the int32 maximum and read back as the int64 one. An array with any other value
+outside int32 travels as 'q'. Decoded, every integer array is int64 again.
 
 A bid frame's arrays are the algorithm's message fields, checked on receipt against
 ``Algorithm.message_schema(n_tasks, n_robots, max_tasks)`` (names, dtypes and shapes all equal).
@@ -52,7 +58,7 @@ import numpy as np
 from swarm.algorithms.protocol import MESSAGE_VERSION, Bids
 
 MAGIC = b"SWRM"
-WIRE_VERSION = 1
+WIRE_VERSION = 2
 KIND_BIDS = 1
 KIND_STATE = 2
 FLAG_FINAL = 1
@@ -64,7 +70,27 @@ MAX_NDIM = 4
 _HEADER = struct.Struct("<4sBBBBIqIBBBB")
 #: where a frame's iteration field lies (header offset 20, u32), for a check before decoding
 ITERATION_BYTES = slice(20, 24)
-_DTYPES = {ord("d"): np.dtype("<f8"), ord("q"): np.dtype("<i8")}
+_DTYPES = {ord("d"): np.dtype("<f8"), ord("q"): np.dtype("<i8"), ord("l"): np.dtype("<i4")}
+_I32 = np.dtype("<i4")
+_I32_MAX, _I64_MAX = np.int32(np.iinfo(np.int32).max), np.int64(np.iinfo(np.int64).max)
+
+
+def narrow(arr: np.ndarray) -> np.ndarray | None:
+    """An int64 array as the int32 it travels as ('l'), or None where a value does not fit."""
+    if arr.size and (int(arr.min()) < -_I32_MAX - 1 or
+                     int(np.where(arr == _I64_MAX, 0, arr).max()) >= _I32_MAX):
+        return None
+    return np.where(arr == _I64_MAX, _I32_MAX, arr).astype(_I32)
+
+
+def widen(arr: np.ndarray) -> np.ndarray:
+    """An 'l' array (int32) back as the int64 array it was sent from."""
+    return np.where(arr == _I32_MAX, _I64_MAX, arr)
+
+
+def _as_sent(arr: np.ndarray) -> np.ndarray:
+    """A field viewed in a frame as the sender's array: int32 widened, floats as they are."""
+    return widen(arr) if arr.dtype == _I32 else arr
 
 #: Order of the ``counters`` array of a state frame.
 STATE_COUNTERS = ("messages_sent", "messages_received", "messages_dropped", "messages_invalid",
@@ -152,9 +178,11 @@ def encode(kind: int, *, run: str, alg: str, sender: int, round: int, iteration:
             raise WireError(f"array {name!r}: unsupported dtype {arr.dtype}")
         if arr.ndim > MAX_NDIM:
             raise WireError(f"array {name!r}: more than {MAX_NDIM} dimensions")
+        code = "d" if arr.dtype.kind == "f" else "q"
+        if code == "q" and (small := narrow(arr)) is not None:
+            code, arr = "l", small
         nb = _ascii("array name", name)
-        parts.append(struct.pack(f"<B{len(nb)}sBB{arr.ndim}I", len(nb), nb,
-                                 ord("d") if arr.dtype.kind == "f" else ord("q"),
+        parts.append(struct.pack(f"<B{len(nb)}sBB{arr.ndim}I", len(nb), nb, ord(code),
                                  arr.ndim, *arr.shape))
         parts.append(np.ascontiguousarray(arr).tobytes())
     return b"".join(parts)
@@ -211,13 +239,13 @@ def decode(buf: bytes, *, max_bytes: int = MAX_FRAME_BYTES) -> Frame:
         count = 1
         for d in shape:
             count *= d
-        size = count * 8
+        size = count * dtype.itemsize
         if off + size > n:
             raise WireError(f"array {name!r}: truncated data")
         if name in arrays:
             raise WireError(f"array {name!r} twice")
-        arrays[name] = np.frombuffer(buf, dtype=dtype, count=count, offset=off).reshape(shape).astype(
-            dtype.newbyteorder("="), copy=True)
+        arr = np.frombuffer(buf, dtype=dtype, count=count, offset=off).reshape(shape)
+        arrays[name] = widen(arr) if dtype == _I32 else arr.astype(dtype.newbyteorder("="), copy=True)
         off += size
     if off != n:
         raise WireError(f"{n - off} trailing bytes")
@@ -247,7 +275,8 @@ def encode_bids(message: Mapping, iteration: int) -> bytes:
 
 def decode_bids(buf: bytes, *, run: str, alg: str, sender: int,
                 schema: Mapping[str, tuple], max_bytes: int = MAX_FRAME_BYTES) -> Frame:
-    """Parse and validate a neighbour's bid frame against the algorithm's message schema."""
+    """Parse and validate a neighbour's bid frame against the algorithm's message schema
+    (integer fields within the 32 bits ``BidLayout`` sends them in)."""
     frame = decode(buf, max_bytes=max_bytes)
     _check(frame, KIND_BIDS, run, sender, alg)
     if set(frame.arrays) != set(schema):
@@ -257,6 +286,8 @@ def decode_bids(buf: bytes, *, run: str, alg: str, sender: int,
         if np.dtype(dtype) != arr.dtype or tuple(shape) != arr.shape:
             raise WireError(f"field {name!r}: {arr.dtype}{arr.shape}, expected "
                             f"{np.dtype(dtype)}{tuple(shape)}")
+        if arr.dtype.kind == "i" and narrow(arr) is None:
+            raise WireError(f"field {name!r}: a value outside 32 bits")
     return frame
 
 
@@ -328,8 +359,9 @@ class BidLayout:
             off += 1 + len(name.encode()) + 2 + 4 * len(shape)
             spans.append((start, off))
             count = int(np.prod(shape, dtype=np.int64)) if len(shape) else 1
-            self.fields.append((name, np.dtype(dtype).newbyteorder("<"), count, off, tuple(shape)))
-            off += 8 * count
+            sent_as = _I32 if np.dtype(dtype).kind == "i" else np.dtype(dtype).newbyteorder("<")
+            self.fields.append((name, sent_as, count, off, tuple(shape)))
+            off += sent_as.itemsize * count
             start = off
         self.spans = tuple((a, b, tmpl[a:b]) for a, b in spans if b > a)
         self._pieces = [tmpl[a:b] for a, b, _ in self.spans[1:]]     # headers of the arrays
@@ -350,9 +382,9 @@ class BidLayout:
         self._fixed = np.frombuffer(tmpl, np.uint8)[self._fixed_at]
 
     def decode(self, buf: bytes, sender: int) -> Frame:
-        """The frame (arrays viewed in place, read-only), as ``decode_bids`` would give."""
+        """The frame (float arrays viewed in place, read-only), as ``decode_bids`` would give."""
         rnd, iteration, buf = self.check(buf, sender)
-        arrays = {name: np.frombuffer(buf, dtype=dt, count=count, offset=off).reshape(shape)
+        arrays = {name: _as_sent(np.frombuffer(buf, dtype=dt, count=count, offset=off).reshape(shape))
                   for name, dt, count, off, shape in self.fields}
         return Frame(kind=KIND_BIDS, version=MESSAGE_VERSION, sender=sender, round=rnd,
                      iteration=iteration, flags=0, run=self.run, alg=self.alg, arrays=arrays)
@@ -405,7 +437,12 @@ class BidLayout:
         per-call work."""
         parts = [self._head, self._srt.pack(sender, round_, iteration)]
         for (name, dt, count, _, _), head in zip(self.fields, self._pieces):
-            arr = np.asarray(fields[name], dtype=dt)
+            if dt == _I32:
+                arr = narrow(np.asarray(fields[name], dtype=np.int64))
+                if arr is None:
+                    raise WireError(f"field {name!r}: a value outside 32 bits")
+            else:
+                arr = np.asarray(fields[name], dtype=dt)
             if arr.size != count:
                 raise WireError(f"field {name!r}: {arr.size} values, expected {count}")
             parts += (head, arr.tobytes())
@@ -413,8 +450,9 @@ class BidLayout:
 
     def stack(self, frames: list[bytes]) -> Bids:
         """Frames returned by ``check`` (any senders, in the order wanted) as ``Bids``:
-        read-only views into one buffer, no per-frame work."""
+        float fields are read-only views into one buffer, integer fields widened to int64;
+        no per-frame work."""
         rows = np.frombuffer(b"".join(frames), dtype=self._record)
-        fields = {name: rows[name] for name, *_ in self.fields}
+        fields = {name: _as_sent(rows[name]) for name, *_ in self.fields}
         return Bids(sender=rows["sender"].astype(np.int64), round=rows["round"].astype(np.int64),
                     fields=fields)

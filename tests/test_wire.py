@@ -10,7 +10,7 @@ from swarm.algorithms.protocol import MESSAGE_VERSION, NO_ROBOT
 
 SCHEMA = {"y": (np.float64, (5,)), "z": (np.int64, (5,))}
 Y = [1.5, float("inf"), -float("inf"), -0.0, 5e-324]
-Z = [0, NO_ROBOT, 3, -1, 2 ** 62]
+Z = [0, NO_ROBOT, 3, -1, 2 ** 31 - 2]      # the ends of what an integer field may hold
 
 
 def message(run="run-1", alg="acalm", sender=3, rnd=7, y=Y, z=Z):
@@ -46,6 +46,31 @@ def test_special_values_survive():
     y = f.arrays["y"]
     assert y[1] == np.inf and y[2] == -np.inf and np.signbit(y[3]) and y[4] == 5e-324
     assert int(f.arrays["z"][1]) == NO_ROBOT
+
+
+@pytest.mark.parametrize("dec", ["generic", "fast"])
+def test_integer_fields_travel_in_32_bits_and_reject_what_does_not_fit(dec):
+    """Winners and epochs travel as int32 ('l'), ``NO_ROBOT`` as the int32 maximum; a bid
+    field outside 32 bits (sent as 'q' by the generic encoder) is refused by both
+    decoders, and the layout cannot encode one."""
+    buf = wire.encode_bids(message(), 0)
+    assert len(buf) == len(wire.encode_bids(message(z=[0] * 5), 0))
+    assert buf.count(b"zl") == 1
+    for big in (2 ** 31 - 1, -2 ** 31 - 1, 2 ** 62):
+        frame = wire.encode_bids(message(z=Z[:4] + [big]), 0)
+        with pytest.raises(wire.WireError, match="field 'z': a value outside 32 bits"):
+            decode(frame) if dec == "generic" else fast()(frame)
+    with pytest.raises(wire.WireError, match="outside 32 bits"):
+        wire.BidLayout(run="run-1", alg="acalm", schema=SCHEMA).encode(3, 0, 0, {"y": Y, "z": Z[:4] + [2 ** 40]})
+
+
+def test_other_integer_arrays_keep_all_64_bits():
+    """State frames' arrays (a digest, counters) go as int64 where they do not fit."""
+    counters = {"cpu_ms": 2 ** 40, "pid": 7}
+    f = wire.decode_state(wire.encode_state(run="r", alg="acalm", sender=0, iteration=1, round=1,
+                                            path=(3, 1), counters=counters, ckey=b"key"), run="r")
+    assert f.counters()["cpu_ms"] == 2 ** 40 and f.counters()["pid"] == 7 and f.path() == (3, 1)
+    assert f.ckey() == wire.digest(b"key")
 
 
 def test_fast_and_generic_decoders_agree_on_other_field_order():
@@ -161,7 +186,7 @@ def test_idle_path_and_compactness():
                             counters={})
     assert wire.decode_state(buf, run="r").path() == ()
     m = message(y=[0.5] * 120, z=list(range(120)))
-    assert len(wire.encode_bids(m, 0)) < 2 * 8 * 120 + 64
+    assert len(wire.encode_bids(m, 0)) < (8 + 4) * 120 + 64
 
 
 def test_checking_many_frames_at_once_agrees_with_checking_each(rng):

@@ -214,7 +214,8 @@ class LearnedBidder(CBBA):
 
     def message_schema(self, n_tasks: int, n_robots: int, max_tasks: int):
         """CBBA's fields plus the sender's start ``pos`` and ``bundle`` (task ids, -1 padded
-        to L_t): the team context of ``learned_features`` (16 + 8 L_t bytes more than CBBA)."""
+        to L_t): the team context of ``learned_features`` (16 + 4 L_t bytes more than CBBA;
+        integers travel in 32 bits)."""
         return {**super().message_schema(n_tasks, n_robots, max_tasks), "pos": (np.float64, (2,)),
                 "bundle": (np.int64, (max_tasks,))}
 
