@@ -8,7 +8,11 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from swarm import World, generate, optimal, solve
+from swarm.algorithms import get
 from swarm.algorithms.acalm import initial_losses
+from swarm.algorithms.protocol import Inbox
+from swarm.engine import params_for
+from swarm.views import team_view
 
 ST_ALGORITHMS = ("cbaa", "gcaa", "acalm")
 
@@ -120,6 +124,25 @@ def test_properties_over_random_worlds(w):
 @given(world_strategy)
 def test_properties_over_many_random_worlds(w):
     _check_properties(w)
+
+
+def test_acalm_survivors_take_up_a_task_freed_after_they_walked():
+    """Robot 3 crashes at iteration 24 (seed 14) and the survivors forget it. A survivor
+    that loses its task after the release, its walk already past the freed task, must
+    walk again: without that it stays idle beside the free task, for good."""
+    w = generate(12, 11, seed=14)
+    alg = get("acalm")
+    state = alg.init(team_view(w, params_for(w, None)))
+    heard = np.ones((12, 12), dtype=bool)
+    for iteration in range(1, 200):
+        if iteration == 24:
+            heard[:, 3] = False
+            state = alg.forget(state, [3])
+        state = alg.select(state)
+        state = alg.consensus(state, Inbox(alg.outgoing(state), heard))
+    paths = alg.assignment(state)
+    survivors = [p for i, p in enumerate(paths) if i != 3]
+    assert sorted(j for p in survivors for j in p) == list(range(11))
 
 
 def test_timeout_is_reported_not_hidden():

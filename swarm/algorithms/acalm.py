@@ -48,7 +48,9 @@ Extensions beyond the thesis:
   walked). A robot that cannot do every task, out of options while a task has no bidder,
   walks again with a fresh propagation budget (see ``select``).
 - Crashes: survivors drop the dead robot's bids (``Algorithm.forget``) and ignore them in
-  late messages; robots without a task restart their walk from the top of o_i.
+  late messages; robots without a task restart their walk from the top of o_i, then and
+  whenever they are out of options while a task has no bidder they know of (a robot
+  that lost its task after the release would otherwise stay idle beside a freed task).
 - Asynchronous links: the consensus is a max over (y, z) pairs, and bids on a task only
   ever grow, so a late, duplicated or reordered message cannot undo newer information;
   a lost one only delays it (the asynchronous engine rebroadcasts every activation).
@@ -154,13 +156,14 @@ class ACALM(DeadBids, Algorithm):
     def select(self, state: ACALMState) -> ACALMState:
         s = copy_state(state)
         T = s.options
-        # A robot that cannot do every task and ran out of options, while some task still
-        # has no bidder it knows of, walks again from the top with a fresh propagation
+        # A robot out of options while some task has no bidder it knows of walks again from
+        # the top. A walk passes only tasks someone bids on, and bids return to nobody only
+        # when a crashed robot's task is freed: after this robot's walk, so ``released``
+        # did not restart it. One that cannot do every task also gets a fresh propagation
         # budget: its rising losses push a holder onto the open task that only others can do.
-        again = (~s.holding & (s.s >= T) & (T < s.order.shape[1])
-                 & (s.z == NO_ROBOT).any(axis=1))
+        again = ~s.holding & (s.s >= T) & (s.z == NO_ROBOT).any(axis=1)
         s.s[again] = 0
-        s.u[again] = 0
+        s.u[again & (T < s.order.shape[1])] = 0
         # Phase 1 (Figure 4.1): walk the preference vector until a task is winnable.
         active = np.flatnonzero(~s.holding & (s.s < T))
         while len(active):
