@@ -50,6 +50,8 @@ targets = "isolate:0"
 duration = 60.0
 """
 
+#: how long after the orchestrator saw the crash the neighbours' logs are read for it
+LOGS_WAIT_S = 20.0
 LOST = re.compile(r"^robot (\d+) \[([0-9.]+)\]: robot (\d+) lost \(liveliness\)")
 
 
@@ -94,6 +96,17 @@ def events(folder: Path) -> list[dict]:
     return out
 
 
+def neighbours_heard(folder: Path, victim: int, killed_at: float) -> dict[int, float]:
+    """Robot -> seconds from the kill to its log line saying it lost ``victim``."""
+    seen = {}
+    for log in (folder / "logs").glob("robot-*.log"):
+        for line in log.read_text(errors="replace").splitlines():
+            m = LOST.match(line)
+            if m and int(m.group(3)) == victim:
+                seen[int(m.group(1))] = float(m.group(2)) - killed_at
+    return seen
+
+
 def one_try(n: int, victim: int, tmp: Path) -> dict:
     scenario = tmp / "scenario.toml"
     scenario.write_text(SCENARIO.format(n=n))
@@ -117,13 +130,11 @@ def one_try(n: int, victim: int, tmp: Path) -> dict:
                 if e["kind"] == "event" and f"robot {victim} " in e["text"] and "signal 9" in e["text"]:
                     seen_orch = e["wall"] - killed_at
             time.sleep(0.05)
-        time.sleep(3.0)          # let the neighbours' logs catch up
         seen = {}
-        for log in (folder / "logs").glob("robot-*.log"):
-            for line in log.read_text(errors="replace").splitlines():
-                m = LOST.match(line)
-                if m and int(m.group(3)) == victim:
-                    seen[int(m.group(1))] = float(m.group(2)) - killed_at
+        until = time.monotonic() + LOGS_WAIT_S     # a starved robot logs late, not never
+        while len(seen) < n - 1 and time.monotonic() < until:
+            time.sleep(0.5)
+            seen = neighbours_heard(folder, victim, killed_at)
         return {"orchestrator_s": seen_orch, "neighbours_s": sorted(seen.values()),
                 "neighbours": len(seen), "expected": n - 1}
     finally:
