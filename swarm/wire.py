@@ -77,10 +77,10 @@ _I32_MAX, _I64_MAX = np.int32(np.iinfo(np.int32).max), np.int64(np.iinfo(np.int6
 
 def narrow(arr: np.ndarray) -> np.ndarray | None:
     """An int64 array as the int32 it travels as ('l'), or None where a value does not fit."""
-    if arr.size and (int(arr.min()) < -_I32_MAX - 1 or
-                     int(np.where(arr == _I64_MAX, 0, arr).max()) >= _I32_MAX):
+    nobody = arr == _I64_MAX
+    if arr.size and (int(arr.min()) < -_I32_MAX - 1 or int(np.where(nobody, 0, arr).max()) >= _I32_MAX):
         return None
-    return np.where(arr == _I64_MAX, _I32_MAX, arr).astype(_I32)
+    return np.where(nobody, _I32_MAX, arr).astype(_I32)
 
 
 def widen(arr: np.ndarray) -> np.ndarray:
