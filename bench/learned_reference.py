@@ -125,7 +125,8 @@ def main(argv=None) -> int:
             raise SystemExit(f"{a.study}: --checkpoint PATH is needed")
         arch, params, config = nets.load_npz(a.checkpoint)
         shipped = replace(args, arch=arch, policy=config["policy"], anneal=int(config["anneal"]),
-                          fill=nets.fills_late(config), choice_tau=float(config.get("tau", nets.CHOICE_TAU)))
+                          fill=nets.fills_late(config), choice_tau=float(config.get("tau", nets.CHOICE_TAU)),
+                          opening=nets.head_settings(config)["opening"])
         if a.study == "uncapped":
             runs = [("as shipped", shipped), ("settling at 20, no fill", replace(shipped, anneal=20, fill=False)),
                     ("uncapped (thesis)", replace(shipped, anneal=10 ** 6, fill=False))]
@@ -133,7 +134,7 @@ def main(argv=None) -> int:
             runs = [(f"settling at {k}" + (" (shipped)" if k == shipped.anneal else ""), replace(shipped, anneal=k))
                     for k in (3, 4, 5, 6)]
         for name, run in runs:
-            ev = ppo.evaluate_policy(ppo.numpy_policy(arch, params, run.anneal, run.policy, run.choice_tau),
+            ev = ppo.evaluate_policy(ppo.numpy_policy(arch, params, run.anneal, run.policy, run.choice_tau, run.opening),
                                      worlds, optima, run)
             print(f"| {name} | {ev['pct']:.2f} | {ev['iterations']:.2f} | {ev['timeouts']} |", flush=True)
         return 0

@@ -256,6 +256,10 @@ CHOICE_TAU = 0.05
 #: output layers: "bid" (residual bid vector, Gaussian exploration) or "choice" (which task to
 #: add, categorical exploration; the bid itself is the reference's)
 POLICIES = ("bid", "choice")
+#: what a team-context choice policy does in the first auction iteration, before any
+#: teammate's start has arrived: "wait" (take nothing) or "reference" (take the reference's
+#: greedy pick, feature 19, which needs no team context and saves that iteration)
+OPENINGS = ("wait", "reference")
 
 
 def fills_late(config: dict) -> bool:
@@ -268,30 +272,36 @@ def head_settings(config: dict) -> dict:
     """The output-layer settings a checkpoint was trained with, as ``forward`` keywords
     (a setting a checkpoint does not store has the value the first checkpoints used)."""
     return {"anneal": int(config.get("anneal", LEGACY_ANNEAL)), "policy": str(config.get("policy", "bid")),
-            "tau": float(config.get("tau", CHOICE_TAU))}
+            "tau": float(config.get("tau", CHOICE_TAU)), "opening": str(config.get("opening", "wait"))}
 
 
-def choice_scores(arch: str, p, x, mask, memory, ops=NP, tau: float = CHOICE_TAU):
+def choice_scores(arch: str, p, x, mask, memory, ops=NP, tau: float = CHOICE_TAU, opening: str = "wait"):
     """The choice policy: scores (..., N_t), the live tasks (..., N_t) bool, next memory.
 
     Live tasks are those the reference bid K_REF - Delta D / S would win (feature 18) and
-    that are not in the bundle (none in the first iteration for a network that reads the team
-    context); score = (g_theta(o) - Delta D / S) / tau: the network
+    that are not in the bundle (in the first iteration, for a network that reads the team
+    context, what its ``opening`` allows: ``live_tasks``); score = (g_theta(o) - Delta D / S) / tau: the network
     corrects the insertion cost (in units of S) by which the robot ranks its candidates, so
     with its zero-initialised head the top score is the reference's greedy choice.
     """
     out, memory = _network(arch, p, x, mask, memory, ops)
-    live = live_tasks(x, n_inputs(p) > TEAM_COLUMN) & (mask > 0)
+    live = live_tasks(x, n_inputs(p) > TEAM_COLUMN, opening) & (mask > 0)
     return (out - x[..., 1]) / tau, live, memory
 
 
-def live_tasks(x, team_aware: bool):
+def live_tasks(x, team_aware: bool, opening: str = "wait"):
     """(..., N_t) bool: the tasks a choice policy may add: those the reference bid would win
     (feature 18) that are not in the bundle. A bidder that reads the team context first
-    hears its teammates: it takes nothing in the first auction iteration, whose messages
-    bring their starts."""
+    hears its teammates, whose starts arrive with the first auction iteration's messages:
+    in that iteration it takes nothing (``opening`` "wait") or only the reference's greedy
+    pick (feature 19; "reference")."""
     live = (x[..., 18] > 0) & (x[..., 7] == 0)
-    return live & (x[..., 16] > 0) if team_aware else live
+    if not team_aware:
+        return live
+    if opening not in OPENINGS:
+        raise ValueError(f"unknown opening {opening!r}; expected one of {OPENINGS}")
+    heard = x[..., 16] > 0
+    return live & (heard | (x[..., 19] > 0)) if opening == "reference" else live & heard
 
 
 def bids_for_choice(x, chosen, anneal: int, ops=NP):
@@ -311,7 +321,7 @@ def top_choice(scores, live, ops=NP):
 
 
 def forward(arch: str, p, x, mask, memory, ops=NP, anneal: int = LEGACY_ANNEAL, policy: str = "bid",
-            tau: float = CHOICE_TAU):
+            tau: float = CHOICE_TAU, opening: str = "wait"):
     """Bids (..., N_t) and the next memory, for one auction iteration.
 
     Every architecture is a residual bidder: bid = reference(o) + RESIDUAL_SCALE * g_theta(o),
@@ -325,7 +335,7 @@ def forward(arch: str, p, x, mask, memory, ops=NP, anneal: int = LEGACY_ANNEAL, 
     robot adds its top-scored live task at the reference's bid (``bids_for_choice``).
     """
     if policy == "choice":
-        scores, live, memory = choice_scores(arch, p, x, mask, memory, ops, tau)
+        scores, live, memory = choice_scores(arch, p, x, mask, memory, ops, tau, opening)
         return bids_for_choice(x, top_choice(scores, live, ops), anneal, ops), memory
     out, memory = _network(arch, p, x, mask, memory, ops)
     ref = reference(x, ops, anneal)

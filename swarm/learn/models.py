@@ -79,7 +79,7 @@ class Actor(nn.Module):
 
     def __init__(self, arch: str, hidden: int = 32, n_features: int = N_FEATURES, seed: int = 0,
                  init_log_std: float = math.log(0.2), anneal: int = REF_ANNEAL, policy: str = "bid",
-                 tau: float = nets.CHOICE_TAU, fill: bool = False):
+                 tau: float = nets.CHOICE_TAU, fill: bool = False, opening: str = "wait"):
         super().__init__()
         self.fill = bool(fill)
         if arch not in nets.ARCHS:
@@ -87,7 +87,9 @@ class Actor(nn.Module):
         self.arch, self.hidden, self.n_features = arch, hidden, n_features
         if policy not in nets.POLICIES:
             raise ValueError(f"unknown policy {policy!r}; expected one of {nets.POLICIES}")
-        self.anneal, self.policy, self.tau = int(anneal), policy, float(tau)
+        if opening not in nets.OPENINGS:
+            raise ValueError(f"unknown opening {opening!r}; expected one of {nets.OPENINGS}")
+        self.anneal, self.policy, self.tau, self.opening = int(anneal), policy, float(tau), opening
         init = nets.init_params(arch, n_features, hidden, np.random.default_rng(seed))
         self.p = nn.ParameterDict({k: nn.Parameter(torch.tensor(v, dtype=torch.float32))
                                    for k, v in init.items()})
@@ -108,10 +110,10 @@ class Actor(nn.Module):
 
     def scores(self, x, mask, memory=()):
         """The choice policy's (scores, live, memory) (``swarm.algorithms.learned_nets.choice_scores``)."""
-        return nets.choice_scores(self.arch, self.p, x, mask, memory, TORCH, self.tau)
+        return nets.choice_scores(self.arch, self.p, x, mask, memory, TORCH, self.tau, self.opening)
 
     def head(self) -> dict:
-        return {"anneal": self.anneal, "policy": self.policy, "tau": self.tau}
+        return {"anneal": self.anneal, "policy": self.policy, "tau": self.tau, "opening": self.opening}
 
     def numpy_params(self) -> dict[str, np.ndarray]:
         return {k: v.detach().cpu().double().numpy().copy() for k, v in self.p.items()}

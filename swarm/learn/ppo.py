@@ -177,6 +177,9 @@ class Args:
     the reference's capped bids (``swarm.algorithms.learned.fill_settled``; stored in the checkpoint)"""
     choice_tau: float = 0.3
     """temperature of the choice policy's scores (g_theta - Delta D / S) / tau"""
+    opening: str = "wait"
+    """choice policy, first auction iteration (no teammate heard yet): wait (take nothing) |
+    reference (take the reference's greedy pick); stored in the checkpoint"""
     w_distance: float = 1.0
     """w_D of eq. 5.2"""
     w_coverage: float = 0.5
@@ -361,7 +364,7 @@ def _inbox(alg, state):
 
 
 def numpy_policy(arch: str, params: dict, anneal: int = REF_ANNEAL, policy: str = "bid",
-                 tau: float = nets.CHOICE_TAU):
+                 tau: float = nets.CHOICE_TAU, opening: str = "wait"):
     """The execution-path actor (NumPy) as a ``policy(x, memory)`` for ``run_episode``:
     it returns (mean bids, memory) for the bid policy, ((scores, live), memory) for the
     choice policy."""
@@ -374,7 +377,8 @@ def numpy_policy(arch: str, params: dict, anneal: int = REF_ANNEAL, policy: str 
             memory = (np.zeros((R, T, H)), np.zeros((R, T, H)))
         mem_in = memory if recurrent else ()
         if policy == "choice":
-            scores, live, mem = nets.choice_scores(arch, params, x, np.ones((R, T)), mem_in, tau=tau)
+            scores, live, mem = nets.choice_scores(arch, params, x, np.ones((R, T)), mem_in, tau=tau,
+                                                   opening=opening)
             out = (scores, live)
         else:
             out, mem = nets.forward(arch, params, x, np.ones((R, T)), mem_in, anneal=anneal)
@@ -383,7 +387,7 @@ def numpy_policy(arch: str, params: dict, anneal: int = REF_ANNEAL, policy: str 
 
 
 def _policy_of(args: "Args", params: dict):
-    return numpy_policy(args.arch, params, args.anneal, args.policy, args.choice_tau)
+    return numpy_policy(args.arch, params, args.anneal, args.policy, args.choice_tau, args.opening)
 
 
 def teacher_policy(anneal: int = REF_ANNEAL):
@@ -571,6 +575,8 @@ def check_args(args: Args) -> None:
         raise ValueError(f"advantage: expected gae, greedy or group, got {args.advantage!r}")
     if args.policy not in nets.POLICIES:
         raise ValueError(f"policy: expected one of {', '.join(nets.POLICIES)}, got {args.policy!r}")
+    if args.opening not in nets.OPENINGS:
+        raise ValueError(f"opening: expected one of {', '.join(nets.OPENINGS)}, got {args.opening!r}")
     if args.executor not in EXECUTORS:
         raise ValueError(f"executor: expected one of {', '.join(EXECUTORS)}, got {args.executor!r}")
     if args.address and args.executor != "ray":
@@ -605,7 +611,8 @@ def train(args: Args) -> dict:
 
     from .models import Actor, Critic
     actor = Actor(args.arch, args.hidden, seed=args.seed, init_log_std=args.init_log_std,
-                  anneal=args.anneal, policy=args.policy, tau=args.choice_tau, fill=args.fill)
+                  anneal=args.anneal, policy=args.policy, tau=args.choice_tau, fill=args.fill,
+                  opening=args.opening)
     critic = Critic(N_GLOBAL)
     opt = torch.optim.Adam(list(actor.parameters()) + list(critic.parameters()), lr=args.lr, eps=1e-5)
     history = {"args": asdict(args), "eval": [], "train": [], "bc": [], "phase": "bc", "update": 0,
