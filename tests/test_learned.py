@@ -358,7 +358,7 @@ def test_bad_training_arguments_fail_before_any_work(tmp_path, capsys):
                        (["--arch", "mlp"], "--arch"), (["--policy", "choice", "--bc-rounds", "1"], "--bc-rounds"),
                        (["--executor", "dask"], "--executor"), (["--address", "h:1"], "--address"),
                        (["--policy", "bid", "--imitation-rounds", "1"], "--imitation-rounds"), (["--train-sizes", "5,x"], "--train-sizes"),
-                       (["--train-sizes", "1"], "--train-sizes")):
+                       (["--train-sizes", "1"], "--train-sizes"), (["--opening", "late"], "--opening")):
         assert main(["train", "--runs", str(tmp_path), "--cache", str(tmp_path / "c")] + argv) == 2
         assert what in capsys.readouterr().err
     assert not (tmp_path / "c").exists()          # nothing was solved
@@ -584,3 +584,26 @@ def test_learned_bidders_allocate_tasks_that_lie_far_from_every_robot(world, alg
     r = run_sync(world, algorithm, max_iterations=200)
     assert r.converged
     assert sorted(j for p in r.paths for j in p) == list(range(world.n_tasks))
+
+
+def test_a_reference_opening_takes_the_greedy_pick_before_any_teammate_is_heard(tmp_path):
+    """A team-context choice bidder with ``opening`` "reference" adds the reference's greedy
+    task in the first iteration (one with "wait" adds nothing there); the setting travels in
+    the checkpoint, and the robots' bidder and PPO's evaluation run it alike."""
+    pytest.importorskip("torch")
+    from swarm.learn import ppo
+    from swarm.learn.models import Actor
+    w = generate_mt(5, seed=100)
+    Actor("lstm", hidden=8, seed=2, anneal=5, policy="choice", opening="reference").save_npz(tmp_path / "r.npz")
+    _, p, cfg = nets.load_npz(tmp_path / "r.npz")
+    assert nets.head_settings(cfg)["opening"] == "reference"
+    r = run_sync(w, "learned-lstm", params={"checkpoint": str(tmp_path / "r.npz")}, record_history=True)
+    greedy = run_sync(w, "learned-reference", params={"anneal": 5}, record_history=True)
+    assert r.converged and r.history[0] == greedy.history[0] and any(r.history[0])
+    args = ppo.Args(policy="choice", anneal=5, fill=False, opening="reference")
+    ep = ppo.run_episode(w, None, ppo.numpy_policy("lstm", p, 5, "choice", opening="reference"), args,
+                         0.0, None, 100, record=False)
+    fill = run_sync(w, "learned-lstm", params={"checkpoint": str(tmp_path / "r.npz")})
+    assert ep.converged and ep.iterations == fill.iterations and ep.cost == pytest.approx(fill.cost)
+    with pytest.raises(ValueError, match="opening"):
+        ppo.check_args(ppo.Args(opening="late"))
