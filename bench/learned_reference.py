@@ -6,6 +6,7 @@
     .venv/bin/python bench/learned_reference.py team --set dev10 --worlds 200   # the team context
     .venv/bin/python bench/learned_reference.py uncapped --checkpoint swarm/learn/checkpoints/lstm.npz
     .venv/bin/python bench/learned_reference.py settle --checkpoint swarm/learn/checkpoints/hybrid.npz
+    .venv/bin/python bench/learned_reference.py oracle --set dev10 --worlds 100
 
 ``anneal``: percent optimality and iterations of the reference bidder
 (``swarm.algorithms.learned_features.reference_bids``) for several settling iterations: the trade-off
@@ -31,6 +32,13 @@ convergence price of the settling rule.
 ``settle``: a trained checkpoint with its settling iteration moved (3 to 6, each with the
 shipped fill rule): what each iteration of learned choice is worth against the iterations
 it costs.
+
+``oracle``: how much a choice policy could get if it knew which tasks the optimum gives its
+robot, and whether several choices per iteration (a robot re-scores and adds tasks until
+none is left that it would win, as Algorithm 1 builds a bundle) beat one per iteration (the
+shipped bidders) for such a choice and for the regret rule of ``team``. Settling at 4, fill,
+waiting one iteration for the teammates' starts, as the shipped bidders do. It sizes the
+mechanism's ceiling apart from what a robot can predict.
 
 Worlds: a ``swarm.learn.data`` set (dev5 by default) whose optima are cached (run
 ``swarm train`` or ``python -m swarm.learn.data`` first; worlds without a proven optimum
@@ -102,9 +110,73 @@ def regret(beta: float, anneal: int):
     return policy
 
 
+def owner_bonus(world, optimum) -> np.ndarray:
+    """(R, N_t): 100 where the optimum gives the task to the robot (the oracle's score bonus)."""
+    bonus = np.zeros((world.n_robots, world.n_tasks))
+    for r, path in enumerate(optimum["paths"]):
+        bonus[r, list(path)] = 100.0
+    return bonus
+
+
+def several_per_iteration(world, score, anneal: int, many: bool, cap: int = 200):
+    """One auction with the choice rule ``score(x)`` (R, N_t): before ``anneal`` each robot
+    adds its top-scored live task at the reference bid, once (``many`` False) or re-scoring
+    after each addition until it adds none; settled robots fill. (cost, iterations, converged)."""
+    from swarm.algorithms.cbba import CBBA
+    from swarm.algorithms.learned import LearnedBidder, build_bundles, fill_settled, learned_state, observe
+    from swarm.algorithms.protocol import Inbox
+    from swarm.convergence import SyncConvergence
+    from swarm.views import params_for, team_view
+    alg = LearnedBidder()
+    team = team_view(world, params_for(world))
+    state = learned_state(CBBA.init(alg, team), team)
+    rule = SyncConvergence(world.check_paths)
+    for it in range(1, cap + 1):
+        x, _ = observe(state)
+        late = nets.is_late(x, anneal)[:, 0]
+        may = ~late
+        while True:
+            may &= state.length < state.max_tasks
+            live = nets.live_tasks(x, team_aware=True) & may[:, None]
+            if not live.any():
+                break
+            chosen = nets.top_choice(score(x), live)
+            before = state.length.copy()
+            state = build_bundles(state, np.where(chosen, nets.reference_bid(x[..., 1]), -1.0))
+            if not many:
+                break
+            may &= state.length > before
+            x, _ = observe(state)
+        if late.any():
+            state = fill_settled(state, anneal)
+        state = alg.consensus(state, Inbox(alg.outgoing(state), None))
+        paths = alg.assignment(state)
+        if rule.confirms(alg.convergence_key(state), paths):
+            return world.team_cost(paths), SyncConvergence.iterations(it), True
+    return world.team_cost(paths), cap, False
+
+
+def oracle_study(worlds, optima) -> None:
+    from swarm.metrics import percent_optimality
+    for name, kind in (("regret beta 3", "regret"), ("oracle (knows the optimum's owners)", "oracle")):
+        for many in (False, True):
+            pct, its, timeouts = [], [], 0
+            for k, w in enumerate(worlds):
+                bonus = owner_bonus(w, optima[k]) if kind == "oracle" else 0.0
+                cost, n, ok = several_per_iteration(
+                    w, lambda x: bonus + 3.0 * x[..., F["team_saving"]] - x[..., F["insert"]], 4, many)
+                if ok:
+                    pct.append(percent_optimality(cost, optima[k]["cost"]))
+                    its.append(n)
+                else:
+                    timeouts += 1
+            label = f"{name}, {'several tasks' if many else 'one task'} per iteration"
+            print(f"| {label} | {np.mean(pct):.2f} | {np.mean(its):.2f} | {timeouts} |", flush=True)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("study", choices=["anneal", "perturb", "team", "uncapped", "settle"])
+    ap.add_argument("study", choices=["anneal", "perturb", "team", "uncapped", "settle", "oracle"])
     ap.add_argument("--checkpoint", default=None, help="the trained bidder of the uncapped and settle studies")
     ap.add_argument("--set", default="dev5", help="world set: dev5, valid5, valid10, ...")
     ap.add_argument("--worlds", type=int, default=300)
@@ -118,6 +190,9 @@ def main(argv=None) -> int:
     args = replace(ppo.Args(), policy="bid", fill=a.fill and a.study == "team")
     print(f"{len(worlds)} worlds of {a.set} with a proven optimum", file=sys.stderr)
     print("| variant | % optimality (mean) | iterations (mean) | timeouts |\n|---|---|---|---|")
+    if a.study == "oracle":
+        oracle_study(worlds, optima)
+        return 0
     if a.study == "anneal":
         variants = [(f"anneal {k}", ppo.teacher_policy(k)) for k in (4, 6, 8, 10, 12)]
     elif a.study in ("uncapped", "settle"):
