@@ -98,13 +98,13 @@ def labelled(ws) -> list:
     return [(*tokens(ws.world(k)), owners(ws.world(k), opt[k])) for k in sorted(opt)]
 
 
-def train(sizes, epochs: int, seed: int):
+def train(sizes, epochs: int, seed: int, count: int = 1000):
     import torch
     torch.manual_seed(seed)
     net = model()
     opt = torch.optim.Adam(net.parameters(), 1e-3)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, epochs)
-    pools = [labelled(data.train_set(1000, n)) for n in sizes]
+    pools = [labelled(data.train_set(count, n)) for n in sizes]
     if not all(pools):
         raise SystemExit(f"no cached optimum of train{sizes}: run python -m swarm.learn.data first")
     rng = np.random.default_rng(seed)
@@ -145,14 +145,15 @@ def main(argv=None) -> int:
     ap.add_argument("--epochs", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--train-sizes", type=int, nargs="+", default=[5, 10])
+    ap.add_argument("--train-worlds", type=int, default=1000, help="training worlds per size (cached optima)")
     ap.add_argument("--lam", type=float, default=3.0, help="weight of log p(owner = me)")
     ap.add_argument("--beta", type=float, default=0.0, help="weight of the team saving")
     a = ap.parse_args(argv)
     import torch
     torch.set_num_threads(2)
     t0 = time.perf_counter()
-    net = train(a.train_sizes, a.epochs, a.seed)
-    print(f"trained on train{a.train_sizes} optima in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    net = train(a.train_sizes, a.epochs, a.seed, a.train_worlds)
+    print(f"trained on {a.train_worlds} worlds of train{a.train_sizes} optima in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     for name in a.sets:
         worlds, optima = world_set(name, a.worlds)
         rows = {alg: ([], []) for alg in ("cbba", "learned-reference", "learned-hybrid", "owner predictor")}
