@@ -15,8 +15,8 @@ on the same worlds, with paired Wilcoxon tests, and the predictor's owner accura
 the nearest robot's.
 
 ``bench/learned_reference.py oracle`` gives the ceiling of that rule (the predictor replaced
-by the optimum itself). The optima must be cached (``python -m swarm.learn.data`` or
-``swarm train``); needs PyTorch (the ``learn`` extra).
+by the optimum itself). Optima not cached yet are solved first (about 5 minutes for the
+2,000 training worlds here); needs PyTorch (the ``learn`` extra).
 """
 
 from __future__ import annotations
@@ -94,7 +94,8 @@ def batch(items):
 
 
 def labelled(ws) -> list:
-    opt = data.load_optima(ws)
+    """(starts, tasks, owners) of every world of ``ws``; optima not cached yet are solved first."""
+    opt = data.precompute(ws, time_limit=60.0)
     return [(*tokens(ws.world(k)), owners(ws.world(k), opt[k])) for k in sorted(opt)]
 
 
@@ -105,8 +106,6 @@ def train(sizes, epochs: int, seed: int, count: int = 1000):
     opt = torch.optim.Adam(net.parameters(), 1e-3)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, epochs)
     pools = [labelled(data.train_set(count, n)) for n in sizes]
-    if not all(pools):
-        raise SystemExit(f"no cached optimum of train{sizes}: run python -m swarm.learn.data first")
     rng = np.random.default_rng(seed)
     for epoch in range(epochs):
         total, steps = 0.0, 0
