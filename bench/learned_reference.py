@@ -110,12 +110,17 @@ def regret(beta: float, anneal: int):
     return policy
 
 
+def owners(world, optimum) -> np.ndarray:
+    """(N_t,): the robot the optimum gives each task to (-1: none)."""
+    who = np.full(world.n_tasks, -1)
+    for r, path in enumerate(optimum["paths"]):
+        who[list(path)] = r
+    return who
+
+
 def owner_bonus(world, optimum) -> np.ndarray:
     """(R, N_t): 100 where the optimum gives the task to the robot (the oracle's score bonus)."""
-    bonus = np.zeros((world.n_robots, world.n_tasks))
-    for r, path in enumerate(optimum["paths"]):
-        bonus[r, list(path)] = 100.0
-    return bonus
+    return 100.0 * (owners(world, optimum)[None, :] == np.arange(world.n_robots)[:, None])
 
 
 def several_per_iteration(world, score, anneal: int, many: bool, cap: int = 200):
@@ -199,9 +204,9 @@ def main(argv=None) -> int:
         if not a.checkpoint:
             raise SystemExit(f"{a.study}: --checkpoint PATH is needed")
         arch, params, config = nets.load_npz(a.checkpoint)
-        shipped = replace(args, arch=arch, policy=config["policy"], anneal=int(config["anneal"]),
-                          fill=nets.fills_late(config), choice_tau=float(config.get("tau", nets.CHOICE_TAU)),
-                          opening=nets.head_settings(config)["opening"])
+        head = nets.head_settings(config)
+        shipped = replace(args, arch=arch, policy=head["policy"], anneal=head["anneal"], fill=nets.fills_late(config),
+                          choice_tau=head["tau"], opening=head["opening"])
         if a.study == "uncapped":
             runs = [("as shipped", shipped), ("settling at 20, no fill", replace(shipped, anneal=20, fill=False)),
                     ("uncapped (thesis)", replace(shipped, anneal=10 ** 6, fill=False))]

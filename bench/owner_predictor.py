@@ -32,23 +32,17 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from learned_reference import F, several_per_iteration, world_set  # noqa: E402
+from learned_reference import F, owners, several_per_iteration, world_set  # noqa: E402
+from swarm.algorithms.learned_features import scale_of  # noqa: E402
 from swarm.learn import data  # noqa: E402
 
 
 def tokens(world) -> tuple[np.ndarray, np.ndarray]:
     """Starts (R, 2) and tasks (T, 2) about the task centroid, in units of S."""
     starts, tasks = np.asarray(world.robots, float), np.asarray(world.tasks, float)
-    scale = np.hypot(*(tasks[:, None] - tasks[None]).transpose(2, 0, 1)).max()
+    scale = scale_of(np.hypot(*(tasks[:, None] - tasks[None]).transpose(2, 0, 1)))
     centre = tasks.mean(axis=0)
     return ((starts - centre) / scale).astype(np.float32), ((tasks - centre) / scale).astype(np.float32)
-
-
-def owners(world, optimum) -> np.ndarray:
-    who = np.full(world.n_tasks, -1)
-    for r, path in enumerate(optimum["paths"]):
-        who[list(path)] = r
-    return who
 
 
 def model(hidden: int = 64, layers: int = 3, heads: int = 4):
@@ -96,7 +90,8 @@ def batch(items):
 def labelled(ws) -> list:
     """(starts, tasks, owners) of every world of ``ws``; optima not cached yet are solved first."""
     opt = data.precompute(ws, time_limit=60.0)
-    return [(*tokens(ws.world(k)), owners(ws.world(k), opt[k])) for k in sorted(opt)]
+    worlds = {k: ws.world(k) for k in sorted(opt)}
+    return [(*tokens(w), owners(w, opt[k])) for k, w in worlds.items()]
 
 
 def train(sizes, epochs: int, seed: int, count: int = 1000):

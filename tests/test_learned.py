@@ -588,8 +588,8 @@ def test_learned_bidders_allocate_tasks_that_lie_far_from_every_robot(world, alg
 
 def test_a_reference_opening_takes_the_greedy_pick_before_any_teammate_is_heard(tmp_path):
     """A team-context choice bidder with ``opening`` "reference" adds the reference's greedy
-    task in the first iteration (one with "wait" adds nothing there); the setting travels in
-    the checkpoint, and the robots' bidder and PPO's evaluation run it alike."""
+    task in the first iteration (with "wait" it adds nothing there: the test above); the
+    setting travels in the checkpoint, and the robots' bidder and PPO's evaluation run it alike."""
     pytest.importorskip("torch")
     from swarm.learn import ppo
     from swarm.learn.models import Actor
@@ -603,7 +603,6 @@ def test_a_reference_opening_takes_the_greedy_pick_before_any_teammate_is_heard(
     args = ppo.Args(policy="choice", anneal=5, fill=False, opening="reference")
     ep = ppo.run_episode(w, None, ppo.numpy_policy("lstm", p, 5, "choice", opening="reference"), args,
                          0.0, None, 100, record=False)
-    fill = run_sync(w, "learned-lstm", params={"checkpoint": str(tmp_path / "r.npz")})
-    assert ep.converged and ep.iterations == fill.iterations and ep.cost == pytest.approx(fill.cost)
+    assert ep.converged and ep.iterations == r.iterations and ep.cost == pytest.approx(r.cost)
     with pytest.raises(ValueError, match="opening"):
         ppo.check_args(ppo.Args(opening="late"))

@@ -271,8 +271,11 @@ def fills_late(config: dict) -> bool:
 def head_settings(config: dict) -> dict:
     """The output-layer settings a checkpoint was trained with, as ``forward`` keywords
     (a setting a checkpoint does not store has the value the first checkpoints used)."""
+    opening = str(config.get("opening", "wait"))
+    if opening not in OPENINGS:
+        raise ValueError(f"unknown opening {opening!r}; expected one of {OPENINGS}")
     return {"anneal": int(config.get("anneal", LEGACY_ANNEAL)), "policy": str(config.get("policy", "bid")),
-            "tau": float(config.get("tau", CHOICE_TAU)), "opening": str(config.get("opening", "wait"))}
+            "tau": float(config.get("tau", CHOICE_TAU)), "opening": opening}
 
 
 def choice_scores(arch: str, p, x, mask, memory, ops=NP, tau: float = CHOICE_TAU, opening: str = "wait"):
@@ -298,8 +301,6 @@ def live_tasks(x, team_aware: bool, opening: str = "wait"):
     live = (x[..., 18] > 0) & (x[..., 7] == 0)
     if not team_aware:
         return live
-    if opening not in OPENINGS:
-        raise ValueError(f"unknown opening {opening!r}; expected one of {OPENINGS}")
     heard = x[..., 16] > 0
     return live & (heard | (x[..., 19] > 0)) if opening == "reference" else live & heard
 
