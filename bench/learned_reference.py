@@ -128,7 +128,7 @@ def several_per_iteration(world, score, anneal: int, many: bool, cap: int = 200)
     adds its top-scored live task at the reference bid, once (``many`` False) or re-scoring
     after each addition until it adds none; settled robots fill. (cost, iterations, converged)."""
     from swarm.algorithms.cbba import CBBA
-    from swarm.algorithms.learned import LearnedBidder, build_bundles, fill_settled, learned_state, observe
+    from swarm.algorithms.learned import LearnedBidder, add_choices, fill_settled, learned_state, observe
     from swarm.algorithms.protocol import Inbox
     from swarm.convergence import SyncConvergence
     from swarm.views import params_for, team_view
@@ -137,21 +137,8 @@ def several_per_iteration(world, score, anneal: int, many: bool, cap: int = 200)
     state = learned_state(CBBA.init(alg, team), team)
     rule = SyncConvergence(world.check_paths)
     for it in range(1, cap + 1):
-        x, _ = observe(state)
-        late = nets.is_late(x, anneal)[:, 0]
-        may = ~late
-        while True:
-            may &= state.length < state.max_tasks
-            live = nets.live_tasks(x, team_aware=True) & may[:, None]
-            if not live.any():
-                break
-            chosen = nets.top_choice(score(x), live)
-            before = state.length.copy()
-            state = build_bundles(state, np.where(chosen, nets.reference_bid(x[..., 1]), -1.0))
-            if not many:
-                break
-            may &= state.length > before
-            x, _ = observe(state)
+        late = nets.is_late(observe(state)[0], anneal)[:, 0]
+        state = add_choices(state, score, anneal, once=not many)
         if late.any():
             state = fill_settled(state, anneal)
         state = alg.consensus(state, Inbox(alg.outgoing(state), None))

@@ -113,10 +113,11 @@ def test_a_large_world_matches_in_process_engine(alg, graph, tmp_path):
 @pytest.mark.parametrize("algorithm,seed,graph", [("cbba", 0, "complete"), ("cbba", 1, "ring"),
                                                    ("learned-lstm", 2, "complete"),
                                                    ("learned-nam", 3, "ring"),
-                                                   ("learned-reference", 4, "ring")])
+                                                   ("learned-reference", 4, "ring"),
+                                                   ("learned-owners", 5, "disk")])
 def test_mt_algorithms_match_in_process_engine(algorithm, seed, graph, tmp_path):
-    """CBBA, the shipped learned bidders (NumPy inference in each robot process) and their
-    reference bidder."""
+    """CBBA, the shipped learned bidders (NumPy inference in each robot process; the owner
+    predictor on a sparse graph, over the starts each robot has heard) and their reference bidder."""
     _check_mt_matches(generate_mt(5, seed=seed, graph=graph), algorithm, tmp_path)
 
 
@@ -128,7 +129,8 @@ def _check_mt_matches(world, algorithm, tmp_path):
     assert res["iterations"] == eng.iterations
 
 
-MT_ALGORITHMS = ("cbba", "learned-lstm", "learned-nam", "learned-st", "learned-hybrid", "learned-reference")
+MT_ALGORITHMS = ("cbba", "learned-lstm", "learned-nam", "learned-st", "learned-hybrid", "learned-reference",
+                 "learned-owners")
 
 
 @pytest.mark.heavy

@@ -17,6 +17,7 @@ _REGISTRY = {
     "learned-st": "swarm.algorithms.learned:LearnedSetTransformer",
     "learned-hybrid": "swarm.algorithms.learned:LearnedHybrid",
     "learned-reference": "swarm.algorithms.learned:LearnedReference",
+    "learned-owners": "swarm.algorithms.learned_owners:LearnedOwners",
 }
 
 

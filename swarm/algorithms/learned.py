@@ -197,6 +197,28 @@ def fill_settled(state: LearnedState, anneal: int) -> LearnedState:
         s = grown
 
 
+def add_choices(state: LearnedState, score, anneal: int, once: bool = False) -> LearnedState:
+    """Phase 1 by a choice rule: before ``anneal`` each robot adds its live task of highest
+    ``score(x)`` (R, N_t) (``learned_nets.live_tasks``, team-aware: nothing in the first
+    iteration) at the reference bid, then observes its grown bundle and scores again, until it
+    adds none (bundle full, or no live task left that it would win): several tasks per
+    iteration, as Algorithm 1 builds a bundle. ``once`` stops after the first addition."""
+    x, _ = observe(state)
+    may = ~nets.is_late(x, anneal)[:, 0]
+    while True:
+        may &= state.length < state.max_tasks
+        live = nets.live_tasks(x, team_aware=True) & may[:, None]
+        if not live.any():
+            return state
+        chosen = nets.top_choice(score(x), live)
+        before = state.length.copy()
+        state = build_bundles(state, np.where(chosen, nets.reference_bid(x[..., 1]), -1.0))
+        if once:
+            return state
+        may &= state.length > before
+        x, _ = observe(state)
+
+
 class LearnedBidder(CBBA):
     """CBBA with a learned bid function (Algorithm 1 of chapter V); see the module docstring."""
 

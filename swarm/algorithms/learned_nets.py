@@ -53,6 +53,7 @@ class NumpyOps:
 
     tanh = staticmethod(np.tanh)
     exp = staticmethod(np.exp)
+    log = staticmethod(np.log)
     sqrt = staticmethod(np.sqrt)
 
     @staticmethod
@@ -122,14 +123,19 @@ def param_shapes(arch: str, n_features: int, hidden: int) -> dict[str, tuple]:
     shapes = {"enc_w": (F, H), "enc_b": (H,)}
     if arch in ("st", "hybrid"):
         for k in range(2 if arch == "st" else 1):
-            shapes.update({f"sab{k}_q": (H, H), f"sab{k}_k": (H, H), f"sab{k}_v": (H, H),
-                           f"sab{k}_o": (H, H), f"sab{k}_ln1g": (H,), f"sab{k}_ln1b": (H,),
-                           f"sab{k}_f1": (H, H), f"sab{k}_f1b": (H,), f"sab{k}_f2": (H, H),
-                           f"sab{k}_f2b": (H,), f"sab{k}_ln2g": (H,), f"sab{k}_ln2b": (H,)})
+            shapes.update(set_attention_shapes(k, H))
     if arch in ("lstm", "hybrid"):
         shapes.update({"lstm_wi": (3 * H, 4 * H), "lstm_wh": (H, 4 * H), "lstm_b": (4 * H,)})
     shapes.update({"head_w1": (2 * H, H), "head_b1": (H,), "head_w2": (H, 1), "head_b2": (1,)})
     return shapes
+
+
+def set_attention_shapes(k: int, H: int) -> dict[str, tuple]:
+    """The parameters of set attention block ``k`` (``set_attention_block``) of width H."""
+    return {f"sab{k}_q": (H, H), f"sab{k}_k": (H, H), f"sab{k}_v": (H, H),
+            f"sab{k}_o": (H, H), f"sab{k}_ln1g": (H,), f"sab{k}_ln1b": (H,),
+            f"sab{k}_f1": (H, H), f"sab{k}_f1b": (H,), f"sab{k}_f2": (H, H),
+            f"sab{k}_f2b": (H,), f"sab{k}_ln2g": (H,), f"sab{k}_ln2b": (H,)}
 
 
 def init_params(arch: str, n_features: int, hidden: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -173,7 +179,7 @@ def _layer_norm(x, g, b, ops, eps=1e-5):
     return (x - mu) / ops.sqrt(var + eps) * g + b
 
 
-def _sab(p, k, x, mask, ops):
+def set_attention_block(p, k, x, mask, ops):
     """Set attention block: LN(X + MHA(X, X)), then LN(H + FF(H)); padded keys masked out."""
     H = x.shape[-1]
     dh = H // N_HEADS
@@ -367,10 +373,10 @@ def _network(arch: str, p, x, mask, memory, ops=NP):
         return ops.sum(contrib, -1) + p["nam_b"][0], ()
     e = ops.relu(x @ p["enc_w"] + p["enc_b"])
     if arch == "st":
-        s = _sab(p, 1, _sab(p, 0, e, mask, ops), mask, ops)
+        s = set_attention_block(p, 1, set_attention_block(p, 0, e, mask, ops), mask, ops)
         return _head(p, s, e, ops), ()
     if arch == "hybrid":
-        e = _sab(p, 0, e, mask, ops)
+        e = set_attention_block(p, 0, e, mask, ops)
     inp = ops.cat([e, _masked_pool(e, mask, ops)], axis=-1)
     h, c = _lstm_cell(p, inp, memory, ops)
     return _head(p, h, e, ops), (h, c)

@@ -53,6 +53,33 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_train_owners(args) -> int:
+    from .owners import Args, check_args, summary, train
+    a = Args(**{f.name: getattr(args, f.name) for f in dataclasses.fields(Args)})
+    a.train_sizes, a.train_worlds, a.dev_sizes = tuple(a.train_sizes), tuple(a.train_worlds), tuple(a.dev_sizes)
+    try:
+        check_args(a)
+        history = train(a)
+    except ValueError as exc:
+        raise UserError(f"train-owners: --{str(exc).replace('_', '-')}") from None
+    print(summary(history))
+    return 0
+
+
+def add_dataclass_options(parser, cls) -> None:
+    """One option per field of ``cls``, its docstring as help: counts and sizes are never
+    negative, every float is finite (the command's check_args does the rest); a tuple
+    field takes one or more values."""
+    docs = _field_docs(cls)
+    for f in dataclasses.fields(cls):
+        default = f.default
+        many = isinstance(default, tuple)
+        kind = {bool: _bool, int: count(0), float: number(), str: str}[type(default[0] if many else default)]
+        shown = " ".join(map(str, default)) if many else (f"{default:.4g}" if isinstance(default, float) else default)
+        parser.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=kind, default=default,
+                            nargs="+" if many else None, help=f"{docs.get(f.name, '')} (default {shown})")
+
+
 def cmd_evaluate(args) -> int:
     from .. import limits
     from .evaluate import run_evaluation
@@ -68,15 +95,13 @@ def cmd_evaluate(args) -> int:
 def register(subparsers) -> None:
     from .ppo import Args
     p = subparsers.add_parser("train", help="train a learned bidder with PPO (CTDE, eq. 5.2 reward)")
-    docs = _field_docs(Args)
-    for f in dataclasses.fields(Args):
-        default = f.default
-        # counts and sizes are never negative; every float is finite (check_args does the rest)
-        kind = {bool: _bool, int: count(0), float: number(), str: str}[type(default)]
-        p.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=kind, default=default,
-                       help=f"{docs.get(f.name, '')} (default {default:.4g})" if isinstance(default, float)
-                       else f"{docs.get(f.name, '')} (default {default})")
+    add_dataclass_options(p, Args)
     p.set_defaults(func=cmd_train)
+
+    from .owners import Args as OwnerArgs
+    p = subparsers.add_parser("train-owners", help="train learned-owners' owner predictor on MILP optima")
+    add_dataclass_options(p, OwnerArgs)
+    p.set_defaults(func=cmd_train_owners)
 
     p = subparsers.add_parser("evaluate", help="paired evaluation of CBBA and the learned bidders")
     p.add_argument("--sizes", type=count(2), nargs="+", default=[5, 10, 15, 20], help="robot counts")

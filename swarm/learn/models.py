@@ -27,6 +27,7 @@ class TorchOps:
     relu = staticmethod(torch.relu)
     tanh = staticmethod(torch.tanh)
     exp = staticmethod(torch.exp)
+    log = staticmethod(torch.log)
     sqrt = staticmethod(torch.sqrt)
     sigmoid = staticmethod(torch.sigmoid)
     einsum = staticmethod(torch.einsum)
