@@ -60,6 +60,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from swarm.algorithms import learned_nets as nets  # noqa: E402
 from swarm.algorithms.learned_features import FEATURE_NAMES, reference_bids  # noqa: E402
 from swarm.learn import data, ppo  # noqa: E402
+from swarm.learn.owners import optimum_owners  # noqa: E402
 
 F = {name: k for k, name in enumerate(FEATURE_NAMES)}
 
@@ -110,17 +111,10 @@ def regret(beta: float, anneal: int):
     return policy
 
 
-def owners(world, optimum) -> np.ndarray:
-    """(N_t,): the robot the optimum gives each task to (-1: none)."""
-    who = np.full(world.n_tasks, -1)
-    for r, path in enumerate(optimum["paths"]):
-        who[list(path)] = r
-    return who
-
-
 def owner_bonus(world, optimum) -> np.ndarray:
     """(R, N_t): 100 where the optimum gives the task to the robot (the oracle's score bonus)."""
-    return 100.0 * (owners(world, optimum)[None, :] == np.arange(world.n_robots)[:, None])
+    who = optimum_owners(world.n_tasks, optimum["paths"])
+    return 100.0 * (who[None, :] == np.arange(world.n_robots)[:, None])
 
 
 def several_per_iteration(world, score, anneal: int, many: bool, cap: int = 200):

@@ -43,6 +43,7 @@ HOW = [
     (r"^\.venv/bin/swarm report runs/st_quick", "heavy"),
     (r"^\.venv/bin/swarm faults ", "heavy"),
     (r"^\.venv/bin/swarm train ", "started"),
+    (r"^\.venv/bin/swarm train-owners\b", "started"),
     (r"^\.venv/bin/swarm evaluate ", "heavy"),
     # the benchmarks that take a minute or two run as written; the others take many minutes
     # to hours (their figures are quoted with these commands) and are started

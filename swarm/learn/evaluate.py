@@ -40,13 +40,13 @@ from ..metrics import percent_optimality
 from ..executors import executor_options, open_executor
 from . import data
 
-SHIPPED = ("learned-nam", "learned-lstm", "learned-st", "learned-hybrid")
+SHIPPED = ("learned-nam", "learned-lstm", "learned-st", "learned-hybrid", "learned-owners")
 
 
 def default_algorithms() -> list[str]:
     from ..algorithms.learned import CHECKPOINT_DIR
     files = {"learned-nam": "nam.npz", "learned-lstm": "lstm.npz", "learned-st": "st.npz",
-             "learned-hybrid": "hybrid.npz"}
+             "learned-hybrid": "hybrid.npz", "learned-owners": "owners.npz"}
     return ["cbba"] + [a for a in SHIPPED if (CHECKPOINT_DIR / files[a]).exists()]
 
 

@@ -5,6 +5,9 @@ processes that each: import what they need, load the checkpoint, build one robot
 ``RobotMachine`` on a 5-robot/20-task world and run ``select`` 20 times (20 auction
 iterations). Reported per path: wall time from interpreter start to the first bid
 vector (start-up), peak RSS (``ru_maxrss``), and the time per bid computation.
+A third path, ``owners``, is a robot process running ``learned-owners`` (NumPy) on a
+20-robot world with every teammate's start heard: ``bid_ms`` is then one prediction of
+who owns each task (``learned_owners.believed_owners``), its largest per-iteration cost.
 The PyTorch path runs the same math (``swarm.algorithms.learned_nets.forward``) with torch tensors in
 one thread, as a robot process would if it executed the torch actor. ``bid_ms`` is one
 forward pass of the actor (the observation is built by the same NumPy code in both).
@@ -41,6 +44,22 @@ if mode == "numpy":
         b, mem = nets.forward(arch, p, x, np.ones((1, w.n_tasks)), mem, **nets.head_settings(cfg))
     t2 = time.perf_counter()
     bid_s = (t2 - t1b) / 20
+elif mode == "owners":
+    from swarm.algorithms.learned import load_model
+    from swarm.algorithms.learned_owners import LearnedOwners, believed_owners
+    from swarm.algorithms.protocol import RobotMachine
+    from swarm.views import robot_view
+    from swarm.world import generate_mt
+    w = generate_mt(20, seed=3)
+    m = RobotMachine(LearnedOwners(checkpoint=path), robot_view(w, 0))
+    m.select()
+    t1 = time.perf_counter()
+    m.state.team_pos[0] = np.asarray(w.robots, float)        # every teammate's start heard
+    p = load_model(path)[1]
+    t1b = time.perf_counter()
+    for _ in range(20):
+        believed_owners(m.state, p)
+    bid_s = (time.perf_counter() - t1b) / 20
 else:
     import torch
     torch.set_num_threads(1)
@@ -88,9 +107,11 @@ def main(argv=None) -> int:
     from ..algorithms.learned import CHECKPOINT_DIR
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", default=str(CHECKPOINT_DIR / "lstm.npz"))
+    ap.add_argument("--owners-checkpoint", default=str(CHECKPOINT_DIR / "owners.npz"))
     ap.add_argument("--repeat", type=int, default=5)
     a = ap.parse_args(argv)
     res = {mode: measure(a.checkpoint, mode, a.repeat) for mode in ("numpy", "torch")}
+    res["owners"] = measure(a.owners_checkpoint, "owners", a.repeat)
     print(json.dumps(res, indent=1))
     return 0
 
