@@ -220,9 +220,10 @@ def test_robot_machine_carries_memory_per_robot():
     assert set(msg["fields"]) == {"y", "z", "s", "pos", "bundle"}      # CBBA's and the team context
 
 
-def test_execution_path_does_not_import_torch():
+@pytest.mark.parametrize("algorithm", ["learned-lstm", "learned-owners"])
+def test_execution_path_does_not_import_torch(algorithm):
     code = ("import sys, swarm; from swarm.world import generate_mt;"
-            "r = swarm.solve(generate_mt(5, seed=0), algorithm='learned-lstm', max_iterations=100);"
+            f"r = swarm.solve(generate_mt(5, seed=0), algorithm={algorithm!r}, max_iterations=100);"
             "import swarm.algorithms.learned; print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

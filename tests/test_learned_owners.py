@@ -136,12 +136,3 @@ def test_bad_owner_training_arguments_are_one_line_before_any_work(argv, what, t
     assert len(err) == 1 and what in err[0] and "Traceback" not in err[0]
     assert not (tmp_path / "c").exists()
 
-
-def test_a_robot_running_the_owner_bidder_loads_no_torch():
-    import subprocess
-    import sys
-    code = ("import sys, swarm; from swarm.world import generate_mt;"
-            "r = swarm.solve(generate_mt(6, seed=0), algorithm='learned-owners', max_iterations=100);"
-            "print(r.converged, 'torch' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "True False"

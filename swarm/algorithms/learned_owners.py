@@ -13,7 +13,8 @@ on a sparse graph, only its neighbours'), then adds, several per iteration
 
     owner_weight x log p(owner = me) - Delta D / S
 
-at the reference bid, until it adds none. In the first iteration it takes nothing (its
+at the reference bid, until it adds none (a checkpoint with ``symmetric`` set averages the
+prediction over the world turned and mirrored, as it was trained). In the first iteration it takes nothing (its
 teammates' starts arrive with that iteration's messages). From the settling iteration
 (``anneal``, a checkpoint setting) on, it fills its bundle with the reference's
 DMG-capped bids (``learned.fill_settled``), which restores CBBA's convergence;
@@ -40,15 +41,17 @@ from .protocol import TeamView
 INSERT = FEATURE_NAMES.index("insert")
 
 
-def believed_owners(state: LearnedState, p) -> np.ndarray:
-    """(R, N_t): each robot's log p(the optimum gives task j to me), over the starts it knows."""
+def believed_owners(state: LearnedState, p, symmetric: bool = False) -> np.ndarray:
+    """(R, N_t): each robot's log p(the optimum gives task j to me), over the starts it knows;
+    ``symmetric``: averaged over the world turned and mirrored (``owner_net.log_owner_symmetric``)."""
     out = np.empty(state.y.shape)
     for r, me in enumerate(state.ids):
         known = state.team_pos[r].copy()
         known[me] = state.positions[r]
         rows = np.flatnonzero(np.isfinite(known).all(axis=1))
         starts, tasks = owner_net.tokens(known[rows], state.tasks)
-        log_p = owner_net.log_owner(p, starts, tasks, np.ones(len(starts)), np.ones(len(tasks)))
+        log_p = (owner_net.log_owner_symmetric(p, starts, tasks) if symmetric else
+                 owner_net.log_owner(p, starts, tasks, np.ones(len(starts)), np.ones(len(tasks))))
         out[r] = log_p[:, int(np.searchsorted(rows, me))]
     return out
 
@@ -75,7 +78,7 @@ class LearnedOwners(LearnedBidder):
         _, p, config = load_model(state.model)
         anneal = self.head(state)["anneal"]
         weight = float(config["owner_weight"])
-        log_p = believed_owners(state, p)
+        log_p = believed_owners(state, p, bool(config.get("symmetric", False)))
         s = add_choices(state, lambda x: weight * log_p - x[..., INSERT], anneal)
         return fill_settled(s, anneal) if self.fills(state) else s
 

@@ -27,6 +27,18 @@ from .learned_features import scale_of
 ARCH = "owners"
 
 
+def _square_symmetries() -> np.ndarray:
+    turns = [np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]).round() for a in np.arange(4) * np.pi / 2]
+    return np.array(turns + [t @ np.diag([1.0, -1.0]) for t in turns])
+
+
+#: (8, 2, 2): the square's symmetries (quarter turns, each also mirrored). The optimum's
+#: owners do not change when a world is turned or mirrored, and neither does the
+#: distribution of the worlds (uniform in a square), so training may show the network any
+#: of them and a robot may average its prediction over all of them.
+SYMMETRIES = _square_symmetries()
+
+
 def param_shapes(hidden: int, layers: int) -> dict[str, tuple]:
     """name -> shape of every parameter."""
     H = hidden
@@ -88,3 +100,11 @@ def log_owner(p, starts, tasks, robot_mask, task_mask, ops=nets.NP):
     z = owner_logits(p, starts, tasks, robot_mask, task_mask, ops)
     z = z - ops.amax(z, axis=-1, keepdims=True)
     return z - ops.log(ops.sum(ops.exp(z), -1, True))
+
+
+def log_owner_symmetric(p, starts, tasks) -> np.ndarray:
+    """NumPy, one world: (N_t, R) ``log_owner`` averaged over the world's 8 ``SYMMETRIES``
+    (one batched forward pass), so the prediction does not depend on the world's orientation."""
+    s, t = starts @ SYMMETRIES.transpose(0, 2, 1), tasks @ SYMMETRIES.transpose(0, 2, 1)
+    lp = log_owner(p, s, t, np.ones(s.shape[:2]), np.ones(t.shape[:2]))
+    return lp.mean(axis=0)

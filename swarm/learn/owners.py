@@ -68,6 +68,9 @@ class Args:
     """width H of every token's encoding"""
     layers: int = 3
     """set attention blocks over robots and tasks together"""
+    augment: bool = True
+    """show each world turned or mirrored at random (``owner_net.SYMMETRIES``: the labels do not
+    change), and let the bidder average its prediction over all 8 (config ``symmetric``)"""
     owner_weight: float = 3.0
     """the bidder's weight of log p(owner = me) against Delta D / S (a checkpoint setting)"""
     anneal: int = 4
@@ -127,9 +130,13 @@ def labelled(ws: data.WorldSet, count: int, time_limit: float | None, proven_onl
     return out
 
 
-def batch_of(items):
-    """Padded torch tensors (starts, tasks, robot mask, task mask, owners; -100 where padded)."""
+def batch_of(items, turns=None):
+    """Padded torch tensors (starts, tasks, robot mask, task mask, owners; -100 where padded);
+    ``turns`` (B,): each world's index into ``owner_net.SYMMETRIES`` (None: as it is)."""
     import torch
+    if turns is not None:
+        items = [(s @ owner_net.SYMMETRIES[g].T, t @ owner_net.SYMMETRIES[g].T, o)
+                 for (s, t, o), g in zip(items, turns)]
     R, T = max(len(s) for s, _, _ in items), max(len(t) for _, t, _ in items)
     starts, tasks = torch.zeros(len(items), R, 2), torch.zeros(len(items), T, 2)
     robot_mask, task_mask = torch.zeros(len(items), R), torch.zeros(len(items), T)
@@ -141,11 +148,12 @@ def batch_of(items):
     return starts, tasks, robot_mask, task_mask, who
 
 
-def accuracy(params, items) -> float:
-    """Share of tasks whose most likely owner (NumPy forward) is the optimum's."""
+def accuracy(params, items, symmetric: bool = False) -> float:
+    """Share of tasks whose most likely owner (NumPy forward, as the bidder predicts) is the optimum's."""
     right = total = 0
     for s, t, o in items:
-        lp = owner_net.log_owner(params, s, t, np.ones(len(s)), np.ones(len(t)))
+        lp = (owner_net.log_owner_symmetric(params, s, t) if symmetric else
+              owner_net.log_owner(params, s, t, np.ones(len(s)), np.ones(len(t))))
         right += int((lp.argmax(-1) == o).sum())
         total += len(o)
     return right / max(total, 1)
@@ -154,6 +162,7 @@ def accuracy(params, items) -> float:
 def config(a: Args) -> dict:
     """What the bidder reads from the checkpoint (``learned_owners``, ``learned_nets.head_settings``)."""
     return {"hidden": a.hidden, "layers": a.layers, "owner_weight": a.owner_weight, "anneal": a.anneal,
+            "symmetric": a.augment,
             "fill": True, "train_sizes": list(a.train_sizes), "train_worlds": list(worlds_per_size(a)),
             "seed": a.seed, "format": 1}
 
@@ -252,7 +261,8 @@ def train(a: Args) -> dict:
         total = 0.0
         for i in rng.permutation(len(steps)):
             pool, idx = steps[i]
-            starts, tasks, rmask, tmask, who = batch_of([pools[pool][j] for j in idx])
+            turns = rng.integers(len(owner_net.SYMMETRIES), size=len(idx)) if a.augment else None
+            starts, tasks, rmask, tmask, who = batch_of([pools[pool][j] for j in idx], turns)
             logits = owner_net.owner_logits(p, starts, tasks, rmask, tmask, TORCH)
             loss = torch.nn.functional.cross_entropy(logits.reshape(-1, logits.shape[-1]), who.reshape(-1),
                                                      ignore_index=-100)
@@ -263,7 +273,7 @@ def train(a: Args) -> dict:
         sched.step()
         params = numpy_params()
         history["epochs"].append({"epoch": epoch + 1, "loss": total / len(steps),
-                                  "dev_accuracy": {n: accuracy(params, items) for n, items in dev.items()},
+                                  "dev_accuracy": {n: accuracy(params, items, a.augment) for n, items in dev.items()},
                                   "lr": float(sched.get_last_lr()[0])})
         history["elapsed_s"] = elapsed0 + time.perf_counter() - started
         torch.save({"params": p.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
