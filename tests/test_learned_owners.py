@@ -136,3 +136,14 @@ def test_bad_owner_training_arguments_are_one_line_before_any_work(argv, what, t
     assert len(err) == 1 and what in err[0] and "Traceback" not in err[0]
     assert not (tmp_path / "c").exists()
 
+
+
+def test_the_symmetric_prediction_does_not_depend_on_the_worlds_orientation():
+    p = random_params()
+    rng = np.random.default_rng(4)
+    starts, tasks = rng.normal(size=(4, 2)), rng.normal(size=(7, 2))
+    plain = owner_net.log_owner_symmetric(p, starts, tasks)
+    for g in owner_net.SYMMETRIES:
+        assert np.allclose(owner_net.log_owner_symmetric(p, starts @ g.T, tasks @ g.T), plain, atol=1e-9)
+    single = owner_net.log_owner(p, starts, tasks, np.ones(4), np.ones(7))
+    assert not np.allclose(single, plain)        # a single orientation is not the average

@@ -55,10 +55,10 @@ elif mode == "owners":
     m.select()
     t1 = time.perf_counter()
     m.state.team_pos[0] = np.asarray(w.robots, float)        # every teammate's start heard
-    p = load_model(path)[1]
+    _, p, cfg = load_model(path)
     t1b = time.perf_counter()
     for _ in range(20):
-        believed_owners(m.state, p)
+        believed_owners(m.state, p, bool(cfg.get("symmetric", False)))
     bid_s = (time.perf_counter() - t1b) / 20
 else:
     import torch

@@ -68,9 +68,11 @@ class Args:
     """width H of every token's encoding"""
     layers: int = 3
     """set attention blocks over robots and tasks together"""
-    augment: bool = True
-    """show each world turned or mirrored at random (``owner_net.SYMMETRIES``: the labels do not
-    change), and let the bidder average its prediction over all 8 (config ``symmetric``)"""
+    augment: bool = False
+    """show each world turned or mirrored at random (``owner_net.SYMMETRIES``: the labels do
+    not change); measured: a better owner accuracy but a worse allocation, so off"""
+    symmetric: bool = True
+    """the bidder averages its prediction over the world turned and mirrored (a checkpoint setting)"""
     owner_weight: float = 3.0
     """the bidder's weight of log p(owner = me) against Delta D / S (a checkpoint setting)"""
     anneal: int = 4
@@ -162,7 +164,7 @@ def accuracy(params, items, symmetric: bool = False) -> float:
 def config(a: Args) -> dict:
     """What the bidder reads from the checkpoint (``learned_owners``, ``learned_nets.head_settings``)."""
     return {"hidden": a.hidden, "layers": a.layers, "owner_weight": a.owner_weight, "anneal": a.anneal,
-            "symmetric": a.augment,
+            "symmetric": a.symmetric,
             "fill": True, "train_sizes": list(a.train_sizes), "train_worlds": list(worlds_per_size(a)),
             "seed": a.seed, "format": 1}
 
@@ -273,7 +275,7 @@ def train(a: Args) -> dict:
         sched.step()
         params = numpy_params()
         history["epochs"].append({"epoch": epoch + 1, "loss": total / len(steps),
-                                  "dev_accuracy": {n: accuracy(params, items, a.augment) for n, items in dev.items()},
+                                  "dev_accuracy": {n: accuracy(params, items, a.symmetric) for n, items in dev.items()},
                                   "lr": float(sched.get_last_lr()[0])})
         history["elapsed_s"] = elapsed0 + time.perf_counter() - started
         torch.save({"params": p.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
