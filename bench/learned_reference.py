@@ -122,7 +122,7 @@ def several_per_iteration(world, score, anneal: int, many: bool, cap: int = 200)
     adds its top-scored live task at the reference bid, once (``many`` False) or re-scoring
     after each addition until it adds none; settled robots fill. (cost, iterations, converged)."""
     from swarm.algorithms.cbba import CBBA
-    from swarm.algorithms.learned import LearnedBidder, add_choices, fill_settled, learned_state, observe
+    from swarm.algorithms.learned import LearnedBidder, add_choices, fill_settled, learned_state
     from swarm.algorithms.protocol import Inbox
     from swarm.convergence import SyncConvergence
     from swarm.views import params_for, team_view
@@ -131,10 +131,7 @@ def several_per_iteration(world, score, anneal: int, many: bool, cap: int = 200)
     state = learned_state(CBBA.init(alg, team), team)
     rule = SyncConvergence(world.check_paths)
     for it in range(1, cap + 1):
-        late = nets.is_late(observe(state)[0], anneal)[:, 0]
-        state = add_choices(state, score, anneal, once=not many)
-        if late.any():
-            state = fill_settled(state, anneal)
+        state = fill_settled(add_choices(state, score, anneal, once=not many), anneal)
         state = alg.consensus(state, Inbox(alg.outgoing(state), None))
         paths = alg.assignment(state)
         if rule.confirms(alg.convergence_key(state), paths):
