@@ -8,7 +8,7 @@ import pytest
 from swarm.algorithms import get, owner_net
 from swarm.algorithms.learned import CHECKPOINT_DIR
 from swarm.algorithms.learned_nets import load_npz
-from swarm.algorithms.learned_owners import believed_owners
+from swarm.algorithms.learned_owners import PREDICTIONS, believed_owners
 from swarm.algorithms.protocol import RobotMachine
 from swarm.engine import run_sync
 from swarm.views import params_for, robot_view, team_view
@@ -70,6 +70,26 @@ def test_a_robot_predicts_over_the_starts_it_has_heard_only():
     lp = owner_net.log_owner(p, starts, tasks, np.ones(len(starts)), np.ones(len(tasks)))
     mine = list(sorted({1, 2, 3} | set(np.flatnonzero(known)))).index(2)
     assert np.allclose(believed_owners(state, p)[2], lp[:, mine])
+
+
+def test_the_memoised_prediction_is_the_network_and_follows_a_changed_start():
+    w = generate_mt(8, seed=4)
+    team = get("learned-owners")
+    state = team.init(team_view(w, params_for(w)))
+    state.team_pos[:] = np.asarray(w.robots, float)            # every start heard
+    p = random_params()
+    PREDICTIONS.clear()
+    memo = believed_owners(state, p)
+    assert len(PREDICTIONS) == 1                               # one known set, one network run
+    assert np.array_equal(believed_owners(state, p), memo)
+    PREDICTIONS.clear()
+    assert np.array_equal(believed_owners(state, p), memo)     # bit for bit what the network gives
+    state.team_pos[3, 5] += 1.0                                # robot 3 heard robot 5 elsewhere
+    moved = believed_owners(state, p)
+    assert not np.allclose(moved[3], memo[3]) and np.array_equal(moved[[0, 1, 2, 4]], memo[[0, 1, 2, 4]])
+    assert np.array_equal(believed_owners(state, random_params(seed=7))[0],
+                          believed_owners(state, random_params(seed=7))[0])
+    assert not np.allclose(believed_owners(state, random_params(seed=7)), memo)   # another network
 
 
 def test_the_shipped_owner_bidder_allocates_every_task_once_and_converges():

@@ -6,9 +6,9 @@ start it has heard and every task, a set-attention network (``swarm.algorithms.o
 trained on MILP optima by ``swarm train-owners``) predicts which robot the optimum gives
 each task, and the robot prefers the tasks it is predicted to own.
 
-Phase 1 (``select``): each robot computes log p(owner = me) (R, N_t) once per iteration
-over the starts it knows (its own, and every teammate's as last heard in a bid message:
-on a sparse graph, only its neighbours'), then adds, several per iteration
+Phase 1 (``select``): each robot reads log p(owner = me) (R, N_t) each iteration over
+the starts it knows (its own, and every teammate's as last heard in a bid message: on a
+sparse graph, only its neighbours'; computed again only when that set changes), then adds, several per iteration
 (``learned.add_choices``), the live task of highest
 
     owner_weight x log p(owner = me) - Delta D / S
@@ -28,6 +28,7 @@ whole-team engine compute the same numbers.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import replace
 
 import numpy as np
@@ -49,11 +50,32 @@ def believed_owners(state: LearnedState, p, symmetric: bool = False) -> np.ndarr
         known = state.team_pos[r].copy()
         known[me] = state.positions[r]
         rows = np.flatnonzero(np.isfinite(known).all(axis=1))
-        starts, tasks = owner_net.tokens(known[rows], state.tasks)
-        log_p = (owner_net.log_owner_symmetric(p, starts, tasks) if symmetric else
-                 owner_net.log_owner(p, starts, tasks, np.ones(len(starts)), np.ones(len(tasks))))
-        out[r] = log_p[:, int(np.searchsorted(rows, me))]
+        out[r] = _prediction(p, known[rows], state.tasks, symmetric)[:, int(np.searchsorted(rows, me))]
     return out
+
+
+#: recent predictions, (id(p), starts, tasks, symmetric) -> (p, log p (N_t, starts));
+#: holding p keeps its id from being reused while its entry lives
+PREDICTIONS: OrderedDict = OrderedDict()
+PREDICTIONS_KEPT = 64
+
+
+def _prediction(p, starts_xy: np.ndarray, tasks_xy: np.ndarray, symmetric: bool) -> np.ndarray:
+    """The network's log p(owner) for one set of known starts, memoised: once the first
+    messages are in, the starts a robot knows stop changing (on a complete graph every robot
+    knows the same set), and the network is this bidder's largest cost per iteration."""
+    key = (id(p), starts_xy.tobytes(), tasks_xy.tobytes(), symmetric)
+    hit = PREDICTIONS.get(key)
+    if hit is not None and hit[0] is p:
+        PREDICTIONS.move_to_end(key)
+        return hit[1]
+    starts, tasks = owner_net.tokens(starts_xy, tasks_xy)
+    log_p = (owner_net.log_owner_symmetric(p, starts, tasks) if symmetric else
+             owner_net.log_owner(p, starts, tasks, np.ones(len(starts)), np.ones(len(tasks))))
+    PREDICTIONS[key] = (p, log_p)
+    if len(PREDICTIONS) > PREDICTIONS_KEPT:
+        PREDICTIONS.popitem(last=False)
+    return log_p
 
 
 class LearnedOwners(LearnedBidder):

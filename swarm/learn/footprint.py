@@ -7,7 +7,8 @@ iterations). Reported per path: wall time from interpreter start to the first bi
 vector (start-up), peak RSS (``ru_maxrss``), and the time per bid computation.
 A third path, ``owners``, is a robot process running ``learned-owners`` (NumPy) on a
 20-robot world with every teammate's start heard: ``bid_ms`` is then one prediction of
-who owns each task (``learned_owners.believed_owners``), its largest per-iteration cost.
+who owns each task (``learned_owners.believed_owners`` with its memo cleared: the cost
+of an iteration in which the starts a robot knows changed).
 The PyTorch path runs the same math (``swarm.algorithms.learned_nets.forward``) with torch tensors in
 one thread, as a robot process would if it executed the torch actor. ``bid_ms`` is one
 forward pass of the actor (the observation is built by the same NumPy code in both).
@@ -46,7 +47,7 @@ if mode == "numpy":
     bid_s = (t2 - t1b) / 20
 elif mode == "owners":
     from swarm.algorithms.learned import load_model
-    from swarm.algorithms.learned_owners import LearnedOwners, believed_owners
+    from swarm.algorithms.learned_owners import PREDICTIONS, LearnedOwners, believed_owners
     from swarm.algorithms.protocol import RobotMachine
     from swarm.views import robot_view
     from swarm.world import generate_mt
@@ -58,6 +59,7 @@ elif mode == "owners":
     _, p, cfg = load_model(path)
     t1b = time.perf_counter()
     for _ in range(20):
+        PREDICTIONS.clear()                                   # the network runs, not the memo
         believed_owners(m.state, p, bool(cfg.get("symmetric", False)))
     bid_s = (time.perf_counter() - t1b) / 20
 else:
