@@ -49,7 +49,8 @@ bids unchanged), each having brought a frame from every live neighbour; the flag
 on its state frames, and it keeps bidding until ``ctl/stop``.
 
 Crashes: each robot watches every robot's liveliness token (``alive/*``). A token that
-vanishes is a crash: ``RobotMachine.forget([k])`` (its bids are dropped, its tasks
+vanishes, and stays gone LOSS_GRACE_S with no ``ctl/stop`` in between, is a crash:
+``RobotMachine.forget([k])`` (its bids are dropped, its tasks
 auctioned again) and, in sync mode, k leaves the set the synchroniser waits for; a token
 that comes back (a restart) is ``revive([k])`` (buffered frames of its old incarnation are
 dropped). A restarted robot starts fresh; in sync mode it joins at the lowest iteration
@@ -107,6 +108,10 @@ ORCHESTRATOR_GRACE_S = 30.0
 #: closes can be lost on a loaded host
 FINAL_RESEND_S = 0.2
 FINAL_ACK_S = 2.0
+#: a vanished token is forgotten only after this long: at the end of a run a neighbour
+#: exits once its final state is confirmed, and on a loaded link its token's going (a
+#: declaration) can reach this robot ahead of the ``ctl/stop`` sent before it (data)
+LOSS_GRACE_S = 0.3
 
 
 def _cpu_ms() -> float:
@@ -159,6 +164,7 @@ class RobotAgent:
         self.timers: list = []                    # (delivery time, seq, sender, payload)
         self._tseq = 0
         self.dead: set[int] = set()
+        self.losses: dict[int, float] = {}       # vanished token -> when it is forgotten
         self.sent_frames: dict[int, bytes] = {}   # iteration (sync) / round (async) -> frame
         self.next_resend = math.inf
         self.period_s = 0.05
@@ -293,21 +299,35 @@ class RobotAgent:
                 + (" (its process, our parent, still runs)" if self.parent_pid is not None else ""))
 
     def _on_liveliness(self, k: int, up: bool) -> None:
-        """A robot's token came or went: forget or revive it. Not once this robot has
-        stopped: its allocation is final, and at the end of a run every neighbour's token
-        goes as it exits."""
+        """A robot's token went (forgotten LOSS_GRACE_S later, ``_forget_losses``) or came
+        back (revived). Not once this robot has stopped: its allocation is final, and at the
+        end of a run every neighbour's token goes as it exits."""
         if k == self.robot or not 0 <= k < self.view.n_robots or self.stop_reason:
             return
         if not up and k not in self.dead:
-            self.dead.add(k)
-            self.machine.forget([k])
-            self.logic.forget(k)
-            log(self.robot, f"robot {k} lost (liveliness): forgotten")
-        elif up and k in self.dead:
+            self.losses.setdefault(k, time.monotonic() + LOSS_GRACE_S)
+            return
+        if up and self.losses.pop(k, None) is not None:     # back at once: a restart too
+            self._forget(k)
+        if up and k in self.dead:
             self.dead.discard(k)
             self.machine.revive([k])
             self.logic.revive(k)
             log(self.robot, f"robot {k} back (liveliness): revived")
+
+    def _forget_losses(self) -> None:
+        """Forget the robots whose token has been gone LOSS_GRACE_S (none after a stop)."""
+        now = time.monotonic()
+        for k, due in sorted(self.losses.items()):
+            if due <= now and not self.stop_reason:
+                del self.losses[k]
+                self._forget(k)
+
+    def _forget(self, k: int) -> None:
+        self.dead.add(k)
+        self.machine.forget([k])
+        self.logic.forget(k)
+        log(self.robot, f"robot {k} lost (liveliness): forgotten")
 
     def _on_bid(self, k: int, payload: bytes) -> None:
         self._on_bids([k], [payload])
@@ -458,6 +478,8 @@ class RobotAgent:
             self.logic.arrived(arrived)
         if self.timers:
             self._fire_timers()
+        if self.losses:
+            self._forget_losses()
 
     def _wait(self, done, missing=None, timeout: float = 0.5, deadline: float | None = None) -> None:
         """Handle events until ``done()``; raises Stop. ``missing()``: how many more
@@ -485,6 +507,8 @@ class RobotAgent:
                     wait = min(wait, self.next_resend - now)
                 if self.timers:
                     wait = min(wait, self.timers[0][0] - (now - self.t_origin))
+                if self.losses:
+                    wait = min(wait, min(self.losses.values()) - now)
                 if wait > 0:
                     self._wake.wait(wait)
             self._check_alive()

@@ -471,6 +471,24 @@ def test_robots_resend_their_final_state_until_confirmed(tmp_path):
         assert not any("lost (liveliness)" in text for text in logs)
 
 
+def test_a_token_that_goes_just_before_the_stop_is_not_forgotten(tmp_path):
+    """On a loaded link a neighbour's token can vanish ahead of the ``ctl/stop`` sent before
+    it; a robot forgets a neighbour only once its token has been gone LOSS_GRACE_S, so here
+    (robot 0 killed 0.1 s before the stop) no robot changes its final allocation."""
+    class KillBeforeStop(Emulation):
+        def _publish(self, what, body):
+            if what == "stop" and self.supervisor.kill(0):
+                time.sleep(0.1)
+            super()._publish(what, body)
+
+    world = generate(5, 5, seed=4)
+    _, res = emulate(world, "cbaa", tmp_path, cls=KillBeforeStop)
+    assert res["status"] == "converged" and res["stable_after_convergence"] is True
+    logs = [(tmp_path / "run-cbaa" / "logs" / f"robot-{i}.log").read_text() for i in range(1, 5)]
+    assert all(r["final_state"] for r in res["robots"][1:])
+    assert not any("lost (liveliness)" in text for text in logs)
+
+
 def test_an_unproven_optimum_gives_no_percent_optimality(tmp_path):
     """The summary's optimum has a time limit; when it stops the MILP, results.json says so
     (optimal_status) and percent optimality is left out rather than computed against an
