@@ -287,6 +287,15 @@ def test_evaluate_pairs_algorithms_and_keeps_unproved_optima_out(tmp_path):
                  "--out", str(tmp_path / "merged"), "-q"]) == 0
     assert json.loads((tmp_path / "merged" / "summary.json").read_text()) == summary
     assert main(["evaluate", "--merge", str(out), str(out), "--out", str(tmp_path / "m2"), "-q"]) == 2
+    # --graph: the same robots on a ring, the same optima; not merged with the complete graph
+    assert main(["evaluate", "--sizes", "5", "--worlds", "4", "-j", "1", "--cache", str(cache), "-q",
+                 "--algorithms", "cbba", "--graph", "ring", "--out", str(tmp_path / "ring")]) == 0
+    ring = list(csv.DictReader(open(tmp_path / "ring" / "results.csv")))
+    assert {r["graph"] for r in ring} == {"ring"} and {r["graph"] for r in rows} == {"complete"}
+    assert [r["optimal_cost"] for r in ring] == [r["optimal_cost"] for r in rows if r["algorithm"] == "cbba"]
+    from swarm.learn.evaluate import on_graph
+    assert on_graph(ws, 2, "ring").neighbours(0) == (1, 4) and on_graph(ws, 2, "complete").is_complete_graph
+    assert main(["evaluate", "--merge", str(out), str(tmp_path / "ring"), "--out", str(tmp_path / "m3"), "-q"]) == 2
     # a baseline that is not evaluated is a clear error before any world is run
     assert main(["evaluate", "--sizes", "5", "--worlds", "4", "--cache", str(cache), "-q",
                  "--algorithms", "cbba", "--baselines", "learned-nam", "--out", str(tmp_path / "o2")]) == 2

@@ -13,6 +13,7 @@ import inspect
 
 from ..errors import UserError
 from ..executors import add_executor_options
+from ..graphs import GRAPH_KINDS
 from ..options import count, number, seconds
 
 
@@ -120,6 +121,9 @@ def register(subparsers) -> None:
                         "with the default --algorithms they run beside them")
     p.add_argument("--cache", default=None, help="optimum cache folder (default runs/learn_cache)")
     p.add_argument("--max-iterations", type=count(1), default=100, help="auction iteration cap (timeout)")
+    p.add_argument("--graph", choices=GRAPH_KINDS, default="complete",
+                   help="the validation worlds' robots on this communication graph (disk: the smallest "
+                        "connected range); the optima hold on every graph")
     p.add_argument("--solve-missing", action="store_true",
                    help="solve optima not in the cache (slow for 15-20 robots); else worlds without a cached optimum get no percent optimality")
     p.add_argument("--time-limit", type=seconds, default=30.0, help="MILP time limit with --solve-missing")

@@ -1,8 +1,9 @@
 """``swarm evaluate``: CBBA against the learned bidders on the validation sets (thesis 5.6).
 
 For every robot count N (default 5, 10, 15, 20) the validation set ``valid<N>`` of
-``swarm.learn.data`` (2-4 tasks per robot, sides 25-55, L_t = 4, complete graph) is run by
-every algorithm on the SAME worlds (paired). Reported per N and algorithm:
+``swarm.learn.data`` (2-4 tasks per robot, sides 25-55, L_t = 4, complete graph; ``--graph``
+puts the same robots on another graph, ``on_graph``) is run by every algorithm on the SAME
+worlds (paired). Reported per N and algorithm:
 
 - worlds, timeouts and the timeout rate (a run that reaches ``--max-iterations``);
 - percent optimality (100 x MILP cost / team cost) mean and median **excluding timeouts**
@@ -50,13 +51,25 @@ def default_algorithms() -> list[str]:
     return ["cbba"] + [a for a in SHIPPED if (CHECKPOINT_DIR / files[a]).exists()]
 
 
+def on_graph(ws: data.WorldSet, k: int, graph: str):
+    """World k of ``ws`` with its robots on ``graph`` (``swarm.graphs.build`` over their
+    starts; "disk": the smallest range that keeps them connected). The optimum does not
+    depend on the graph, so the set's cached optima hold on every graph."""
+    w = ws.world(k)
+    if graph == "complete":
+        return w
+    from .. import graphs
+    return w.with_comm(graphs.build(graph, w.n_robots, positions=w.robots,
+                                    rng=np.random.default_rng([ws.seed, ws.n_robots, k, 1])))
+
+
 def _run_chunk(job) -> list[dict]:
-    n, ks, count, algs, ckpts, cap, optima = job
+    n, ks, count, algs, ckpts, cap, optima, graph = job
     from ..engine import run_sync
     ws = data.valid_set(n, count)
     rows = []
     for k in ks:
-        w = ws.world(k)
+        w = on_graph(ws, k, graph)
         opt = optima.get(k)
         oc = float(opt["cost"]) if opt and opt["status"] == "optimal" else float("nan")
         lb = oc if math.isfinite(oc) else float(opt.get("lower_bound", float("nan")) if opt else float("nan"))
@@ -65,7 +78,7 @@ def _run_chunk(job) -> list[dict]:
             r = run_sync(w, a, max_iterations=cap, params=params)
             feasible = not w.check_paths(r.paths)
             pct = percent_optimality(r.cost, oc) if feasible else 0.0
-            rows.append({"size": n, "world": k, "algorithm": a, "tasks": w.n_tasks, "cost": r.cost,
+            rows.append({"size": n, "world": k, "graph": graph, "algorithm": a, "tasks": w.n_tasks, "cost": r.cost,
                          "iterations": r.iterations, "converged": bool(r.converged),
                          "feasible": feasible, "optimal_cost": oc,
                          "percent_optimality": pct if math.isfinite(oc) else float("nan"),
@@ -250,6 +263,9 @@ def merge_evaluations(dirs, out, baselines=("cbba",)) -> list[dict]:
         if not path.exists():
             raise ValueError(f"--merge: {path} not found")
         for r in read_results(path):
+            r.setdefault("graph", "complete")         # results without the column: complete
+            if rows and r["graph"] != rows[0]["graph"]:
+                raise ValueError(f"--merge: {path}: graph {r['graph']}, but {rows[0]['graph']} in another folder")
             key = (r["size"], r["world"], r["algorithm"])
             if key in seen:
                 raise ValueError(f"--merge: {path}: size {key[0]}, world {key[1]}, {key[2]} is already in another folder")
@@ -280,6 +296,7 @@ def run_evaluation(args) -> list[dict]:
     where = executor_options(args)
     workers = int(getattr(args, "workers", 2) or 2)
     cache = args.cache or str(data.DEFAULT_CACHE)
+    graph = getattr(args, "graph", "complete")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = []
@@ -295,7 +312,7 @@ def run_evaluation(args) -> list[dict]:
             optima = data.load_optima(ws, cache)
         for ks in np.array_split(np.arange(count), max(1, count // 25)):
             jobs.append((n, [int(k) for k in ks], count, algs, ckpts, args.max_iterations,
-                         {int(k): optima[int(k)] for k in ks if int(k) in optima}))
+                         {int(k): optima[int(k)] for k in ks if int(k) in optima}, graph))
     rows = []
     from tqdm import tqdm
     with open_executor(workers=workers, **where) as ex:
