@@ -5,7 +5,8 @@
 Each try runs `swarm run` (asynchronous ACALM, the recording on, a long partition that
 keeps the run going), kills one robot with SIGKILL from outside once the auction runs,
 and reads when the orchestrator (its `events.jsonl`: the robot's process exit, a run
-failure) and every neighbour (its log: "robot k lost (liveliness)") noticed. Both carry
+failure) and every neighbour (its log: "robot k token gone (liveliness)"; it forgets k
+LOSS_GRACE_S later unless the run stops, as an unplanned crash makes it) noticed. Both carry
 wall-clock stamps, compared with the moment of the kill. ``--load K`` runs K
 busy-looping processes beside the swarm. Prints the median and the maximum delay per
 try, and over all tries.
@@ -52,7 +53,7 @@ duration = 60.0
 
 #: how long after the orchestrator saw the crash the neighbours' logs are read for it
 LOGS_WAIT_S = 20.0
-LOST = re.compile(r"^robot (\d+) \[([0-9.]+)\]: robot (\d+) lost \(liveliness\)")
+LOST = re.compile(r"^robot (\d+) \[([0-9.]+)\]: robot (\d+) token gone \(liveliness\)")
 
 
 def _ppid_and_cmd(entry: Path):

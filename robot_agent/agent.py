@@ -305,7 +305,10 @@ class RobotAgent:
         if k == self.robot or not 0 <= k < self.view.n_robots or self.stop_reason:
             return
         if not up and k not in self.dead:
-            self.losses.setdefault(k, time.monotonic() + LOSS_GRACE_S)
+            if k not in self.losses:
+                self.losses[k] = time.monotonic() + LOSS_GRACE_S
+                log(self.robot, f"robot {k} token gone (liveliness): forgotten in {LOSS_GRACE_S} s "
+                                "unless the run stops")
             return
         if up and self.losses.pop(k, None) is not None:     # back at once: a restart too
             self._forget(k)
