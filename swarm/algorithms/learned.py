@@ -197,22 +197,30 @@ def fill_settled(state: LearnedState, anneal: int) -> LearnedState:
         s = grown
 
 
-def add_choices(state: LearnedState, score, anneal: int, once: bool = False) -> LearnedState:
+def add_choices(state: LearnedState, score, anneal: int, once: bool = False,
+                bonus: np.ndarray | None = None) -> LearnedState:
     """Phase 1 by a choice rule: before ``anneal`` each robot adds its live task of highest
     ``score(x)`` (R, N_t) (``learned_nets.live_tasks``, team-aware: nothing in the first
     iteration) at the reference bid, then observes its grown bundle and scores again, until it
     adds none (bundle full, or no live task left that it would win): several tasks per
-    iteration, as Algorithm 1 builds a bundle. ``once`` stops after the first addition."""
+    iteration, as Algorithm 1 builds a bundle. ``once`` stops after the first addition.
+    ``bonus`` (R, N_t) >= 0 is added to the reference bid; a task that the raised bid wins
+    over the winning bid known is live too."""
     x, _ = observe(state)
     may = ~nets.is_late(x, anneal)[:, 0]
     while True:
         may &= state.length < state.max_tasks
-        live = nets.live_tasks(x, team_aware=True) & may[:, None]
+        bid = nets.reference_bid(x[..., 1])
+        live = nets.live_tasks(x, team_aware=True)
+        if bonus is not None:
+            bid = bid + bonus
+            live |= nets.live_tasks(x, team_aware=True, wins=bid > state.y)
+        live &= may[:, None]
         if not live.any():
             return state
         chosen = nets.top_choice(score(x), live)
         before = state.length.copy()
-        state = build_bundles(state, np.where(chosen, nets.reference_bid(x[..., 1]), -1.0))
+        state = build_bundles(state, np.where(chosen, bid, -1.0))
         if once:
             return state
         may &= state.length > before

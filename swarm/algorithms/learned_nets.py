@@ -298,13 +298,13 @@ def choice_scores(arch: str, p, x, mask, memory, ops=NP, tau: float = CHOICE_TAU
     return (out - x[..., 1]) / tau, live, memory
 
 
-def live_tasks(x, team_aware: bool, opening: str = "wait"):
+def live_tasks(x, team_aware: bool, opening: str = "wait", wins=None):
     """(..., N_t) bool: the tasks a choice policy may add: those the reference bid would win
-    (feature 18) that are not in the bundle. A bidder that reads the team context first
-    hears its teammates, whose starts arrive with the first auction iteration's messages:
-    in that iteration it takes nothing (``opening`` "wait") or only the reference's greedy
-    pick (feature 19; "reference")."""
-    live = (x[..., 18] > 0) & (x[..., 7] == 0)
+    (feature 18; or where ``wins``, for another bid) that are not in the bundle. A bidder
+    that reads the team context first hears its teammates, whose starts arrive with the
+    first auction iteration's messages: in that iteration it takes nothing (``opening``
+    "wait") or only the reference's greedy pick (feature 19; "reference")."""
+    live = ((x[..., 18] > 0) if wins is None else wins) & (x[..., 7] == 0)
     if not team_aware:
         return live
     heard = x[..., 16] > 0

@@ -13,7 +13,8 @@ sparse graph, only its neighbours'; computed again only when that set changes), 
 
     owner_weight x log p(owner = me) - Delta D / S
 
-at the reference bid, until it adds none (a checkpoint with ``symmetric`` set averages the
+at the reference bid raised by ``owner_bid`` x p(owner = me), so that a conflict goes to
+the likelier owner, until it adds none (a checkpoint with ``symmetric`` set averages the
 prediction over the world turned and mirrored, as it was trained). In the first iteration it takes nothing (its
 teammates' starts arrive with that iteration's messages). From the settling iteration
 (``anneal``, a checkpoint setting) on, it fills its bundle with the reference's
@@ -101,7 +102,9 @@ class LearnedOwners(LearnedBidder):
         anneal = self.head(state)["anneal"]
         weight = float(config["owner_weight"])
         log_p = believed_owners(state, p, bool(config.get("symmetric", False)))
-        s = add_choices(state, lambda x: weight * log_p - x[..., INSERT], anneal)
+        raise_by = float(config.get("owner_bid", 0.0))
+        s = add_choices(state, lambda x: weight * log_p - x[..., INSERT], anneal,
+                        bonus=raise_by * np.exp(log_p) if raise_by else None)
         return fill_settled(s, anneal) if self.fills(state) else s
 
     def bids(self, state: LearnedState):

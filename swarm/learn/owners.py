@@ -75,6 +75,9 @@ class Args:
     """the bidder averages its prediction over the world turned and mirrored (a checkpoint setting)"""
     owner_weight: float = 3.0
     """the bidder's weight of log p(owner = me) against Delta D / S (a checkpoint setting)"""
+    owner_bid: float = 0.15
+    """the bidder raises its reference bid by this x p(owner = me), so that a conflict goes to
+    the likelier owner (a checkpoint setting; 0: the reference bid)"""
     anneal: int = 4
     """the bidder's settling iteration (a checkpoint setting)"""
     time_budget_h: float = 2.5
@@ -164,7 +167,7 @@ def accuracy(params, items, symmetric: bool = False) -> float:
 def config(a: Args) -> dict:
     """What the bidder reads from the checkpoint (``learned_owners``, ``learned_nets.head_settings``)."""
     return {"hidden": a.hidden, "layers": a.layers, "owner_weight": a.owner_weight, "anneal": a.anneal,
-            "symmetric": a.symmetric,
+            "symmetric": a.symmetric, "owner_bid": a.owner_bid,
             "fill": True, "train_sizes": list(a.train_sizes), "train_worlds": list(worlds_per_size(a)),
             "seed": a.seed, "format": 1}
 
