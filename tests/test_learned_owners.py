@@ -92,6 +92,25 @@ def test_the_memoised_prediction_is_the_network_and_follows_a_changed_start():
     assert not np.allclose(believed_owners(state, random_params(seed=7)), memo)   # another network
 
 
+def test_the_raised_bid_gives_a_conflict_to_the_likelier_owner(tmp_path):
+    """owner_bid 0 is the reference bid; the shipped raise changes allocations, and every one
+    stays complete, conflict-free and converged."""
+    from swarm.algorithms.learned_nets import save_npz
+    arch, p, cfg = load_npz(CHECKPOINT_DIR / "owners.npz")
+    assert cfg["owner_bid"] > 0
+    flat = tmp_path / "flat.npz"
+    save_npz(flat, arch, p, {k: v for k, v in cfg.items() if k != "arch"} | {"owner_bid": 0.0})
+    differ = 0
+    for seed in range(6):
+        w = generate_mt(10, seed=seed)
+        raised = run_sync(w, "learned-owners", max_iterations=100)
+        reference = run_sync(w, "learned-owners", max_iterations=100, params={"checkpoint": str(flat)})
+        for r in (raised, reference):
+            assert r.converged and not w.check_paths(r.paths)
+        differ += raised.paths != reference.paths
+    assert differ >= 2
+
+
 def test_the_shipped_owner_bidder_allocates_every_task_once_and_converges():
     for n, seed in ((5, 1), (10, 2), (20, 3)):
         w = generate_mt(n, seed=seed)
