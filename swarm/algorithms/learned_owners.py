@@ -8,8 +8,8 @@ each task, and the robot prefers the tasks it is predicted to own.
 
 Phase 1 (``select``): each robot reads log p(owner = me) (R, N_t) each iteration over
 the starts it knows (its own, and every teammate's as last heard in a bid message: on a
-sparse graph, only its neighbours'; computed again only when that set changes), then adds, several per iteration
-(``learned.add_choices``), the live task of highest
+sparse graph, only its neighbours'; computed again only when that set changes), then
+adds, several per iteration (``learned.add_choices``), the live task of highest
 
     owner_weight x log p(owner = me) - Delta D / S
 
